@@ -17,12 +17,16 @@ def test_scenarios_lists_bundled():
         assert name in res.output
 
 
-def test_run_writes_outputs_for_a_users_toml(tmp_path):
+def _short_toml(tmp_path):
+    """examples/my_scenario.toml cut to 90 s."""
     toml = tmp_path / "short.toml"
-    src = (
-        open("examples/my_scenario.toml").read().replace("duration_s = 3000.0", "duration_s = 90.0")
-    )
-    toml.write_text(src)
+    src = open("examples/my_scenario.toml").read()
+    toml.write_text(src.replace("duration_s = 3000.0", "duration_s = 90.0"))
+    return toml
+
+
+def test_run_writes_outputs_for_a_users_toml(tmp_path):
+    toml = _short_toml(tmp_path)
     out = tmp_path / "out"
     res = runner.invoke(app, ["run", "--scenario", str(toml), "--out", str(out)])
     assert res.exit_code == 0, res.output
@@ -65,6 +69,30 @@ def test_bad_scenarios_give_one_line_errors(tmp_path):
         lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("error:"), (what, res.output)
         assert not out.exists(), f"{what}: output half-written"
+
+
+def test_run_outage_option_adds_a_gap_and_rejects_bad_specs(tmp_path):
+    toml = _short_toml(tmp_path)
+    out = tmp_path / "out"
+    res = runner.invoke(
+        app, ["run", "--scenario", str(toml), "--out", str(out), "--outage", "20:40"]
+    )
+    assert res.exit_code == 0, res.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["measurements"]["skipped_updates"]["outage"] == 11  # 20, 22, ..., 40 s
+    for spec, word in (
+        ("20-40", "--outage"),
+        ("40:20", "outages.intervals_s"),
+        ("a:b", "--outage"),
+    ):
+        bad = tmp_path / spec.replace(":", "_")
+        res = runner.invoke(
+            app, ["run", "--scenario", str(toml), "--out", str(bad), "--outage", spec]
+        )
+        assert res.exit_code == 2, (spec, res.output)
+        lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("error:") and word in lines[0], res.output
+        assert not bad.exists()
 
 
 def test_render_errors_are_clear(tmp_path):

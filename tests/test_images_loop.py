@@ -266,7 +266,7 @@ def test_closed_loop_with_images_converges_and_coasts_an_outage(roe3_window, mod
     assert not any(isinstance(v, Truth) for v in vars(source).values())
     state0 = _stand_in_state(truth, 0)
     run = run_filter(truth, model, cam, settings, source=source, state0=state0)
-    assert run.skipped.get("outage", 0) == 10
+    assert run.skipped.get("outage", 0) == 11  # 400, 402, ..., 420 s: both ends included
     t = run.t_s
     ep = np.linalg.norm(run.e_t, axis=1)
     ea = np.rad2deg(np.linalg.norm(run.e_r, axis=1))
@@ -284,7 +284,7 @@ def test_closed_loop_with_images_converges_and_coasts_an_outage(roe3_window, mod
     assert _rms(ep[after]) < 0.03 and _rms(ea[after]) < 1.0  # recovered after coasting
     assert (run.used[after][1::2] >= 2).mean() > 0.8 or (run.used[after][::2] >= 2).mean() > 0.8
     # coasting: the covariance grows during the outage, shrinks after
-    gap = (t > 400) & (t <= 420)
+    gap = (t >= 400) & (t <= 420)
     assert run.sigma_att_c[gap][-1].max() > run.sigma_att_c[before][-1].max()
     rows = [r for r in rec.rows if r["status"] == "update"]
     assert len(rows) > 40 and all(r["n_associated"] >= 2 for r in rows)
@@ -403,6 +403,21 @@ def test_run_images_writes_outputs(roe3_window, tmp_path):
     assert len(lines) == 41 and lines[0].startswith("k,t_s,mode,status")
 
 
+def test_run_images_without_any_initialisation_fails_clearly(roe3_window, tmp_path):
+    """No image initialises the filter: NoPoseFound naming frames.csv, which says why."""
+    sc, truth = roe3_window
+    tr = slice_truth(truth, 100)
+
+    def never(image, camera, model_, params):  # STAND-IN: initialize_pose that always fails
+        raise NoPoseFound("stand-in failure")
+
+    with pytest.raises(NoPoseFound, match="no image of the run initialised the filter"):
+        run_images(sc, tmp_path, earth=False, truth=tr, initializer=never, contact_sheet=False)
+    rows = (tmp_path / "frames.csv").read_text().splitlines()
+    assert len(rows) == len(tr.t_s) + 1
+    assert all(",init_failed," in r for r in rows[1:]) and not (tmp_path / "summary.json").exists()
+
+
 @pytest.mark.slow
 def test_run_images_with_the_real_initializer(tmp_path):
     """End to end with vision.initialize_pose on 150 s of roe3 (eclipse until 92 s)."""
@@ -410,19 +425,28 @@ def test_run_images_with_the_real_initializer(tmp_path):
     res = run_images(sc, tmp_path, earth=False, contact_sheet=False)
     s = res.summary
     assert s["images"]["initialized_at_s"] < 200
-    tw = s["tracked_window"]
-    assert tw["position_error_m"]["rms_3d"] < 0.2
+    run = res.run
+    last = run.t_s >= 220.0  # the acquisition may start from a flipped pose and correct it
+    assert _rms(np.linalg.norm(run.e_t[last], axis=1)) < 0.05
+    assert _rms(np.rad2deg(np.linalg.norm(run.e_r[last], axis=1))) < 3.0
 
 
-def test_cli_command_registers_and_shows_help():
-    import typer
+def test_spacepose_run_images_options_and_one_line_errors(tmp_path):
     from typer.testing import CliRunner
 
-    from spacepose.cli_images import register, run_images_cmd
+    from spacepose.cli import app
 
-    app = typer.Typer()
-    register(app)
-    app.command("other")(lambda: None)
-    r = CliRunner().invoke(app, ["run-images", "--help"])
-    assert r.exit_code == 0 and "--no-earth" in r.output and "--every" in r.output
-    assert callable(run_images_cmd)
+    r = CliRunner().invoke(app, ["run", "--help"])
+    assert r.exit_code == 0
+    for opt in ("--images", "--no-earth", "--clutter", "--no-eclipse", "--outage", "--every"):
+        assert opt in r.output, opt
+    for args, word in (
+        (["--scenario", "nope"], "nope"),
+        (["--outage", "2500"], "--outage"),
+        (["--outage", "3100:2500"], "outages.intervals_s"),
+    ):
+        out = tmp_path / "x"
+        r = CliRunner().invoke(app, ["run", "--images", "--out", str(out), *args])
+        lines = [ln for ln in r.output.strip().splitlines() if ln.strip()]
+        assert r.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error:"), r.output
+        assert word in lines[0] and not out.exists()

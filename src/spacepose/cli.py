@@ -45,6 +45,18 @@ def _progress():
     )
 
 
+def _stage_callback(bar):
+    """`progress(stage, fraction)` for the library's long jobs: one bar per stage."""
+    tasks = {}
+
+    def cb(stage, f):
+        if stage not in tasks:
+            tasks[stage] = bar.add_task(stage, total=1.0)
+        bar.update(tasks[stage], completed=f)
+
+    return cb
+
+
 @app.command()
 def scenarios():
     """List the bundled scenarios."""
@@ -55,11 +67,29 @@ def scenarios():
         typer.echo(f"{name:8s} {sc.description}")
 
 
+def parse_outages(specs: list[str]) -> list[list[float]]:
+    """`["2500:3100", ...]` -> `[[2500.0, 3100.0], ...]` (s); ConfigError naming a bad one."""
+    from .errors import ConfigError
+
+    out = []
+    for spec in specs:
+        parts = spec.replace(",", ":").split(":")
+        try:
+            t0, t1 = (float(x) for x in parts)
+        except ValueError:
+            raise ConfigError(f"--outage must be T0:T1 in seconds, got {spec!r}") from None
+        out.append([t0, t1])
+    return out
+
+
 @app.command()
 def run(
     scenario: str = typer.Option("roe3", help="bundled scenario name or TOML path"),
     out: Path = typer.Option(None, help="output folder (default runs/<scenario>)"),
     seed: int = typer.Option(None, help="measurement noise seed (default: scenario's)"),
+    outage: list[str] = typer.Option(
+        [], help="data outage T0:T1 in s, repeatable (added to the scenario's [outages])"
+    ),
     images: bool = typer.Option(
         False,
         "--images",
@@ -67,36 +97,48 @@ def run(
         "detect and associate edges, initialise from the first image",
     ),
     earth: bool = typer.Option(True, "--earth/--no-earth", help="with --images: Earth in view"),
+    clutter: bool = typer.Option(
+        False, "--clutter", help="with --images: Earth limb and ground behind the target (stress)"
+    ),
+    no_eclipse: bool = typer.Option(
+        False, "--no-eclipse", help="with --images: light the target in the Earth's shadow too"
+    ),
+    every: int = typer.Option(0, help="with --images: save the raw frame of every N-th step"),
+    contact_sheet: bool = typer.Option(
+        True, "--contact-sheet/--no-contact-sheet", help="with --images: write contact_sheet.png"
+    ),
 ):
-    """Simulate truth, measurements and the navigation filter; write CSV/JSON/PNG and report.md."""
-    if images:
-        from .cli_images import run_images_cmd
+    """Simulate truth, measurements and the navigation filter; write CSV/JSON/PNG and report.md.
 
-        return run_images_cmd(
-            scenario=scenario,
-            out=out,
-            earth=earth,
-            seed=seed,
-            every=0,
-            contact_sheet=True,
-            clutter=False,
-            no_eclipse=False,
-        )
+    With --images the filter sees only rendered images (analysis.images.run_images)."""
     from .analysis.run import run_scenario
-    from .simulation.scenario import load_scenario
+    from .simulation.scenario import load_scenario, with_overrides
 
     try:
         sc = load_scenario(scenario)
+        if outage:
+            extra = parse_outages(outage)
+            sc = with_overrides(
+                sc, {"outages.intervals_s": [list(iv) for iv in sc.outages.intervals_s] + extra}
+            )
+    except SpaceposeError as exc:
+        _fail(exc)
+    if images:
+        from .cli_images import run_images_on
+
+        return run_images_on(
+            sc,
+            out=out,
+            earth="background" if clutter else earth,
+            seed=seed,
+            every=every,
+            contact_sheet=contact_sheet,
+            eclipses=not no_eclipse,
+        )
+    try:
         out = out or Path("runs") / sc.name
         with _progress() as bar:
-            tasks = {}
-
-            def cb(stage, f):
-                if stage not in tasks:
-                    tasks[stage] = bar.add_task(stage, total=1.0)
-                bar.update(tasks[stage], completed=f)
-
-            res = run_scenario(sc, out, seed=seed, progress=cb)
+            res = run_scenario(sc, out, seed=seed, progress=_stage_callback(bar))
     except SpaceposeError as exc:
         _fail(exc)
     s = res.summary

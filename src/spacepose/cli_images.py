@@ -1,7 +1,6 @@
 """`spacepose run --images`: the navigation filter on rendered images (analysis.images).
 
-The lead wires it into `spacepose run` (cli.py); this module only provides the command function
-and, for convenience, `register(app)` that adds it as `spacepose run-images`.
+`spacepose run --images` (cli.py) calls `run_images_on` with the scenario it loaded.
 """
 
 from __future__ import annotations
@@ -13,56 +12,35 @@ import typer
 from .errors import SpaceposeError
 
 
-def run_images_cmd(
-    scenario: str = typer.Option("roe3", help="bundled scenario name or TOML path"),
-    out: Path = typer.Option(None, help="output folder (default runs/<scenario>-images)"),
-    earth: bool = typer.Option(True, "--earth/--no-earth", help="render the Earth"),
-    seed: int = typer.Option(None, help="noise seed (sensor and simulated comparison)"),
-    every: int = typer.Option(0, help="save the raw frame of every N-th step (0 = none)"),
-    contact_sheet: bool = typer.Option(
-        True, "--contact-sheet/--no-contact-sheet", help="write contact_sheet.png"
-    ),
-    clutter: bool = typer.Option(
-        False, "--clutter/--no-clutter", help="Earth limb and ground behind the target (stress)"
-    ),
-    no_eclipse: bool = typer.Option(
-        False, "--no-eclipse", help="light the target in the Earth's shadow too (as simulated)"
-    ),
+def run_images_on(
+    sc,
+    out: Path | None = None,
+    earth: bool | str = True,
+    seed: int | None = None,
+    every: int = 0,
+    contact_sheet: bool = True,
+    eclipses: bool = True,
 ):
-    """Render the truth, track lines in the images, run the filter; write the `spacepose run`
-    files plus frames.csv and contact_sheet.png, with the simulated-correspondence run and the
-    paper's Table 4 beside the results in report.md."""
-    from rich.console import Console
-
+    """Run `analysis.images.run_images` on the Scenario `sc` with a progress bar and print the
+    headline figures; a SpaceposeError becomes one `error:` line and exit code 2."""
     from .analysis.images import run_images
-    from .cli import _progress
-    from .simulation.scenario import load_scenario
+    from .cli import _fail, _progress, _stage_callback
 
-    console = Console(stderr=True)
     try:
-        sc = load_scenario(scenario)
         out = out or Path("runs") / f"{sc.name}-images"
         with _progress() as bar:
-            tasks = {}
-
-            def cb(stage, f):
-                if stage not in tasks:
-                    tasks[stage] = bar.add_task(stage, total=1.0)
-                bar.update(tasks[stage], completed=f)
-
             res = run_images(
                 sc,
                 out,
-                earth="background" if clutter else earth,
+                earth=earth,
                 seed=seed,
                 every=every,
                 contact_sheet=contact_sheet,
-                progress=cb,
-                eclipses=not no_eclipse,
+                progress=_stage_callback(bar),
+                eclipses=eclipses,
             )
     except SpaceposeError as exc:
-        console.print(f"[bold red]error:[/] {exc}", highlight=False)
-        raise typer.Exit(2) from exc
+        _fail(exc)
     s = res.summary
     typer.echo(
         f"{sc.name} (images): steady-state 3D rms position {s['position_error_m']['rms_3d']:.4f} "
@@ -89,9 +67,4 @@ def run_images_cmd(
     typer.echo(f"report: {out / 'report.md'}")
 
 
-def register(app: typer.Typer, name: str = "run-images") -> None:
-    """Add `run_images_cmd` to a typer app as `name`."""
-    app.command(name)(run_images_cmd)
-
-
-__all__ = ["register", "run_images_cmd"]
+__all__ = ["run_images_on"]

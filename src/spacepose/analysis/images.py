@@ -113,8 +113,8 @@ class ImageLoopParams:
     agree_deg / agree_m: an initialisation agrees with the prediction within these.
     better_margin: a disagreeing initialisation replaces a lost track when the tracker
         associates at least that many more lines at its pose than at the prediction (or the
-        prediction's NIS is above the threshold, or the prediction is too uncertain); it always
-        replaces a tentative track (the latest validated initialisation wins until two agree).
+        prediction's NIS is above the threshold, or the prediction is too uncertain); it
+        replaces a tentative track when it associates at least as many.
     init_min_lines / init_max_rms_px: an initialisation is accepted when the tracker associates
         at least that many lines at its pose with at most this RMS distance.
     init_sigma_pos_m / init_sigma_att_deg / init_sigma_vel_m_s / init_sigma_omega_deg_s:
@@ -152,7 +152,7 @@ class ImageLoopParams:
     init_sigma_vel_m_s: tuple = (0.05, 0.05, 0.05)
     init_sigma_omega_deg_s: tuple = (3.0, 3.0, 3.0)
     sun_margin_deg: float = 5.0
-    blank_bright_dn: float = 20.0
+    blank_bright_dn: float = 10.0
     blank_min_pixels: int = 200
     saturated_mean_dn: float = 250.0
 
@@ -430,6 +430,7 @@ class ImageTracker:
         }
         self._last_return = None
         self._last_row = None
+        self.last_init_s = float("nan")
 
     # ---- helpers --------------------------------------------------------------------------
     def _detect(self, image):
@@ -438,16 +439,20 @@ class ImageTracker:
         return seg, cam, time.perf_counter() - t0
 
     def try_initialize(self, image, seg, cam, k: int) -> tuple[_InitResult | None, str]:
-        """initialize_pose on the image, validated by the tracker's association."""
+        """initialize_pose on the image, validated by the tracker's association; the time it
+        took (s) is in `self.last_init_s`."""
         self.counts["init_attempts"] += 1
         t0 = time.perf_counter()
+        self.last_init_s = float("nan")
         try:
             est = self.initializer(image, self.camera, self.model, self.p.init)
         except NoPoseFound as exc:
             self.counts["init_failures"] += 1
+            self.last_init_s = time.perf_counter() - t0
             return None, "no_pose: " + str(exc).split(":")[0][:40]
         except (SpaceposeError, ValueError, np.linalg.LinAlgError, cv2.error) as exc:
             self.counts["init_failures"] += 1
+            self.last_init_s = time.perf_counter() - t0
             return None, f"init_error: {type(exc).__name__}"
         P0 = np.diag(
             np.concatenate(
@@ -458,7 +463,7 @@ class ImageTracker:
             )
         )
         assoc = associate(seg, self.model, cam, est.q_c_t, est.t_c, P0, self.p.track)
-        dt = time.perf_counter() - t0
+        dt = self.last_init_s = time.perf_counter() - t0
         if len(assoc) < self.p.init_min_lines or not (
             assoc.refined_rms_px <= self.p.init_max_rms_px
         ):
@@ -484,27 +489,45 @@ class ImageTracker:
         return _InitResult(assoc.q_c_t_refined, assoc.t_c_refined, assoc, 0.0)
 
     def initial_state(self, init: _InitResult, t: float, geom: ServicerGeometry, state=None):
-        """Filter state from an initialisation: its pose; the velocity and rate of `state`
-        (None: zero) with the ImageLoopParams 1-sigma."""
-        v_c = omega_c = None
-        if state is not None:
-            rho_dot = geom.roe_map[3:] @ state.roe
-            v_c = geom.R_c_rtn @ rho_dot
-            R_c_t = geom.R_c_s @ dcm_from_quat(state.q_s_t)
-            omega_c = R_c_t @ state.omega_t
+        """Filter state from an initialisation: its pose, zero velocity and rate, with the
+        ImageLoopParams 1-sigma (acquisition, or a `state` that disagrees with it).
+
+        With a `state` whose predicted position agrees with the initialisation (within 3 sigma +
+        `agree_m`), its translational estimate and covariance and its rate are kept and only the
+        attitude is reset (with the initialisation sigma; rate sigma as at acquisition): a
+        coasted relative orbit is better than an initialisation's range, and a loose velocity
+        sigma at 3 m range lets a few poor lines drag the orbit away. A disagreeing state was
+        diverging: its velocity and rate are not reused."""
         p = self.p
-        return initialize_state(
-            t,
-            init.q_c_t,
-            init.t_c,
-            geom,
-            v_c=v_c,
-            omega_c=omega_c,
-            sigma_pos_c=np.asarray(p.init_sigma_pos_m, float),
-            sigma_att_c=np.deg2rad(np.asarray(p.init_sigma_att_deg, float)),
-            sigma_vel_c=np.asarray(p.init_sigma_vel_m_s, float),
-            sigma_omega_c=np.deg2rad(np.asarray(p.init_sigma_omega_deg_s, float)),
-        )
+
+        def fresh(v_c=None, omega_c=None):
+            return initialize_state(
+                t,
+                init.q_c_t,
+                init.t_c,
+                geom,
+                v_c=v_c,
+                omega_c=omega_c,
+                sigma_pos_c=np.asarray(p.init_sigma_pos_m, float),
+                sigma_att_c=np.deg2rad(np.asarray(p.init_sigma_att_deg, float)),
+                sigma_vel_c=np.asarray(p.init_sigma_vel_m_s, float),
+                sigma_omega_c=np.deg2rad(np.asarray(p.init_sigma_omega_deg_s, float)),
+            )
+
+        if state is None:
+            return fresh()
+        _, t_pred = predicted_pose(state, geom)
+        P_pose = pose_covariance_camera(state, geom)
+        gap = float(np.linalg.norm(np.asarray(init.t_c) - t_pred))
+        if gap > 3.0 * math.sqrt(float(np.trace(P_pose[:3, :3]))) + p.agree_m:
+            return fresh()
+        omega_c = geom.R_c_s @ dcm_from_quat(state.q_s_t) @ state.omega_t
+        new = fresh(omega_c=omega_c)
+        s = new.a_ref / state.a_ref  # old error units -> new: x_new = s x_old
+        P = np.zeros_like(new.P)
+        P[:6, :6] = state.P[:6, :6] * s * s
+        P[6:, 6:] = new.P[6:, 6:]
+        return replace(new, roe=state.roe.copy(), P=P)
 
     # ---- the source -----------------------------------------------------------------------
     def __call__(self, k: int, geom: ServicerGeometry, state: FilterState):
@@ -558,13 +581,14 @@ class ImageTracker:
         if self.mode in ("tentative", "lost") and self.since_init_try >= every:
             self.since_init_try = 0
             init, why = self.try_initialize(frame.image, seg, cam, k)
-            row["init_ms"] = 1e3 * (init.seconds if init else float("nan"))
+            row["init_ms"] = 1e3 * self.last_init_s
             row["init_result"] = why if init is None else "ok"
             if init is not None:
                 ang, dpos = _pose_distance(init.q_c_t, init.t_c, q_pred, t_pred)
                 pred_assoc = associate(seg, self.model, cam, q_pred, t_pred, P_pose, p.track)
                 agree = ang < p.agree_deg and dpos < p.agree_m
-                better = len(init.assoc) >= len(pred_assoc) + p.better_margin or not (
+                margin = 0 if self.mode == "tentative" else p.better_margin
+                better = len(init.assoc) >= len(pred_assoc) + margin or not (
                     pred_assoc.mean_nis < p.nis_threshold
                 )
                 if agree and not too_uncertain:
@@ -574,7 +598,7 @@ class ImageTracker:
                     self.mode = "tracking"
                     row["init_result"] = "agrees"
                     self._reset_counters()
-                elif too_uncertain or better or self.mode == "tentative":
+                elif too_uncertain or better:
                     _overwrite_state(state, self.initial_state(init, t, geom, state))
                     self.counts["reinitializations"] += 1
                     rec.event(
@@ -836,13 +860,13 @@ def acquire(
         seg, cam, t_det = tracker._detect(frame.image)
         row.update(detect_ms=1e3 * t_det, n_detected=len(seg))
         init, why = tracker.try_initialize(frame.image, seg, cam, k)
-        row["init_result"] = why
+        row.update(init_result=why, init_ms=1e3 * tracker.last_init_s)
         if init is None:
             row["status"] = "init_failed"
             continue
-        row.update(status="initialized", init_ms=1e3 * init.seconds, n_associated=len(init.assoc))
+        row.update(status="initialized", n_associated=len(init.assoc))
         geom = geometry_at(truth, k)
-        rec.event("initialized", k, t, lines=len(init.assoc), rms_px=init.assoc.rms_distance_px)
+        rec.event("initialized", k, t, lines=len(init.assoc), rms_px=init.assoc.refined_rms_px)
         return k, tracker.initial_state(init, t, geom, None)
     return None, None
 
@@ -908,7 +932,12 @@ def run_images(
     k0, state0 = acquire(tracker0, renderer_full.frame, truth, params, settings.outages_s)
     timings["acquisition"] = time.perf_counter() - t0
     if k0 is None:
-        raise NoPoseFound("no image of the run initialised the filter (see frames.csv)")
+        where = ""
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            record.write_csv(out / "frames.csv")
+            where = f" (why, frame by frame: {out / 'frames.csv'})"
+        raise NoPoseFound(f"no image of the run initialised the filter{where}")
     # ---- the filter from k0 with the image tracker as source
     tr = slice_truth(truth, k0) if k0 > 0 else truth
     record.k_offset = k0
@@ -1102,8 +1131,13 @@ def _report_sections(s: dict) -> list[str]:
     ]
     out = ["## Images in the loop", ""]
     img = s["images"]
+    sky = {
+        True: "physical Earth and Sun",
+        False: "black sky",
+        "background": "Earth limb and ground behind the target (clutter stress test)",
+    }.get(img["earth"], str(img["earth"]))
     out += [
-        f"Rendered images ({'Earth: ' + str(img['earth']) if img['earth'] else 'black sky'}), "
+        f"Rendered images ({sky}{'' if img.get('eclipses', True) else ', target lit in eclipse'}), "
         f"lines detected with `{img['detector']}` and associated with the filter's prediction "
         f"(end-point sigma {img['sigma_px']:g} px); filter initialised from the image at "
         f"t = {img['initialized_at_s']:.0f} s; {img['updates']} updates, "

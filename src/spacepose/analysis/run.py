@@ -168,7 +168,8 @@ def initial_state(truth, settings: RunSettings) -> FilterState:
 
 
 def in_outage(t: float, outages) -> bool:
-    return any(a <= t < b for a, b in outages)
+    """True when t0 <= t <= t1 for an outage [t0, t1] (as `OutageConfig.mask`)."""
+    return any(a <= t <= b for a, b in outages)
 
 
 def run_filter(*args, **kwargs) -> FilterRun:
