@@ -6,7 +6,8 @@ measurement. The pose error against the truth is then what no vision could remov
 eclipse: the coasting limit of the filter's constant-rate attitude and Keplerian ROE models
 against the full-force truth and Euler's equations.
 
-Run: .venv/bin/python benchmarks/eclipse_coast.py [--start 4356]   (prints JSON)
+Run: .venv/bin/python benchmarks/eclipse_coast.py [--start 4356] [--attitude-dynamics euler]
+         [--inertia-scale 1.1,1,0.9]   (prints JSON; the scale perturbs the filter's inertia)
 """
 
 from __future__ import annotations
@@ -23,8 +24,15 @@ from spacepose.rotations import dcm_from_quat
 from spacepose.simulation import load_scenario, simulate_truth
 
 
-def main(start_s: float = 4356.0, scenario: str = "roe3") -> dict:
-    truth = simulate_truth(load_scenario(scenario))
+def main(
+    start_s: float = 4356.0,
+    scenario: str = "roe3",
+    attitude_dynamics: str = "constant_rate",
+    inertia_scale=(1.0, 1.0, 1.0),
+) -> dict:
+    sc = load_scenario(scenario)
+    truth = simulate_truth(sc)
+    inertia = np.diag(sc.target.spacecraft.inertia) * np.asarray(inertia_scale, float)
     k0 = int(np.searchsorted(truth.t_s, start_s))
     geom = geometry_at(truth, k0)
     state = initialize_state(
@@ -35,7 +43,7 @@ def main(start_s: float = 4356.0, scenario: str = "roe3") -> dict:
         v_c=geom.R_c_rtn @ truth.rho_dot_rtn[k0],
         omega_c=dcm_from_quat(truth.q_c_t[k0]) @ truth.omega_t[k0],
     )
-    cfg = FilterConfig()
+    cfg = FilterConfig(attitude_dynamics=attitude_dynamics, inertia_kg_m2=tuple(inertia))
     t, pos, att = [], [], []
     for k in range(k0 + 1, len(truth.t_s)):
         state = predict(state, geom, truth.t_s[k] - truth.t_s[k - 1], cfg)
@@ -48,6 +56,9 @@ def main(start_s: float = 4356.0, scenario: str = "roe3") -> dict:
     t, pos, att = map(np.asarray, (t, pos, att))
     return {
         "scenario": scenario,
+        "attitude_dynamics": attitude_dynamics,
+        "filter_inertia_kg_m2": inertia.tolist(),
+        "truth_inertia_kg_m2": np.diag(sc.target.spacecraft.inertia).tolist(),
         "coast_s": [float(truth.t_s[k0]), float(t[-1])],
         "position_error_m": {"max": pos.max(), "end": pos[-1]},
         "attitude_error_deg": {"max": att.max(), "end": att[-1]},
@@ -62,5 +73,10 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--start", type=float, default=4356.0, help="coast start [s]")
     ap.add_argument("--scenario", default="roe3")
+    ap.add_argument("--attitude-dynamics", default="constant_rate", help="or euler")
+    ap.add_argument(
+        "--inertia-scale", default="1,1,1", help="filter inertia = truth's x these (euler)"
+    )
     a = ap.parse_args()
-    print(json.dumps(main(a.start, a.scenario), indent=1))
+    scale = [float(x) for x in a.inertia_scale.split(",")]
+    print(json.dumps(main(a.start, a.scenario, a.attitude_dynamics, scale), indent=1))

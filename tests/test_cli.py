@@ -167,3 +167,32 @@ def test_init_finds_a_rendered_pose(tmp_path):
     assert np.all(np.abs(e_r) < 5.0), e_r
     assert np.linalg.norm(np.array(pose["t_c_m"]) - t) < 0.05 * np.linalg.norm(t)
     assert len(list((tmp_path / "dbg").glob("*.png"))) >= 6
+
+
+def test_run_set_option_overrides_fields_with_clear_errors(tmp_path):
+    from spacepose.cli import parse_sets
+
+    assert parse_sets(["filter.dynamics=j2", "measurements.lines=6", "a.b=[1, 2.5]"]) == {
+        "filter.dynamics": "j2",
+        "measurements.lines": 6,
+        "a.b": [1, 2.5],
+    }
+    toml = _short_toml(tmp_path)
+    out = tmp_path / "out"
+    args = ["run", "--scenario", str(toml), "--out", str(out)]
+    res = runner.invoke(
+        app, [*args, "--set", "filter.dynamics=j2", "--set", "measurements.lines=3"]
+    )
+    assert res.exit_code == 0, res.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["dynamics"] == "j2" and s["lines"] == 3
+    for spec, word in (
+        ("nokey", "--set"),
+        ("filter.dynamic=j2", "filter.dynamic"),
+        ("filter.dynamics=x", "filter.dynamics"),
+    ):
+        bad = tmp_path / "bad"
+        res = runner.invoke(app, ["run", "--scenario", str(toml), "--out", str(bad), "--set", spec])
+        lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+        assert res.exit_code == 2 and len(lines) == 1 and word in lines[0], res.output
+        assert not bad.exists()

@@ -3,6 +3,8 @@ Monte Carlo."""
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import quad_vec, solve_ivp
 from scipy.linalg import expm
 
@@ -264,3 +266,89 @@ def test_inertial_rate_model_follows_a_rotating_servicer_exactly():
     Phi, _ = attitude_stm_and_noise(w_t, 10.0, 0.0)
     a_lin = (Phi @ np.r_[a0, dw])[:3]
     assert np.linalg.norm(a_true - a_lin) < 2e-3 * np.linalg.norm(a_true)
+
+
+# ---- Euler attitude dynamics (beyond the paper) ----------------------------------------------
+INERTIA = np.array([1.308, 1.345, 2.054])  # roe3's Tango box: two nearly equal moments
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(-0.2, 0.2), min_size=3, max_size=3),
+    st.lists(st.floats(0.5, 3.0), min_size=3, max_size=3),
+)
+def test_euler_rate_jacobian_against_central_differences(w, inertia):
+    from spacepose.navigation.dynamics import euler_rate_derivative, euler_rate_jacobian
+
+    w, inertia = np.array(w), np.array(inertia)
+    J = euler_rate_jacobian(w, inertia)
+    h = 1e-6
+    num = np.column_stack(
+        [
+            (euler_rate_derivative(w + h * e, inertia) - euler_rate_derivative(w - h * e, inertia))
+            / (2 * h)
+            for e in np.eye(3)
+        ]
+    )
+    np.testing.assert_allclose(J, num, atol=1e-8)
+
+
+def test_euler_propagation_matches_integrated_rigid_body_and_its_stm():
+    """Torque-free tumble over 300 s (a quarter of roe3's nutation period): state against an
+    independent solve_ivp of Euler's equations + quaternion kinematics; the error STM against
+    perturbed truths (second order); energy and angular momentum conserved."""
+    from spacepose.navigation.dynamics import propagate_attitude_euler
+
+    w0 = np.deg2rad([3.0, 0.3, -0.1])
+    q0 = rot.random_quaternion(np.random.default_rng(5))
+
+    def rigid(_, y):
+        q, w = y[:4], y[4:]
+        return np.r_[0.5 * rot.quat_multiply(q, np.r_[0.0, w]), -np.cross(w, INERTIA * w) / INERTIA]
+
+    def truth(q_start, w_start, T):
+        y = solve_ivp(rigid, (0, T), np.r_[q_start, w_start], rtol=1e-12, atol=1e-14).y[:, -1]
+        return y[:4] / np.linalg.norm(y[:4]), y[4:]
+
+    T = 300.0
+    q, w, Phi = q0, w0, np.eye(6)
+    for _ in range(300):
+        q, w, Phi_k = propagate_attitude_euler(q, w, INERTIA, 1.0)
+        Phi = Phi_k @ Phi
+    q_t, w_t = truth(q0, w0, T)
+    # second order in the rate change per 1 s step: 7.5e-6 rad after 300 s (0.0004 deg)
+    assert rot.rotation_angle(rot.quat_multiply(rot.quat_conj(q), q_t)) < 2e-5
+    np.testing.assert_allclose(w, w_t, atol=1e-10)
+    L = lambda w_: np.linalg.norm(INERTIA * w_)  # noqa: E731
+    assert abs(L(w) - L(w0)) < 1e-9 * L(w0)
+    # the rate really changes (a constant-rate model would be off by this much)
+    assert np.linalg.norm(w - w0) > np.deg2rad(0.1)
+
+    def residual(scale):
+        a0 = scale * np.deg2rad([0.2, -0.1, 0.15])
+        dw = scale * np.deg2rad([0.01, -0.02, 0.015])
+        q_tr, w_tr = truth(rot.quat_multiply(q0, rot.quat_from_mrp(a0)), w0 + dw, T)
+        x = np.r_[rot.mrp_from_quat(rot.quat_multiply(rot.quat_conj(q), q_tr)), w_tr - w]
+        return np.linalg.norm(x - Phi @ np.r_[a0, dw]), np.linalg.norm(x)
+
+    (r1, n1), (r2, _) = residual(1.0), residual(0.1)
+    assert r1 < 2e-2 * n1
+    assert 50 < r1 / r2 < 200  # second order
+
+
+def test_filter_config_validates_the_euler_model():
+    from spacepose.navigation import FilterConfig
+
+    assert FilterConfig(attitude_dynamics="euler", inertia_kg_m2=INERTIA).inertia_kg_m2 == tuple(
+        INERTIA
+    )
+    for kw, word in (
+        (dict(attitude_dynamics="euler"), "inertia_kg_m2"),
+        (dict(attitude_dynamics="euler", inertia_kg_m2=INERTIA, rate_model="relative"), "inertial"),
+        (dict(attitude_dynamics="euler", inertia_kg_m2=[1.0, 1.0, 3.0]), "triangle"),
+        (dict(attitude_dynamics="euler", inertia_kg_m2=[1.0, -1.0, 1.0]), "> 0"),
+        (dict(attitude_dynamics="euler", inertia_kg_m2=[1.0, np.nan, 1.0]), "finite"),
+        (dict(attitude_dynamics="spin"), "attitude_dynamics"),
+    ):
+        with pytest.raises(InputError, match=word):
+            FilterConfig(**kw)

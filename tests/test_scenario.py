@@ -332,3 +332,38 @@ def test_scenario_is_frozen(roe3):
         roe3.step_s = 2.0  # type: ignore[misc]
     with pytest.raises(AttributeError):
         roe3.measurements.lines = 5  # type: ignore[misc]
+
+
+def test_filter_tuning_round_trips_and_euler_options_are_checked(tmp_path, roe3):
+    """Every [filter] field survives save/load (iterations and rate_model were once dropped)."""
+    from spacepose.analysis.run import settings_from_scenario
+
+    s = with_overrides(
+        roe3,
+        {
+            "filter.iterations": 3,
+            "filter.attitude_dynamics": "euler",
+            "filter.inertia_kg_m2": [1.3, 1.4, 2.0],
+        },
+    )
+    path = tmp_path / "s.toml"
+    save_scenario(s, path)
+    s2 = load_scenario(path)
+    assert s2 == s and s2.filter.iterations == 3 and s2.filter.inertia_kg_m2 == (1.3, 1.4, 2.0)
+    assert settings_from_scenario(s2).filter.inertia_kg_m2 == (1.3, 1.4, 2.0)
+    # omitted inertia: the target's principal moments (the truth's)
+    e = with_overrides(roe3, {"filter.attitude_dynamics": "euler"})
+    np.testing.assert_allclose(
+        settings_from_scenario(e).filter.inertia_kg_m2, np.diag(roe3.target.spacecraft.inertia)
+    )
+    rel = with_overrides(roe3, {"filter.rate_model": "relative"})
+    assert scenario_from_dict(rel.to_dict()).filter.rate_model == "relative"
+    for key, value, word in (
+        ("filter.attitude_dynamics", "spin", "attitude_dynamics"),
+        ("filter.inertia_kg_m2", [1.0, 0.0, 1.0], "inertia_kg_m2"),
+        ("filter.inertia_kg_m2", [1.0, 2.0], "inertia_kg_m2"),
+    ):
+        with pytest.raises(ConfigError, match=word):
+            with_overrides(roe3, {key: value})
+    with pytest.raises(ConfigError, match="rate_model"):
+        with_overrides(roe3, {"filter.attitude_dynamics": "euler", "filter.rate_model": "relative"})

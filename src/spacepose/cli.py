@@ -67,6 +67,26 @@ def scenarios():
         typer.echo(f"{name:8s} {sc.description}")
 
 
+def parse_sets(specs: list[str]) -> dict:
+    """`["filter.dynamics=j2", "measurements.lines=6"]` -> with_overrides dict; each value is
+    read as a TOML value (numbers, booleans, lists, quoted strings), else as a bare string."""
+    import tomllib
+
+    from .errors import ConfigError
+
+    out = {}
+    for spec in specs:
+        key, sep, raw = spec.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set must be KEY=VALUE (e.g. filter.dynamics=j2), got {spec!r}")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        out[key.strip()] = value
+    return out
+
+
 def parse_outages(specs: list[str]) -> list[list[float]]:
     """`["2500:3100", ...]` -> `[[2500.0, 3100.0], ...]` (s); ConfigError naming a bad one."""
     from .errors import ConfigError
@@ -89,6 +109,11 @@ def run(
     seed: int = typer.Option(None, help="measurement noise seed (default: scenario's)"),
     outage: list[str] = typer.Option(
         [], help="data outage T0:T1 in s, repeatable (added to the scenario's [outages])"
+    ),
+    set_: list[str] = typer.Option(
+        [],
+        "--set",
+        help="override a scenario field, repeatable: --set filter.attitude_dynamics=euler",
     ),
     images: bool = typer.Option(
         False,
@@ -116,6 +141,8 @@ def run(
 
     try:
         sc = load_scenario(scenario)
+        if set_:
+            sc = with_overrides(sc, parse_sets(set_))
         if outage:
             extra = parse_outages(outage)
             sc = with_overrides(

@@ -264,6 +264,18 @@ def _run_filter(
 
 
 # ---------------------------------------------------------------------------------------------
+def filter_inertia(scenario) -> tuple | None:
+    """Principal moments for the filter's Euler model: `filter.inertia_kg_m2`, or (omitted)
+    the diagonal of the target's inertia in `[target.spacecraft]` (the truth's: perfect
+    knowledge); None for the constant-rate model."""
+    f = scenario.filter
+    if f.attitude_dynamics != "euler":
+        return f.inertia_kg_m2
+    if f.inertia_kg_m2 is not None:
+        return tuple(f.inertia_kg_m2)
+    return tuple(float(x) for x in np.diag(scenario.target.spacecraft.inertia))
+
+
 def settings_from_scenario(scenario, seed: int | None = None) -> RunSettings:
     """RunSettings from a validated Scenario (docs/scenarios.md)."""
     m, f = scenario.measurements, scenario.filter
@@ -282,6 +294,8 @@ def settings_from_scenario(scenario, seed: int | None = None) -> RunSettings:
             dynamics=f.dynamics,
             iterations=f.iterations,
             rate_model=f.rate_model,
+            attitude_dynamics=f.attitude_dynamics,
+            inertia_kg_m2=filter_inertia(scenario),
         ),
         initial=InitialErrors(
             position_m=tuple(f.position_error_m),

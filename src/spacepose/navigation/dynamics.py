@@ -8,11 +8,18 @@ sign and a 1/2 factor that belongs to a fixed-reference variant):
     d/dt [a_p; dw] = F [a_p; dw],  F = [[-[w x], I], [0, 0]],
     Phi_att = expm(F tau),  Q_att = int_0^tau expm(F s) G q G^T expm(F s)^T ds  (G = [0; I])
 in closed form (Rodrigues) plus Gauss-Legendre quadrature (`attitude_stm_and_noise`).
+
+Beyond the paper, `attitude_dynamics = "euler"`: the target's inertial rate follows Euler's
+torque-free equations I dw/dt = -w x I w (principal axes) instead of staying constant, and
+F22 = J(w) = I^-1 ([I w x] - [w x] I) (`propagate_attitude_euler`).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.linalg import expm
 
 from ..orbits import KeplerianElements, roe_to_rtn_matrix, stm_j2, stm_keplerian
 from ..rotations import quat_integrate, skew
@@ -113,3 +120,44 @@ def propagate_state(roe, q_s_t, omega_t, chief: KeplerianElements, dt: float, dy
     """Propagate the full state (ROE, q_s_t, omega_t) by `dt` seconds; returns (roe, q, Phi_roe)."""
     Phi_roe = roe_stm(chief, dt, dynamics)
     return Phi_roe @ roe, quat_integrate(q_s_t, omega_t, dt), Phi_roe
+
+
+# ---------------------------------------------------------------------------------------------
+def euler_rate_derivative(omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
+    """Torque-free Euler equations in principal axes: dw/dt = -I^-1 (w x I w) (rad/s^2)."""
+    return -np.cross(omega, inertia * omega) / inertia
+
+
+def euler_rate_jacobian(omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
+    """d(dw/dt)/dw = I^-1 ([I w x] - [w x] I) (3,3), I = diag(inertia)."""
+    return (skew(inertia * omega) - skew(omega) * inertia[None, :]) / inertia[:, None]
+
+
+def propagate_attitude_euler(q_s_t, omega_t, inertia, dt: float, max_step_s: float = 1.0):
+    """(q, omega, Phi_att (6,6)) after `dt` s of torque-free rotation (target principal axes).
+
+    The rate by RK4 in sub-steps of at most `max_step_s`; the attitude with each sub-step's
+    mean rate (second order in the rate change: the rate of a tumbling body changes by ~1e-4
+    rad/s per second); Phi_att = prod expm(F h) with F = [[-[w x], I], [0, J(w)]] at that rate.
+    """
+    inertia = np.asarray(inertia, dtype=float)
+    n = max(1, math.ceil(dt / max_step_s - 1e-9))
+    h = dt / n
+    q = np.asarray(q_s_t, dtype=float)
+    w = np.asarray(omega_t, dtype=float)
+    Phi = np.eye(6)
+    F = np.zeros((6, 6))
+    F[:3, 3:] = np.eye(3)
+    for _ in range(n):
+        k1 = euler_rate_derivative(w, inertia)
+        k2 = euler_rate_derivative(w + 0.5 * h * k1, inertia)
+        k3 = euler_rate_derivative(w + 0.5 * h * k2, inertia)
+        k4 = euler_rate_derivative(w + h * k3, inertia)
+        w_new = w + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        w_mid = 0.5 * (w + w_new)
+        q = quat_integrate(q, w_mid, h)
+        F[:3, :3] = -skew(w_mid)
+        F[3:, 3:] = euler_rate_jacobian(w_mid, inertia)
+        Phi = expm(F * h) @ Phi
+        w = w_new
+    return q, w, Phi

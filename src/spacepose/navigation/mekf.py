@@ -22,12 +22,18 @@ from ..rotations import (
     quat_multiply,
     quat_normalize,
 )
-from .dynamics import attitude_stm_and_noise, propagate_state, translational_noise
+from .dynamics import (
+    attitude_stm_and_noise,
+    propagate_attitude_euler,
+    propagate_state,
+    translational_noise,
+)
 from .measurement import LineMeasurements, predict_normals
 
 N_ERR = 12
 REJECT_REASONS = ("short", "degenerate", "gated", "invalid")
 RATE_MODELS = ("inertial", "relative")
+ATTITUDE_DYNAMICS = ("constant_rate", "euler")
 
 
 @dataclass(frozen=True)
@@ -47,6 +53,11 @@ class FilterConfig:
     rate_model: "inertial" (default: the target's inertial rate is held constant and the
         servicer's known rate is taken out) or "relative" (the paper: the relative rate is held
         constant). Used by `initialize_state` callers; the state carries it.
+    attitude_dynamics: "constant_rate" (the paper) or "euler" (beyond it: the inertial rate
+        follows Euler's torque-free equations with `inertia_kg_m2`; needs rate_model
+        "inertial"). Worth it when the filter must coast (eclipse, outages) on a target whose
+        inertia is known, e.g. from its CAD model; only the ratios of the moments matter.
+    inertia_kg_m2: the target's principal moments of inertia (T axes), for "euler".
     """
 
     accel_noise_m_s2: float = 5e-6
@@ -57,6 +68,8 @@ class FilterConfig:
     dynamics: str = "keplerian"
     iterations: int = 10
     rate_model: str = "inertial"
+    attitude_dynamics: str = "constant_rate"
+    inertia_kg_m2: tuple | None = None
 
     def __post_init__(self):
         for name in (
@@ -77,6 +90,30 @@ class FilterConfig:
             )
         if self.dynamics not in ("keplerian", "j2"):
             raise InputError(f"filter.dynamics must be 'keplerian' or 'j2', got {self.dynamics!r}")
+        if self.attitude_dynamics not in ATTITUDE_DYNAMICS:
+            raise InputError(
+                f"filter.attitude_dynamics must be one of {ATTITUDE_DYNAMICS}, "
+                f"got {self.attitude_dynamics!r}"
+            )
+        if self.attitude_dynamics == "euler":
+            if self.rate_model != "inertial":
+                raise InputError('filter.attitude_dynamics "euler" needs rate_model "inertial"')
+            if self.inertia_kg_m2 is None:
+                raise InputError('filter.attitude_dynamics "euler" needs filter.inertia_kg_m2')
+        if self.inertia_kg_m2 is not None:
+            inertia = np.asarray(self.inertia_kg_m2, dtype=float)
+            if inertia.shape != (3,) or not np.all(np.isfinite(inertia)) or np.any(inertia <= 0):
+                raise InputError(
+                    "filter.inertia_kg_m2 must be 3 finite principal moments > 0, "
+                    f"got {self.inertia_kg_m2}"
+                )
+            a, b, c = inertia
+            if a + b < c or b + c < a or a + c < b:
+                raise InputError(
+                    "filter.inertia_kg_m2 violates the triangle inequality (no rigid body has "
+                    f"these principal moments): {self.inertia_kg_m2}"
+                )
+            object.__setattr__(self, "inertia_kg_m2", tuple(float(x) for x in inertia))
 
 
 @dataclass(frozen=True)
@@ -264,12 +301,20 @@ def predict(state: FilterState, geom, dt: float, config: FilterConfig) -> Filter
     roe, q, Phi_roe = propagate_state(
         state.roe, state.q_s_t, state.omega_t, chief, dt, config.dynamics
     )
-    if state.rate_model == "inertial" and np.any(geom.omega_s):
-        # q_s_t(t+dt) = exp(-w_s dt) * q_s_t * exp(w_t dt): the servicer turns under the target
-        q = quat_multiply(quat_from_rotvec(-geom.omega_s * dt), q)
+    omega = state.omega_t
     # the error dynamics F = [[-[w x], I], [0, 0]] hold with w = omega_t in both rate models
     # (inertial: -[w_rel x] a - [(R_t_s w_s) x] a = -[w_t x] a; docs/navigation.md)
     Phi_att, Q_att = attitude_stm_and_noise(state.omega_t, dt, config.alpha_noise_rad_s2**2)
+    if config.attitude_dynamics == "euler":
+        if state.rate_model != "inertial":
+            raise InputError('attitude_dynamics "euler" needs a state with rate_model "inertial"')
+        # Q_att stays the constant-rate one (J(w) dt ~ 1e-3: a second-order change of Q)
+        q, omega, Phi_att = propagate_attitude_euler(
+            state.q_s_t, state.omega_t, np.asarray(config.inertia_kg_m2), dt
+        )
+    if state.rate_model == "inertial" and np.any(geom.omega_s):
+        # q_s_t(t+dt) = exp(-w_s dt) * q_s_t * exp(w_t dt): the servicer turns under the target
+        q = quat_multiply(quat_from_rotvec(-geom.omega_s * dt), q)
     Q_roe = translational_noise(
         chief, Phi_roe, dt, config.accel_noise_m_s2**2, state.a_ref, M=geom.roe_map
     )
@@ -279,7 +324,7 @@ def predict(state: FilterState, geom, dt: float, config: FilterConfig) -> Filter
     P_new[6:, 6:] = Phi_att @ P[6:, 6:] @ Phi_att.T + Q_att
     P_new[:6, 6:] = Phi_roe @ P[:6, 6:] @ Phi_att.T
     P_new[6:, :6] = P_new[:6, 6:].T
-    return replace(state, t=state.t + dt, roe=roe, q_s_t=quat_normalize(q), P=P_new)
+    return replace(state, t=state.t + dt, roe=roe, q_s_t=quat_normalize(q), omega_t=omega, P=P_new)
 
 
 def measurement_jacobian(state: FilterState, geom: ServicerGeometry, p1_t, p2_t):

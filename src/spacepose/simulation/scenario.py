@@ -299,6 +299,8 @@ class FilterConfig:
     min_sin_angle: float = 2e-3
     iterations: int = 10
     rate_model: str = "inertial"
+    attitude_dynamics: str = "constant_rate"
+    inertia_kg_m2: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -713,7 +715,9 @@ def _parse_filter(data) -> FilterConfig:
     t = _Table(
         data,
         "filter",
-        _FILTER_VEC_KEYS + _FILTER_NUM_KEYS + ("dynamics", "iterations", "rate_model"),
+        _FILTER_VEC_KEYS
+        + _FILTER_NUM_KEYS
+        + ("dynamics", "iterations", "rate_model", "attitude_dynamics", "inertia_kg_m2"),
     )
     d = FilterConfig()
     kw: dict[str, Any] = {k: t.vector(k, 3, getattr(d, k), ge=0.0) for k in _FILTER_VEC_KEYS}
@@ -723,6 +727,15 @@ def _parse_filter(data) -> FilterConfig:
     kw["dynamics"] = t.string("dynamics", d.dynamics, FILTER_DYNAMICS)
     kw["iterations"] = t.integer("iterations", d.iterations, ge=1)
     kw["rate_model"] = t.string("rate_model", d.rate_model, ("inertial", "relative"))
+    kw["attitude_dynamics"] = t.string(
+        "attitude_dynamics", d.attitude_dynamics, ("constant_rate", "euler")
+    )
+    if t.raw("inertia_kg_m2", None) is not None:
+        kw["inertia_kg_m2"] = t.vector("inertia_kg_m2", 3)
+        if min(kw["inertia_kg_m2"]) <= 0:
+            raise ConfigError(f"filter.inertia_kg_m2 must be > 0, got {list(kw['inertia_kg_m2'])}")
+    if kw["attitude_dynamics"] == "euler" and kw["rate_model"] != "inertial":
+        raise ConfigError('filter.attitude_dynamics = "euler" needs rate_model = "inertial"')
     return FilterConfig(**kw)
 
 
@@ -972,7 +985,12 @@ def _to_dict(s: Scenario) -> dict:
         **{k: list(getattr(f, k)) for k in _FILTER_VEC_KEYS},
         "dynamics": f.dynamics,
         **{k: getattr(f, k) for k in _FILTER_NUM_KEYS},
+        "iterations": f.iterations,
+        "rate_model": f.rate_model,
+        "attitude_dynamics": f.attitude_dynamics,
     }
+    if f.inertia_kg_m2 is not None:
+        d["filter"]["inertia_kg_m2"] = list(f.inertia_kg_m2)
     d["truth"] = {k: getattr(s.truth, k) for k in _TRUTH_KEYS}
     d["outages"] = {"intervals_s": [list(p) for p in s.outages.intervals_s]}
     return d
