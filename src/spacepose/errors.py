@@ -38,3 +38,15 @@ def as_array(value, shape: tuple[int | None, ...], name: str) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise InputError(f"{name} contains non-finite values (NaN or inf)")
     return arr
+
+
+def check_fields(obj, names, owner: str, *, positive: bool = False) -> None:
+    """Raise InputError unless every attribute `names` of `obj` is finite and >= 0 (> 0 with
+    `positive`): the shared validation of the parameter dataclasses (`owner.name` in the
+    message)."""
+    for name in names:
+        v = getattr(obj, name)
+        if not np.isfinite(v) or (v <= 0 if positive else v < 0):
+            raise InputError(
+                f"{owner}.{name} must be finite and {'>' if positive else '>='} 0, got {v}"
+            )

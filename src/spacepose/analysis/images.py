@@ -1268,11 +1268,7 @@ def plot_frame_stats(out: Path, record: FrameRecorder) -> str:
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].set_title("Image measurements per frame")
-    fig.tight_layout()
-    f = "frame_stats.png"
-    fig.savefig(out / f, dpi=110)
-    plt.close(fig)
-    return f
+    return report.save_figure(fig, out, "frame_stats.png")
 
 
 def plot_comparison(out: Path, run, sim_run, gaps=()) -> str:
@@ -1296,11 +1292,7 @@ def plot_comparison(out: Path, run, sim_run, gaps=()) -> str:
     axes[0].legend(fontsize=8)
     axes[0].set_title("Images in the loop vs simulated line correspondences (gaps shaded)")
     axes[1].set_xlabel("time [s]")
-    fig.tight_layout()
-    name = "images_vs_simulated.png"
-    fig.savefig(out / name, dpi=110)
-    plt.close(fig)
-    return name
+    return report.save_figure(fig, out, "images_vs_simulated.png")
 
 
 def write_contact_sheet(out: Path, record: FrameRecorder, run, model, camera, cols: int = 4) -> str:

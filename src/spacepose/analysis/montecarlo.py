@@ -234,6 +234,8 @@ def _plots(out: Path, conv: list[dict], cons: dict, cons_all: dict, window_s) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .report import save_figure
+
     files = []
     n = cons.get("n_runs", 0)
     if not n:
@@ -269,10 +271,7 @@ def _plots(out: Path, conv: list[dict], cons: dict, cons_all: dict, window_s) ->
         fontsize=10,
     )
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
-    fig.savefig(out / "montecarlo_nees.png", dpi=110)
-    plt.close(fig)
-    files.append("montecarlo_nees.png")
+    files.append(save_figure(fig, out, "montecarlo_nees.png"))
     series = [load_series(out, r["run_id"]) for r in conv]
     for kind, ekey, skey, unit, scale in (
         ("position", "e_t_m", "sigma_pos_m", "m", 1.0),
@@ -303,10 +302,7 @@ def _plots(out: Path, conv: list[dict], cons: dict, cons_all: dict, window_s) ->
             fontsize=10,
         )
         axes[-1].set_xlabel("time [s]")
-        fig.tight_layout()
-        f = f"montecarlo_{kind}.png"
-        fig.savefig(out / f, dpi=110)
-        plt.close(fig)
+        f = save_figure(fig, out, f"montecarlo_{kind}.png")
         files.append(f)
     return files
 

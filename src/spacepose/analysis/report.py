@@ -116,6 +116,16 @@ def write_time_series(out: Path, truth, run) -> None:
     )
 
 
+def save_figure(fig, out: Path, name: str) -> str:
+    """Lay out, write `out/name` (PNG, 110 dpi) and close `fig`; returns `name`."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(Path(out) / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
 def _shade_gaps(ax, outages):
     for a, b in outages:
         ax.axvspan(a, b, color="0.85", zorder=0, lw=0)
@@ -148,10 +158,7 @@ def plot_errors(out: Path, name: str, run, outages=(), zoom_s: float | None = 10
             "(y-range fitted to the steady state)"
         )
         axes[-1].set_xlabel("time [s]")
-        fig.tight_layout()
-        f = f"{kind}_error.png"
-        fig.savefig(out / f, dpi=110)
-        plt.close(fig)
+        f = save_figure(fig, out, f"{kind}_error.png")
         files.append(f)
     return files
 
@@ -174,11 +181,7 @@ def plot_trajectory(out: Path, truths: dict) -> str:
     fig.suptitle(
         "Relative trajectory of the target in the servicer RTN frame (servicer = triangle)"
     )
-    fig.tight_layout()
-    f = "trajectory.png"
-    fig.savefig(out / f, dpi=110)
-    plt.close(fig)
-    return f
+    return save_figure(fig, out, "trajectory.png")
 
 
 def fmt_pm(mean, std, digits=3) -> list[str]:

@@ -292,6 +292,8 @@ def plot_sweep(out: Path, kind: str, records: list[dict], rows: list[dict]) -> l
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .report import save_figure
+
     info = _INFO[kind]
     series = list(dict.fromkeys(r["series"] for r in rows))
     colors = {"keplerian": "C0", "j2": "C3"}
@@ -339,10 +341,9 @@ def plot_sweep(out: Path, kind: str, records: list[dict], rows: list[dict]) -> l
             fontsize=10,
         )
         axes[-1].set_xlabel(info["label"])
-        fig.tight_layout()
-        f = f"stress_{kind}_{'position' if short == 'et' else 'attitude'}.png"
-        fig.savefig(out / f, dpi=110)
-        plt.close(fig)
+        f = save_figure(
+            fig, out, f"stress_{kind}_{'position' if short == 'et' else 'attitude'}.png"
+        )
         files.append(f)
     # 3D rms of every run against the level (log scale): shows divergence at a glance
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -376,10 +377,7 @@ def plot_sweep(out: Path, kind: str, records: list[dict], rows: list[dict]) -> l
         ax.set_xlabel(info["label"])
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    f = f"stress_{kind}_rms.png"
-    fig.savefig(out / f, dpi=110)
-    plt.close(fig)
+    f = save_figure(fig, out, f"stress_{kind}_rms.png")
     files.append(f)
     return files
 

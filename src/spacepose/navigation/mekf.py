@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ..errors import InputError, as_array
+from ..errors import InputError, as_array, check_fields
 from ..orbits import KeplerianElements, roe_to_rtn_matrix
 from ..rotations import (
     dcm_from_quat,
@@ -72,16 +72,17 @@ class FilterConfig:
     inertia_kg_m2: tuple | None = None
 
     def __post_init__(self):
-        for name in (
-            "accel_noise_m_s2",
-            "alpha_noise_rad_s2",
-            "gate_sigma",
-            "min_length_px",
-            "min_sin_angle",
-        ):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise InputError(f"filter.{name} must be finite and >= 0, got {v}")
+        check_fields(
+            self,
+            (
+                "accel_noise_m_s2",
+                "alpha_noise_rad_s2",
+                "gate_sigma",
+                "min_length_px",
+                "min_sin_angle",
+            ),
+            "filter",
+        )
         if int(self.iterations) < 1:
             raise InputError(f"filter.iterations must be >= 1, got {self.iterations}")
         if self.rate_model not in RATE_MODELS:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..camera import Camera
-from ..errors import InputError, as_array
+from ..errors import InputError, as_array, check_fields
 from ..rotations import dcm_from_quat
 
 MATERIAL_NAMES = ("body", "mli", "panel", "antenna")
@@ -39,10 +39,11 @@ class Material:
     cell_gap_albedo: float = 0.3
 
     def __post_init__(self):
-        for name in ("albedo", "specular", "shininess", "crinkle", "crinkle_scale_m", "cell_m"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise InputError(f"Material.{name} must be finite and >= 0, got {v}")
+        check_fields(
+            self,
+            ("albedo", "specular", "shininess", "crinkle", "crinkle_scale_m", "cell_m"),
+            "Material",
+        )
         if self.crinkle_scale_m <= 0:
             raise InputError("Material.crinkle_scale_m must be > 0")
 
@@ -99,10 +100,7 @@ class Lighting:
         object.__setattr__(self, "sun_c", unit_vector(self.sun_c, "sun_c"))
         if self.earth_c is not None:
             object.__setattr__(self, "earth_c", unit_vector(self.earth_c, "earth_c"))
-        for name in ("sun", "ambient", "earth_fill"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise InputError(f"Lighting.{name} must be finite and >= 0, got {v}")
+        check_fields(self, ("sun", "ambient", "earth_fill"), "Lighting")
 
 
 @dataclass(frozen=True)
@@ -125,10 +123,11 @@ class SensorModel:
     read_noise: bool = True
 
     def __post_init__(self):
-        for name in ("full_well_e", "read_noise_e", "dark_offset_dn", "psf_sigma_px", "gamma"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise InputError(f"SensorModel.{name} must be finite and >= 0, got {v}")
+        check_fields(
+            self,
+            ("full_well_e", "read_noise_e", "dark_offset_dn", "psf_sigma_px", "gamma"),
+            "SensorModel",
+        )
         if self.full_well_e <= 0 or self.gamma <= 0:
             raise InputError("SensorModel.full_well_e and gamma must be > 0")
 
@@ -161,10 +160,7 @@ class RenderSettings:
     sensor: SensorModel | None = field(default_factory=SensorModel)
 
     def __post_init__(self):
-        for name in ("exposure", "ambient", "earth_fill"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise InputError(f"RenderSettings.{name} must be finite and >= 0, got {v}")
+        check_fields(self, ("exposure", "ambient", "earth_fill"), "RenderSettings")
         if not isinstance(self.materials, dict) or not self.materials:
             raise InputError("RenderSettings.materials must be a non-empty dict name -> Material")
         for k, m in self.materials.items():

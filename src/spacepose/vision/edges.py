@@ -48,7 +48,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..camera import Camera
-from ..errors import InputError, NoPoseFound
+from ..errors import InputError, NoPoseFound, check_fields
 
 REF_DIAG_PX = float(np.hypot(752.0, 580.0))  # the PRISMA image: pixel-scale parameters refer to it
 
@@ -148,9 +148,7 @@ class EdgeParams:
     straight_roi_pad: float = 0.25
 
     def __post_init__(self):
-        for name, value in self.__dict__.items():
-            if not np.isfinite(value) or value < 0:
-                raise InputError(f"EdgeParams.{name} must be finite and >= 0, got {value}")
+        check_fields(self, list(self.__dict__), "EdgeParams")
         if not 0 < self.wge_percentile < 100:
             raise InputError("EdgeParams.wge_percentile must be in (0, 100)")
         if not 0 < self.roi_mass_fraction <= 1:

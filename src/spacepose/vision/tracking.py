@@ -39,7 +39,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..camera import Camera
-from ..errors import InputError, as_array
+from ..errors import InputError, as_array, check_fields
 from ..lines import LineMeasurements, line_normals_from_pixels
 from ..models import Wireframe, visible_segments
 from ..rotations import dcm_from_quat, quat_from_dcm
@@ -123,29 +123,30 @@ class TrackParams:
     prior_attitude_deg: float = 3.0
 
     def __post_init__(self):
-        for name in (
-            "angle_gate_deg",
-            "distance_gate_px",
-            "gate_sigma",
-            "max_angle_gate_deg",
-            "max_distance_gate_px",
-            "min_overlap",
-            "overlap_margin_px",
-            "min_segment_px",
-            "min_model_px",
-            "ambiguity_ratio",
-            "ambiguity_floor",
-            "coverage_weight",
-            "silhouette_min_px",
-            "sigma_px",
-            "refine_keep_fraction",
-            "huber_k",
-            "prior_position_m",
-            "prior_attitude_deg",
-        ):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise InputError(f"TrackParams.{name} must be finite and >= 0, got {v}")
+        check_fields(
+            self,
+            (
+                "angle_gate_deg",
+                "distance_gate_px",
+                "gate_sigma",
+                "max_angle_gate_deg",
+                "max_distance_gate_px",
+                "min_overlap",
+                "overlap_margin_px",
+                "min_segment_px",
+                "min_model_px",
+                "ambiguity_ratio",
+                "ambiguity_floor",
+                "coverage_weight",
+                "silhouette_min_px",
+                "sigma_px",
+                "refine_keep_fraction",
+                "huber_k",
+                "prior_position_m",
+                "prior_attitude_deg",
+            ),
+            "TrackParams",
+        )
         if self.sigma_px <= 0 or self.angle_gate_deg <= 0 or self.distance_gate_px <= 0:
             raise InputError("TrackParams.sigma_px and the base gates must be > 0")
         if self.thick_edges not in ("skip", "silhouettes"):
@@ -334,19 +335,20 @@ class DetectParams:
     def __post_init__(self):
         if self.method not in DETECTORS:
             raise InputError(f"DetectParams.method must be one of {DETECTORS}, got {self.method!r}")
-        for name in (
-            "gradient_threshold",
-            "anchor_threshold",
-            "min_length_px",
-            "line_fit_error_px",
-        ):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v <= 0:
-                raise InputError(f"DetectParams.{name} must be finite and > 0, got {v}")
-        for name in ("stretch_percentile", "stretch_target_dn", "stretch_max_gain"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise InputError(f"DetectParams.{name} must be finite and >= 0, got {v}")
+        check_fields(
+            self,
+            (
+                "gradient_threshold",
+                "anchor_threshold",
+                "min_length_px",
+                "line_fit_error_px",
+            ),
+            "DetectParams",
+            positive=True,
+        )
+        check_fields(
+            self, ("stretch_percentile", "stretch_target_dn", "stretch_max_gain"), "DetectParams"
+        )
         if not 0 < self.stretch_percentile <= 100:
             raise InputError("DetectParams.stretch_percentile must be in (0, 100]")
 
