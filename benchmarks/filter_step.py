@@ -1,4 +1,6 @@
-"""Median time of one filter step: propagate (1 s) + update with 4 line normals.
+"""Median time of one filter step: propagate (1 s) + update with 4 line normals, for the
+12-state filter (the paper's constant-rate model) and the 17-state one (Euler's equations with
+the inertia estimated, adaptive process noise: the default).
 
 Run: .venv/bin/python benchmarks/filter_step.py  (prints JSON with the medians in ms)
 """
@@ -23,15 +25,33 @@ from spacepose.navigation import (
 )
 from spacepose.orbits import KeplerianElements
 
+CONFIGS = {
+    "12-state, constant rate": (
+        dict(iterations=1, attitude_dynamics="constant_rate", adaptive_noise=False),
+        False,
+    ),
+    "17-state, Euler + inertia + adaptive noise": (
+        dict(iterations=1, attitude_dynamics="euler", estimate_inertia=True, adaptive_noise=True),
+        True,
+    ),
+}
 
-def main(repeats: int = 2000) -> dict:
+
+def main(repeats: int = 2000, config: dict | None = None, inertia: bool = False) -> dict:
     chief = KeplerianElements(7078100.0, 0.001, np.deg2rad(98.2), np.deg2rad(189.9), 0.0, 0.0)
     R_c_rtn = np.array([[0.0, 0, -1], [1.0, 0, 0], [0, -1.0, 0]])
     cam = load_camera("prisma")
     rng = np.random.default_rng(0)
     q_c_t = rot.random_quaternion(rng)
     t_c = np.array([0.1, -0.05, 10.0])
-    cfg = FilterConfig(iterations=1)  # steady state: one pass (the IEKF only iterates on big steps)
+    # steady state: one pass (the IEKF only iterates on big steps)
+    cfg = FilterConfig(**(config or {"iterations": 1}))
+    opts = {}
+    if inertia:
+        from spacepose.navigation.inertia import InertiaPrior
+
+        # a general tumble, so that the Euler model (and its 11x11 transition) is active
+        opts["inertia_prior"] = InertiaPrior(((1.1, 0.05, 0), (0.05, 1.75, 0), (0, 0, 2.25)))
     p1 = rng.uniform(-0.3, 0.3, (4, 3))
     p2 = rng.uniform(-0.3, 0.3, (4, 3))
     R = rot.dcm_from_quat(q_c_t)
@@ -40,7 +60,19 @@ def main(repeats: int = 2000) -> dict:
     times = {"propagate": [], "measurements": [], "update": [], "step": []}
     for i in range(repeats):
         geom0 = ServicerGeometry(chief=chief, R_c_rtn=R_c_rtn)
-        state = initialize_state(0.0, q_c_t, t_c, geom0, omega_c=np.deg2rad([3, 0, 0]))
+        state = initialize_state(
+            0.0,
+            q_c_t,
+            t_c,
+            geom0,
+            omega_c=np.deg2rad([1.6, -1.7, 1.3]),
+            sigma_omega_c=np.deg2rad([0.01] * 3),
+            **opts,
+        )
+        if inertia:
+            from dataclasses import replace
+
+            state = replace(state, euler_active=True)
         geom = ServicerGeometry(chief=chief.propagate(1.0), R_c_rtn=R_c_rtn)
         t0 = time.perf_counter()
         state = predict(state, geom0, 1.0, cfg)
@@ -59,4 +91,5 @@ def main(repeats: int = 2000) -> dict:
 
 if __name__ == "__main__":
     with threadpool_limits(1):  # 12x12 matrices: BLAS threads only add contention
-        print(json.dumps({"median_ms": main()}, indent=2))
+        out = {name: main(1000, cfg, inertia) for name, (cfg, inertia) in CONFIGS.items()}
+        print(json.dumps({"median_ms": out}, indent=2))

@@ -47,7 +47,14 @@ def _error(d, **kw) -> str:
 
 # ---- bundled scenarios ------------------------------------------------------------------------
 def test_list_and_load_bundled():
-    assert list_scenarios() == ["roe1", "roe2", "roe3"]
+    assert list_scenarios() == [
+        "intermediate_axis",
+        "nutating_spin",
+        "roe1",
+        "roe2",
+        "roe3",
+        "tumble_box",
+    ]
     for name, roe in TABLE2.items():
         s = load_scenario(name)
         assert s.name == name
@@ -349,14 +356,43 @@ def test_filter_tuning_round_trips_and_euler_options_are_checked(tmp_path, roe3)
     path = tmp_path / "s.toml"
     save_scenario(s, path)
     s2 = load_scenario(path)
-    assert s2 == s and s2.filter.iterations == 3 and s2.filter.inertia_kg_m2 == (1.3, 1.4, 2.0)
-    assert settings_from_scenario(s2).filter.inertia_kg_m2 == (1.3, 1.4, 2.0)
-    # omitted inertia: the target's principal moments (the truth's)
-    e = with_overrides(roe3, {"filter.attitude_dynamics": "euler"})
-    np.testing.assert_allclose(
-        settings_from_scenario(e).filter.inertia_kg_m2, np.diag(roe3.target.spacecraft.inertia)
+    assert s2 == s and s2.filter.iterations == 3
+    np.testing.assert_array_equal(s2.filter.inertia_kg_m2, np.diag([1.3, 1.4, 2.0]))
+    # a given inertia is the prior of the estimated one (the default) ...
+    st = settings_from_scenario(s2)
+    assert st.filter.estimate_inertia and st.filter.inertia_kg_m2 is None
+    assert st.inertia_prior.source == "filter.inertia_kg_m2"
+    np.testing.assert_array_equal(st.inertia_prior.inertia, np.diag([1.3, 1.4, 2.0]))
+    # ... or, with estimate_inertia = false, the fixed value
+    fixed = with_overrides(s2, {"filter.estimate_inertia": False})
+    np.testing.assert_array_equal(
+        settings_from_scenario(fixed).filter.inertia_tensor, np.diag([1.3, 1.4, 2.0])
     )
-    rel = with_overrides(roe3, {"filter.rate_model": "relative"})
+    # omitted: the prior is the model's own geometry, never the truth's
+    e = with_overrides(roe3, {"filter.attitude_dynamics": "euler"})
+    prior = settings_from_scenario(e).inertia_prior
+    assert prior.source.startswith("model 'tango'")
+    assert not np.allclose(
+        np.asarray(prior.inertia) / np.trace(prior.inertia),
+        roe3.target.spacecraft.inertia / np.trace(roe3.target.spacecraft.inertia),
+    )
+    with pytest.raises(ConfigError, match="estimate_inertia = false needs"):
+        with_overrides(
+            roe3, {"filter.attitude_dynamics": "euler", "filter.estimate_inertia": False}
+        )
+    s3 = with_overrides(
+        roe3,
+        {
+            "filter.adaptive_noise": False,
+            "filter.inertia_ratio_sigma": 0.1,
+            "filter.inertia_axes_sigma_deg": 5.0,
+            "filter.adapt_time_s": 100.0,
+        },
+    )
+    assert scenario_from_dict(s3.to_dict()) == s3
+    rel = with_overrides(
+        roe3, {"filter.rate_model": "relative", "filter.attitude_dynamics": "constant_rate"}
+    )
     assert scenario_from_dict(rel.to_dict()).filter.rate_model == "relative"
     for key, value, word in (
         ("filter.attitude_dynamics", "spin", "attitude_dynamics"),

@@ -207,12 +207,33 @@ def test_target_attitude_initial_conditions(truth, roe3):
     assert 0.3 < spread[1] < 1.5
 
 
-def test_torque_free_conservation(truth, roe3):
+def test_torque_free_conservation_with_gravity_gradient_off(roe3):
+    sc = with_overrides(roe3, {"duration_s": 1500.0, "truth.gravity_gradient": False})
+    tr = simulate_truth(sc)
     J = roe3.target.spacecraft.inertia
-    H = angular_momentum_inertial(truth.q_i_t, truth.w_t, J)
-    E = kinetic_energy(truth.w_t, J)
+    H = angular_momentum_inertial(tr.q_i_t, tr.w_t, J)
+    E = kinetic_energy(tr.w_t, J)
     assert np.abs(H - H[0]).max() / np.linalg.norm(H[0]) < 1e-9
     assert np.abs(E / E[0] - 1.0).max() < 1e-9
+
+
+def test_gravity_gradient_is_on_at_high_fidelity_and_changes_momentum_by_its_torque(truth, roe3):
+    """dH_i/dt = R_i_t tau_gg: the momentum change over the orbit equals the integral of the
+    independently computed torque (trapezoid on the 1 s output grid)."""
+    from spacepose.simulation.attitude import gravity_gradient_torque
+
+    assert roe3.truth.gravity_gradient_on
+    assert not with_overrides(roe3, TWO_BODY).truth.gravity_gradient_on  # off in two-body mode
+    J = roe3.target.spacecraft.inertia
+    H = angular_momentum_inertial(truth.q_i_t, truth.w_t, J)
+    R_i_t = dcm_from_quat(truth.q_i_t)
+    r_t = np.einsum("nji,nj->ni", R_i_t, truth.r_t_i)
+    tau_i = np.einsum("nij,nj->ni", R_i_t, gravity_gradient_torque(r_t, J, truth.mu))
+    dt = np.diff(truth.t_s)[:, None]
+    integral = np.vstack([np.zeros(3), np.cumsum(0.5 * (tau_i[1:] + tau_i[:-1]) * dt, axis=0)])
+    change = H - H[0]
+    assert np.abs(change).max() > 1e-6 * np.linalg.norm(H[0])  # the torque does act
+    assert np.abs(change - integral).max() < 1e-3 * np.abs(change).max()
 
 
 def test_torque_free_general_inertia():

@@ -64,7 +64,7 @@ def scenarios():
 
     for name in list_scenarios():
         sc = load_scenario(name)
-        typer.echo(f"{name:8s} {sc.description}")
+        typer.echo(f"{name:18s} {sc.description}")
 
 
 def parse_sets(specs: list[str]) -> dict:
@@ -181,11 +181,18 @@ def run(
 def reproduce_table4_cmd(
     out: Path = typer.Option(Path("runs/table4"), help="output folder"),
     seed: int = typer.Option(None, help="noise seed"),
+    set_: list[str] = typer.Option(
+        [],
+        "--set",
+        help="override a field of all three scenarios, e.g. "
+        "--set filter.attitude_dynamics=constant_rate (the paper's attitude model)",
+    ),
 ):
     """Run ROE 1-3 and write Table 4 beside the paper's values (Markdown and CSV)."""
     from .analysis.table4 import reproduce_table4
 
     try:
+        overrides = parse_sets(set_)
         with _progress() as bar:
             tasks = {}
 
@@ -195,7 +202,7 @@ def reproduce_table4_cmd(
                     tasks[key] = bar.add_task(key, total=1.0)
                 bar.update(tasks[key], completed=f)
 
-            summaries = reproduce_table4(out, seed=seed, progress=cb)
+            summaries = reproduce_table4(out, seed=seed, progress=cb, overrides=overrides)
     except SpaceposeError as exc:
         _fail(exc)
     for name, s in summaries.items():

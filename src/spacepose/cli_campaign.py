@@ -105,14 +105,33 @@ def montecarlo(
     scheduler: str = typer.Option(None, help=_SCHEDULER_HELP),
     out: Path = typer.Option(Path("runs/montecarlo"), help="output folder"),
     window: float = typer.Option(1000.0, help="steady-state window [s]"),
+    draw_inertia: bool = typer.Option(
+        False,
+        "--draw-inertia",
+        help="also draw each run's inertia prior from its covariance about the truth "
+        "(filter.inertia_ratio_sigma, inertia_axes_sigma_deg; needs the estimated-inertia model)",
+    ),
+    set_: list[str] = typer.Option([], "--set", help="override a scenario field, repeatable"),
 ):
     """Monte Carlo over noise seeds and a-priori errors: error statistics and NEES consistency."""
     from .analysis.montecarlo import montecarlo as run_mc
+    from .cli import parse_sets
 
     try:
         _positive("seeds", seeds)
+        overrides = parse_sets(set_)
         with _Bar("montecarlo") as bar:
-            res = run_mc(scenario, seeds, out, workers, scheduler, window, progress=bar)
+            res = run_mc(
+                scenario,
+                seeds,
+                out,
+                workers,
+                scheduler,
+                window,
+                overrides=overrides or None,
+                progress=bar,
+                draw_inertia=draw_inertia,
+            )
     except CampaignError as exc:  # some runs raised: not an input problem
         _fail(exc, 1)
     except SpaceposeError as exc:

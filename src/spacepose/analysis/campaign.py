@@ -281,6 +281,7 @@ def drawn_initial_state(truth, errors: dict, settings):
         sigma_vel_c=sig(ini.velocity_m_s, fl[2]),
         sigma_omega_c=np.deg2rad(sig(ini.omega_deg_s, fl[3])),
         **kw,
+        **settings.state_options(),
     )
 
 
@@ -326,6 +327,26 @@ def _nees_stats(t, values, t_end, window_s) -> dict:
     }
 
 
+def _inertia_record(run, sc, settings) -> dict | None:
+    """The run's inertia estimate against the truth (and the NEES of the two ratios)."""
+    from .run import inertia_summary
+
+    inertia = inertia_summary(run, sc.target.spacecraft.inertia, settings.inertia_prior)
+    if inertia is None:
+        return None
+    st = run.final_state
+    from ..navigation.inertia import moment_ratios
+
+    _, D = moment_ratios(st.inertia_l)
+    C = D @ st.P[12:14, 12:14] @ D.T
+    e = np.asarray(inertia["ratios_estimate"]) - inertia["ratios_truth_about_estimated_axes"]
+    try:
+        inertia["ratios_nees"] = float(e @ np.linalg.solve(C, e))
+    except np.linalg.LinAlgError:
+        inertia["ratios_nees"] = None
+    return {k: v for k, v in inertia.items() if not k.startswith("tensor_")}
+
+
 def run_job(job: Job) -> dict:
     """Worker function: one closed-loop run -> record (JSON-able; the time series, if asked
     for, under the private key ``_series``). The scenario must already be resolved."""
@@ -338,8 +359,15 @@ def run_job(job: Job) -> dict:
     truth, t_truth, cached = cached_truth(sc)
     model, camera = _assets(sc)
     settings = dataclasses.replace(
-        settings_from_scenario(sc, job.seed), steady_state_window_s=float(job.window_s)
+        settings_from_scenario(sc, job.seed, model), steady_state_window_s=float(job.window_s)
     )
+    if job.initial_errors and "inertia_x" in job.initial_errors:
+        from .montecarlo import drawn_inertia_prior
+
+        if settings.inertia_prior is None:
+            raise InputError("an inertia-prior draw needs filter.estimate_inertia (Euler model)")
+        prior = drawn_inertia_prior(sc, job.initial_errors["inertia_x"])
+        settings = dataclasses.replace(settings, inertia_prior=prior)
     if job.initial_errors is None:
         state0 = initial_state(truth, settings)
     else:
@@ -393,6 +421,7 @@ def run_job(job: Job) -> dict:
                 "measurements": s["measurements"],
                 "mean_nis": s["mean_nis"],
                 "converged": bool(finite and rms < CONVERGED_RMS_M),
+                "inertia": _inertia_record(run, sc, settings),
                 "nees": {
                     "posterior_diag_6d": _nees_stats(run.t_s, post, t_end, window),
                     "prior_full_6d": _nees_stats(t_prior, prior[:, 0], t_end, window),

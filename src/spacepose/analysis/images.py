@@ -49,7 +49,7 @@ from ..camera import Camera
 from ..errors import InputError, NoPoseFound, SpaceposeError
 from ..models import visible_segments
 from ..navigation import FilterState, ServicerGeometry, initialize_state, predicted_pose
-from ..navigation.mekf import pose_covariance_camera
+from ..navigation.mekf import carry_inertia, pose_covariance_camera
 from ..render import EarthView, RenderSettings, render
 from ..rotations import dcm_from_quat
 from ..vision.pose_init import InitParams, initialize_pose
@@ -66,7 +66,9 @@ from .errors import PAPER_TABLE4, paper_rms_3d, steady_state_stats
 from .run import (
     RunSettings,
     ScenarioResult,
+    attitude_model_label,
     geometry_at,
+    inertia_summary,
     run_filter,
     run_scenario,
     settings_from_scenario,
@@ -338,21 +340,25 @@ def _fmt(v):
 
 # ---------------------------------------------------------------------------------------------
 def _overwrite_state(state: FilterState, new: FilterState) -> None:
-    """Re-initialise the filter in place: copy `new` into the arrays of `state`.
+    """Re-initialise the filter in place: copy `new` into `state`.
 
     `run_filter` hands the source its current state and continues with the same object when the
-    source returns (None, reason), so writing into its arrays is how a measurement source can
-    reset the filter without a copy of the loop. The ROE block of P is rescaled to the original
-    a_ref (the error-state scale of `state`)."""
+    source returns (None, reason), so writing into it is how a measurement source can reset the
+    filter without a copy of the loop. The ROE block of P is rescaled to the original a_ref
+    (the error-state scale of `state`)."""
     s = new.a_ref / state.a_ref  # x_old = x_new / s for the a_ref * dROE block
-    scale = np.ones(12)
+    scale = np.ones(new.n_err)
     scale[:6] = 1.0 / s
     P = new.P * np.outer(scale, scale)
+    if P.shape != state.P.shape:
+        raise InputError("cannot re-initialise FilterState in place: error-state sizes differ")
     for name, val in (("roe", new.roe), ("q_s_t", new.q_s_t), ("omega_t", new.omega_t), ("P", P)):
         arr = getattr(state, name)
         if not isinstance(arr, np.ndarray) or not arr.flags.writeable or arr.shape != val.shape:
             raise InputError(f"cannot re-initialise FilterState.{name} in place")
         np.copyto(arr, val)
+    for name in ("inertia_l", "q_t_p", "adapt", "euler_active"):
+        object.__setattr__(state, name, getattr(new, name))
 
 
 def _pose_distance(q1, t1, q2, t2) -> tuple[float, float]:
@@ -404,8 +410,10 @@ class ImageTracker:
         record: FrameRecorder | None = None,
         mode: str = "tentative",
         initializer: Callable | None = None,
+        state_options: dict | None = None,
     ):
         self.frames = frames
+        self.state_options = dict(state_options or {})  # initialize_state kwargs (inertia)
         self.initializer = initializer or initialize_pose
         self.model = model
         self.camera = camera
@@ -512,6 +520,7 @@ class ImageTracker:
                 sigma_att_c=np.deg2rad(np.asarray(p.init_sigma_att_deg, float)),
                 sigma_vel_c=np.asarray(p.init_sigma_vel_m_s, float),
                 sigma_omega_c=np.deg2rad(np.asarray(p.init_sigma_omega_deg_s, float)),
+                **self.state_options,
             )
 
         if state is None:
@@ -520,13 +529,15 @@ class ImageTracker:
         P_pose = pose_covariance_camera(state, geom)
         gap = float(np.linalg.norm(np.asarray(init.t_c) - t_pred))
         if gap > 3.0 * math.sqrt(float(np.trace(P_pose[:3, :3]))) + p.agree_m:
-            return fresh()
+            return carry_inertia(fresh(), state)
         omega_c = geom.R_c_s @ dcm_from_quat(state.q_s_t) @ state.omega_t
         new = fresh(omega_c=omega_c)
         s = new.a_ref / state.a_ref  # old error units -> new: x_new = s x_old
-        P = np.zeros_like(new.P)
+        new = carry_inertia(new, state)
+        P = new.P.copy()
         P[:6, :6] = state.P[:6, :6] * s * s
-        P[6:, 6:] = new.P[6:, 6:]
+        P[:6, 6:] = 0.0
+        P[6:, :6] = 0.0
         return replace(new, roe=state.roe.copy(), P=P)
 
     # ---- the source -----------------------------------------------------------------------
@@ -911,7 +922,7 @@ def run_images(
     if truth is None:
         truth = simulate_truth(scenario, progress=prog("truth"))
     timings["truth"] = time.perf_counter() - t_start
-    settings = settings_from_scenario(scenario, seed)
+    settings = settings_from_scenario(scenario, seed, model)
     out = None if out_dir is None else Path(out_dir)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -924,8 +935,17 @@ def run_images(
         if lit:
             keep = sorted({lit[int(i)] for i in np.linspace(0, len(lit) - 1, 12).round()})
     record = FrameRecorder(keep, every, None if out is None else out / "frames")
+    opts = settings.state_options()
     tracker0 = ImageTracker(
-        renderer_full.frame, model, camera, truth.t_s, params, record, "tentative", initializer
+        renderer_full.frame,
+        model,
+        camera,
+        truth.t_s,
+        params,
+        record,
+        "tentative",
+        initializer,
+        opts,
     )
     # ---- acquisition
     t0 = time.perf_counter()
@@ -945,7 +965,7 @@ def run_images(
         tr, mesh, camera, earth, render_settings, backend, settings.seed, eclipses=eclipses
     )
     tracker = ImageTracker(
-        renderer.frame, model, camera, tr.t_s, params, record, "tentative", initializer
+        renderer.frame, model, camera, tr.t_s, params, record, "tentative", initializer, opts
     )
     tracker.counts["init_attempts"] = tracker0.counts["init_attempts"]
     tracker.counts["init_failures"] = tracker0.counts["init_failures"]
@@ -974,6 +994,12 @@ def run_images(
         figs = report.plot_errors(out, scenario.name, run, summary["gaps"]["intervals_s"])
         figs.append(report.plot_trajectory(out, {scenario.name: truth}))
         figs.append(plot_frame_stats(out, record))
+        if "inertia" in summary:
+            f = report.plot_inertia(
+                out, scenario.name, run, summary["inertia"], summary["gaps"]["intervals_s"]
+            )
+            if f:
+                figs.append(f)
         if sim is not None:
             figs.append(plot_comparison(out, run, sim.run, summary["gaps"]["intervals_s"]))
         if contact_sheet and record.kept:
@@ -1024,8 +1050,12 @@ def _summary(
         "pixel_noise_px": params.track.sigma_px,
         "seed": settings.seed,
         "dynamics": settings.filter.dynamics,
+        "attitude_model": attitude_model_label(settings.filter),
         "truth_model": truth_model_label(scenario),
     }
+    inertia = inertia_summary(run, scenario.target.spacecraft.inertia, settings.inertia_prior)
+    if inertia is not None:
+        s["inertia"] = inertia
     rows = [r for r in record.rows if r["mode"] != "acquire"]
     status = {}
     for r in record.rows:

@@ -54,13 +54,47 @@ def initial_sigmas(scenario) -> dict:
     }
 
 
-def draw_initial_errors(scenario, seed: int) -> dict:
-    """Signed a-priori errors of run `seed`: Gaussian with the filter's initial sigmas."""
+def draw_initial_errors(scenario, seed: int, inertia: bool = False) -> dict:
+    """Signed a-priori errors of run `seed`: Gaussian with the filter's initial sigmas. With
+    `inertia`, also the error of the inertia prior ("inertia_x": [dl1, dl2, theta (rad)],
+    drawn from the prior covariance of `filter.inertia_ratio_sigma` / `inertia_axes_sigma_deg`
+    about the truth's inertia; see `drawn_inertia_prior`)."""
     rng = np.random.default_rng([int(seed), DRAW_KEY])
-    return {
+    out = {
         k: (rng.normal(size=3) * np.asarray(s)).tolist()
         for k, s in initial_sigmas(scenario).items()
     }
+    if inertia:
+        P = _truth_prior(scenario).mean_and_covariance()[2]
+        out["inertia_x"] = (np.linalg.cholesky(P) @ rng.normal(size=5)).tolist()
+    return out
+
+
+def _truth_prior(scenario):
+    from ..navigation.inertia import InertiaPrior
+
+    f = scenario.filter
+    J = scenario.target.spacecraft.inertia
+    return InertiaPrior(
+        tuple(map(tuple, J)),
+        ratio_sigma=f.inertia_ratio_sigma,
+        axes_sigma_rad=float(np.deg2rad(f.inertia_axes_sigma_deg)),
+        source="truth perturbed by a draw from the prior covariance (Monte Carlo)",
+    )
+
+
+def drawn_inertia_prior(scenario, inertia_x):
+    """The inertia prior of a Monte Carlo run: the truth's tensor moved by the drawn error
+    `inertia_x` (5,), with the scenario's prior sigmas: a prior whose error is distributed as
+    its own covariance says (the consistency test's premise), like the initial state's."""
+    from dataclasses import replace
+
+    from ..navigation.inertia import apply_inertia_error, inertia_tensor, params_from_inertia
+
+    base = _truth_prior(scenario)
+    l, q = params_from_inertia(base.inertia)
+    J = inertia_tensor(*apply_inertia_error(l, q, np.asarray(inertia_x, float)))
+    return replace(base, inertia=tuple(map(tuple, J)))
 
 
 def montecarlo_jobs(
@@ -69,6 +103,7 @@ def montecarlo_jobs(
     window_s: float = 1000.0,
     overrides: dict | None = None,
     draw_initial: bool = True,
+    draw_inertia: bool = False,
 ) -> list[Job]:
     from ..simulation.scenario import Scenario, load_scenario, with_overrides
 
@@ -87,7 +122,9 @@ def montecarlo_jobs(
                 seed=seed,
                 scenario=base,
                 window_s=window_s,
-                initial_errors=draw_initial_errors(eff, seed) if draw_initial else None,
+                initial_errors=(
+                    draw_initial_errors(eff, seed, draw_inertia) if draw_initial else None
+                ),
                 series=True,
                 meta={"kind": "montecarlo", "index": i},
             )
@@ -329,6 +366,40 @@ def _nees_rows(cons: dict, label: str) -> list[str]:
     return rows
 
 
+def _inertia_stats(records: list[dict]) -> dict | None:
+    """Across runs: the estimated ratios' error at the end, the time to be within 5 %, and the
+    average NEES of the two ratios against its chi-square bounds (2 dof per run)."""
+    inr = [r["inertia"] for r in records if r.get("inertia")]
+    if not inr:
+        return None
+    err = np.abs(np.array([x["ratios_error_relative"] for x in inr], float)).max(axis=1)
+    prior = np.abs(np.array([x["ratios_prior_error_relative"] for x in inr], float)).max(axis=1)
+    axes = np.array([max(x["axes_error_deg"]) for x in inr], float)
+    ttc = [x["time_to_5pct_s"] for x in inr]
+    nees = np.array([np.nan if x.get("ratios_nees") is None else x["ratios_nees"] for x in inr])
+    ok = np.isfinite(nees)
+    lo, hi = nees_bounds(int(ok.sum()), 2) if ok.any() else (float("nan"),) * 2
+    done = np.array([t for t in ttc if t is not None], float)
+    return {
+        "n_runs": len(inr),
+        "prior_ratio_error_max_rel": {"median": float(np.median(prior)), "max": float(prior.max())},
+        "ratio_error_max_rel": {
+            "median": float(np.median(err)),
+            "p95": float(np.percentile(err, 95)),
+            "max": float(err.max()),
+        },
+        "axes_error_max_deg": {"median": float(np.median(axes)), "max": float(axes.max())},
+        "within_5pct_at_end": float(np.mean(err < 0.05)),
+        "time_to_5pct_s": {
+            "n": int(done.size),
+            "median": float(np.median(done)) if done.size else None,
+            "max": float(done.max()) if done.size else None,
+        },
+        "ratios_anees": float(np.nanmean(nees)) if ok.any() else None,
+        "ratios_anees_bounds_95": [lo, hi],
+    }
+
+
 def write_montecarlo_report(out_dir, records: list[dict], scenario) -> MonteCarloResult:
     """montecarlo.csv/.json/.md and figures; `scenario`: the campaign's effective scenario.
 
@@ -384,6 +455,7 @@ def write_montecarlo_report(out_dir, records: list[dict], scenario) -> MonteCarl
         "nees": {k: v for k, v in cons.items() if k != "series"},
         "nees_all_runs": {k: v for k, v in cons_all.items() if k != "series"},
         "runtime_s_total": float(sum(r["runtime_s"]["total"] for r in records)),
+        "inertia": _inertia_stats(conv),
     }
     (out / "montecarlo.json").write_text(json.dumps(_plain(summary), indent=1))
     figs = _plots(out, conv, cons, cons_all, window)
@@ -467,6 +539,32 @@ def write_montecarlo_report(out_dir, records: list[dict], scenario) -> MonteCarl
             "pessimistic.",
             "",
         ]
+    ist = summary["inertia"]
+    if ist:
+        t5 = ist["time_to_5pct_s"]
+        md += [
+            "## Estimated inertia across the converged runs",
+            "",
+            f"- Prior error (largest of the two ratios): median "
+            f"{100 * ist['prior_ratio_error_max_rel']['median']:.1f} %, max "
+            f"{100 * ist['prior_ratio_error_max_rel']['max']:.1f} %.",
+            f"- At the end: median {100 * ist['ratio_error_max_rel']['median']:.2f} %, 95th pct "
+            f"{100 * ist['ratio_error_max_rel']['p95']:.2f} %, max "
+            f"{100 * ist['ratio_error_max_rel']['max']:.2f} %; "
+            f"{100 * ist['within_5pct_at_end']:.0f} % of runs within 5 %; principal axes error "
+            f"median {ist['axes_error_max_deg']['median']:.2f} deg, max "
+            f"{ist['axes_error_max_deg']['max']:.2f} deg.",
+            f"- Time to be within 5 % for good: {t5['n']} runs, median "
+            + (f"{t5['median']:.0f} s, max {t5['max']:.0f} s." if t5["n"] else "n/a.")
+            + (
+                f" Average NEES of the two ratios at the end {ist['ratios_anees']:.2f} against the "
+                f"95 % band {ist['ratios_anees_bounds_95'][0]:.2f} - "
+                f"{ist['ratios_anees_bounds_95'][1]:.2f}."
+                if ist["ratios_anees"] is not None
+                else ""
+            ),
+            "",
+        ]
     md += ["## Figures", "", *[f"![{f}]({f})" for f in figs], ""]
     md += [
         "Files: `montecarlo.csv` (one row per run, with the drawn a-priori errors), "
@@ -493,12 +591,16 @@ def montecarlo(
     overrides: dict | None = None,
     draw_initial: bool = True,
     progress=None,
+    draw_inertia: bool = False,
 ) -> MonteCarloResult:
-    """Run (or resume) `seeds` runs of `scenario` with random noise and a-priori errors, then
-    write the statistics and consistency report in `out_dir`."""
+    """Run (or resume) `seeds` runs of `scenario` with random noise and a-priori errors (and,
+    with `draw_inertia`, inertia-prior errors), then write the statistics and consistency
+    report in `out_dir`."""
     from ..simulation.scenario import with_overrides
 
-    jobs = montecarlo_jobs(scenario, seeds, window_s, overrides, draw_initial)
+    if draw_inertia and not draw_initial:
+        raise InputError("draw_inertia needs draw_initial (the inertia error is part of the draw)")
+    jobs = montecarlo_jobs(scenario, seeds, window_s, overrides, draw_initial, draw_inertia)
     records = run_campaign(jobs, out_dir, workers, scheduler_address, progress)
     base = jobs[0].scenario
     eff = with_overrides(base, overrides) if overrides else base

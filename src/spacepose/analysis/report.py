@@ -96,6 +96,7 @@ def write_time_series(out: Path, truth, run) -> None:
             "diy",
             "lines_used",
             "lines_rejected",
+            *INERTIA_COLUMNS,
         ],
         [
             run.t_s,
@@ -107,6 +108,7 @@ def write_time_series(out: Path, truth, run) -> None:
             run.roe,
             run.used,
             run.rejected,
+            *_inertia_columns(run),
         ],
     )
     write_csv(
@@ -114,6 +116,106 @@ def write_time_series(out: Path, truth, run) -> None:
         ["t_s", "et_c1_m", "et_c2_m", "et_c3_m", "er_c1_deg", "er_c2_deg", "er_c3_deg"],
         [run.t_s, run.e_t, np.rad2deg(run.e_r)],
     )
+
+
+# estimated inertia (NaN when not estimated) and the adaptive noise scales (1 when fixed)
+INERTIA_COLUMNS = [
+    "inertia_ratio_1",
+    "inertia_ratio_2",
+    "sigma_inertia_ratio_1",
+    "sigma_inertia_ratio_2",
+    "sigma_inertia_axes_x_deg",
+    "sigma_inertia_axes_y_deg",
+    "sigma_inertia_axes_z_deg",
+    "noise_scale_translational",
+    "noise_scale_rotational",
+]
+
+
+def _inertia_columns(run) -> list[np.ndarray]:
+    n = len(run.t_s)
+
+    def get(a, k):
+        return np.full((n, k), np.nan) if a is None else a
+
+    return [
+        get(run.inertia_ratios, 2),
+        get(run.inertia_ratio_sigma, 2),
+        np.rad2deg(get(run.inertia_axes_sigma, 3)),
+        np.ones((n, 2)) if run.noise_scale is None else run.noise_scale,
+    ]
+
+
+def plot_inertia(out: Path, name: str, run, inertia: dict, outages=()) -> str | None:
+    """The estimated moment ratios converging, with +-3 sigma and the truth's ratios about the
+    filter's principal axes (dashed), and the adaptive noise scales."""
+    if run.inertia_ratios is None or not np.isfinite(run.inertia_ratios).any():
+        return None
+    t = run.t_s
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    ax = axes[0]
+    _shade_gaps(ax, outages)
+    for i, c in enumerate(("C0", "C1")):
+        r, s = run.inertia_ratios[:, i], run.inertia_ratio_sigma[:, i]
+        ax.plot(t, r, c, lw=1, label=f"$J_{i + 1}/J_3$ estimate")
+        ax.fill_between(t, r - 3 * s, r + 3 * s, color=c, alpha=0.15, lw=0)
+        ax.axhline(inertia["ratios_truth_about_estimated_axes"][i], color=c, ls="--", lw=0.8)
+    ax.set_ylabel("moment ratio")
+    ax.set_title(f"{name}: estimated inertia ratios (band: 3 sigma; dashed: truth)")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    ax = axes[1]
+    ax.semilogy(t, run.noise_scale[:, 0], label="translational")
+    ax.semilogy(t, run.noise_scale[:, 1], label="rotational")
+    ax.set_ylabel("process-noise scale")
+    ax.set_xlabel("time [s]")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return save_figure(fig, out, "inertia.png")
+
+
+def inertia_section(s: dict) -> list[str]:
+    """Report lines on the estimated inertia and the adaptive noise (empty if neither)."""
+    lines = []
+    inertia = s.get("inertia")
+    if inertia:
+        r, sr = inertia["ratios_estimate"], inertia["ratios_sigma"]
+        rt, rp = inertia["ratios_truth_about_estimated_axes"], inertia["ratios_prior"]
+        ttc = inertia["time_to_5pct_s"]
+        lines += [
+            "## Estimated inertia (up to scale)",
+            "",
+            f"Prior: {inertia['prior_source']}; the filter never reads the truth's inertia (the "
+            "truth column is for checking).",
+            "",
+            "| | J1/J3 | J2/J3 | axes 1-sigma [deg] |",
+            "|---|---|---|---|",
+            f"| prior | {rp[0]:.4f} ± {inertia['ratio_sigma_prior'][0]:.4f} | {rp[1]:.4f} ± "
+            f"{inertia['ratio_sigma_prior'][1]:.4f} | "
+            + ", ".join(f"{x:.1f}" for x in inertia["axes_sigma_prior_deg"])
+            + " |",
+            f"| estimate (end) | {r[0]:.4f} ± {sr[0]:.4f} | {r[1]:.4f} ± {sr[1]:.4f} | "
+            + ", ".join(f"{x:.2f}" for x in inertia["axes_sigma_deg"])
+            + " |",
+            f"| truth (about the estimated axes) | {rt[0]:.4f} | {rt[1]:.4f} | axes error "
+            + ", ".join(f"{x:.2f}" for x in inertia["axes_error_deg"])
+            + " deg |",
+            "",
+            "- Both ratios within 5 % of the truth for good "
+            + (f"after {ttc:.0f} s." if ttc is not None else "at no time of the run.")
+            + " A spin about a principal axis leaves them unobservable: they then stay at the "
+            "prior (Euler model used only while the tumble excites them, docs/navigation.md).",
+            "",
+        ]
+    ns = s.get("noise_scale")
+    if ns:
+        lines += [
+            "- Adaptive process noise (scale of the nominal densities, steady-state median): "
+            + ", ".join(f"{k} {v['steady_state_median']:.3g}" for k, v in ns.items())
+            + ".",
+            "",
+        ]
+    return lines
 
 
 def save_figure(fig, out: Path, name: str) -> str:
@@ -193,8 +295,9 @@ def table4_rows(name: str, summary: dict) -> list[str]:
     rows = []
     p = PAPER_TABLE4.get(name)
     pos, att = summary["position_error_m"], summary["attitude_error_deg"]
+    model = summary.get("attitude_model")
     rows.append(
-        f"| {name} | ours | "
+        f"| {name} | ours{f' ({model})' if model else ''} | "
         + " | ".join(fmt_pm(pos["mean"], pos["std"], 4))
         + f" | {pos['rms_3d']:.4f} | "
         + " | ".join(fmt_pm(att["mean"], att["std"], 2))
@@ -228,8 +331,8 @@ def write_run_report(
         "",
         f"Steady state = last {s['steady_state_window_s']:.0f} s of {s['duration_s']:.0f} s; "
         f"measurements every {s['interval_s']:g} s, {s['lines']} lines, "
-        f"{s['pixel_noise_px']:g} px noise; filter dynamics `{s['dynamics']}`; truth force "
-        f"model: {s['truth_model']}.",
+        f"{s['pixel_noise_px']:g} px noise; filter dynamics `{s['dynamics']}`, attitude model "
+        f"{s.get('attitude_model', 'constant rate')}; truth force model: {s['truth_model']}.",
         "",
         "## Steady-state errors beside the paper's Table 4 (mean ± std per camera axis)",
         "",
@@ -246,6 +349,7 @@ def write_run_report(
         + ", ".join(f"{k} {v:.2f} s" for k, v in s["runtime_s"].items() if k != "total")
         + ".",
         "",
+        *inertia_section(s),
         "## Figures",
         "",
     ]

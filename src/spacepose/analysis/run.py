@@ -15,6 +15,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..camera import Camera
+from ..errors import InputError
 from ..navigation import (
     FilterConfig,
     FilterState,
@@ -26,6 +27,7 @@ from ..navigation import (
     predicted_pose,
     update_lines,
 )
+from ..navigation.inertia import InertiaPrior, moment_ratios
 from ..navigation.mekf import REJECT_REASONS, relative_rate
 from ..orbits import KeplerianElements
 from ..rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
@@ -63,6 +65,17 @@ class RunSettings:
     initial: InitialErrors = field(default_factory=InitialErrors)
     outages_s: tuple = ()
     steady_state_window_s: float = 1000.0
+    inertia_prior: InertiaPrior | None = None
+
+    def state_options(self) -> dict:
+        """Keyword arguments of `initialize_state` that this run's filter needs (the inertia
+        prior when the inertia is estimated)."""
+        f = self.filter
+        if f.attitude_dynamics == "euler" and f.estimate_inertia:
+            if self.inertia_prior is None:
+                raise InputError("filter.estimate_inertia needs RunSettings.inertia_prior")
+            return {"inertia_prior": self.inertia_prior}
+        return {}
 
 
 @dataclass
@@ -83,6 +96,13 @@ class FilterRun:
     e_r: np.ndarray = None
     timings_s: dict = field(default_factory=dict)
     nis: list = field(default_factory=list)
+    # estimated inertia (NaN when not estimated): moment ratios (J1/J3, J2/J3) about the
+    # filter's principal axes and their 1-sigma, 1-sigma of the axes (rad); noise scales
+    inertia_ratios: np.ndarray = None
+    inertia_ratio_sigma: np.ndarray = None
+    inertia_axes_sigma: np.ndarray = None
+    noise_scale: np.ndarray = None
+    final_state: FilterState = None
 
     def summary(self, window_s: float = 1000.0) -> dict:
         e_r_deg = np.rad2deg(self.e_r)
@@ -164,7 +184,57 @@ def initial_state(truth, settings: RunSettings) -> FilterState:
         sigma_vel_c=sig(ini.velocity_m_s, floor[2]),
         sigma_omega_c=np.deg2rad(sig(ini.omega_deg_s, floor[3])),
         rate_model=settings.filter.rate_model,
+        **settings.state_options(),
     )
+
+
+def inertia_sigmas(state: FilterState):
+    """(moment ratios (2,), their 1-sigma (2,), 1-sigma of the principal axes (3,) rad)."""
+    r, D = moment_ratios(state.inertia_l)
+    P = state.P[12:, 12:]
+    sr = np.sqrt(np.clip(np.diag(D @ P[:2, :2] @ D.T), 0, None))
+    return r, sr, np.sqrt(np.clip(np.diag(P[2:, 2:]), 0, None))
+
+
+def inertia_summary(run: FilterRun, inertia_true, prior: InertiaPrior | None) -> dict | None:
+    """The inertia estimate at the end of a run against the truth's tensor: ratios about the
+    filter's principal axes (truth's moments about the same axes), the angle between each
+    estimated principal axis and the nearest true one, and the time after which both ratio
+    errors stay below 5 % (truth-based, for reporting only: the filter never reads it)."""
+    st = run.final_state
+    if st is None or st.inertia_l is None:
+        return None
+    R = dcm_from_quat(st.q_t_p)
+    J_true = np.asarray(inertia_true, float)
+    Jp_true = np.einsum("ji,jk,ki->i", R, J_true, R)  # truth's moments about the filter's axes
+    r_true = Jp_true[:2] / Jp_true[2]
+    r_est, sr, sa = inertia_sigmas(st)
+    w, V = np.linalg.eigh(J_true)
+    cosang = np.abs(R.T @ V).max(axis=1).clip(0, 1)
+    rel = np.abs(run.inertia_ratios / r_true - 1.0).max(axis=1)
+    bad = np.nonzero(~(rel < 0.05))[0]
+    t_conv = None
+    if len(bad) == 0:
+        t_conv = float(run.t_s[0])
+    elif bad[-1] < len(rel) - 1:
+        t_conv = float(run.t_s[bad[-1] + 1])
+    out = {
+        "prior_source": None if prior is None else prior.source,
+        "ratios_estimate": r_est.tolist(),
+        "ratios_sigma": sr.tolist(),
+        "ratios_truth_about_estimated_axes": r_true.tolist(),
+        "ratios_error_relative": (r_est / r_true - 1.0).tolist(),
+        "ratios_prior": run.inertia_ratios[0].tolist(),
+        "ratios_prior_error_relative": (run.inertia_ratios[0] / r_true - 1.0).tolist(),
+        "axes_error_deg": np.rad2deg(np.arccos(cosang)).tolist(),
+        "axes_sigma_deg": np.rad2deg(sa).tolist(),
+        "axes_sigma_prior_deg": np.rad2deg(run.inertia_axes_sigma[0]).tolist(),
+        "ratio_sigma_prior": run.inertia_ratio_sigma[0].tolist(),
+        "time_to_5pct_s": t_conv,
+        "tensor_estimate_normalised": (st.inertia / np.trace(st.inertia)).tolist(),
+        "tensor_truth_normalised": (J_true / np.trace(J_true)).tolist(),
+    }
+    return out
 
 
 def in_outage(t: float, outages) -> bool:
@@ -203,6 +273,10 @@ def _run_filter(
         sa=np.zeros((n, 3)),
         roe=np.zeros((n, 6)),
         w=np.zeros((n, 3)),
+        kr=np.full((n, 2), np.nan),
+        ks=np.full((n, 2), np.nan),
+        ka=np.full((n, 3), np.nan),
+        lam=np.ones((n, 2)),
     )
     used = np.zeros(n, int)
     rejected = np.zeros(n, int)
@@ -241,6 +315,10 @@ def _run_filter(
         sp, sa = pose_sigma_camera(state, geom)
         out["q"][k], out["t"][k], out["sp"][k], out["sa"][k] = q, t, sp, sa
         out["roe"][k], out["w"][k] = state.roe, relative_rate(state, geom)
+        if state.inertia_l is not None:
+            out["kr"][k], out["ks"][k], out["ka"][k] = inertia_sigmas(state)
+        if state.adapt is not None:
+            out["lam"][k] = state.adapt.scale
         geom_prev = geom
         if progress is not None and (k % 200 == 0 or k == n - 1):
             progress((k + 1) / n)
@@ -257,6 +335,11 @@ def _run_filter(
         skipped=skipped,
         nis=nis,
         timings_s={"measurements": t_meas, "filter": t_filter},
+        inertia_ratios=out["kr"],
+        inertia_ratio_sigma=out["ks"],
+        inertia_axes_sigma=out["ka"],
+        noise_scale=out["lam"],
+        final_state=state,
     )
     run.rejected_by_reason = by_reason
     run.e_t, run.e_r = pose_errors(truth.q_c_t, truth.t_c, run.q_c_t, run.t_c)
@@ -264,21 +347,34 @@ def _run_filter(
 
 
 # ---------------------------------------------------------------------------------------------
-def filter_inertia(scenario) -> tuple | None:
-    """Principal moments for the filter's Euler model: `filter.inertia_kg_m2`, or (omitted)
-    the diagonal of the target's inertia in `[target.spacecraft]` (the truth's: perfect
-    knowledge); None for the constant-rate model."""
+def inertia_prior(scenario, model=None) -> InertiaPrior | None:
+    """The filter's a-priori inertia (None unless Euler dynamics with estimated inertia): the
+    scenario's `filter.inertia_kg_m2` if given, else the homogeneous-solid inertia of the
+    target model's own geometry (`models.mass.model_inertia`). Never the truth's."""
     f = scenario.filter
-    if f.attitude_dynamics != "euler":
-        return f.inertia_kg_m2
+    if f.attitude_dynamics != "euler" or not f.estimate_inertia:
+        return None
     if f.inertia_kg_m2 is not None:
-        return tuple(f.inertia_kg_m2)
-    return tuple(float(x) for x in np.diag(scenario.target.spacecraft.inertia))
+        J, source = np.asarray(f.inertia_kg_m2, float), "filter.inertia_kg_m2"
+    else:
+        from ..models import load_wireframe
+        from ..models.mass import model_inertia
+
+        model = model or load_wireframe(scenario.target.spacecraft.model or "tango")
+        J, how = model_inertia(model)
+        source = f"model {model.name!r} ({how}, homogeneous)"
+    return InertiaPrior(
+        tuple(map(tuple, np.diag(J) if J.shape == (3,) else J)),
+        ratio_sigma=f.inertia_ratio_sigma,
+        axes_sigma_rad=float(np.deg2rad(f.inertia_axes_sigma_deg)),
+        source=source,
+    )
 
 
-def settings_from_scenario(scenario, seed: int | None = None) -> RunSettings:
+def settings_from_scenario(scenario, seed: int | None = None, model=None) -> RunSettings:
     """RunSettings from a validated Scenario (docs/scenarios.md)."""
     m, f = scenario.measurements, scenario.filter
+    fixed = f.attitude_dynamics == "euler" and not f.estimate_inertia
     return RunSettings(
         interval_s=m.interval_s,
         lines=m.lines,
@@ -288,6 +384,7 @@ def settings_from_scenario(scenario, seed: int | None = None) -> RunSettings:
         filter=FilterConfig(
             accel_noise_m_s2=f.accel_noise_m_s2,
             alpha_noise_rad_s2=f.alpha_noise_rad_s2,
+            alpha_noise_euler_rad_s2=f.alpha_noise_euler_rad_s2,
             gate_sigma=f.gate_sigma,
             min_length_px=min(m.min_length_px, FilterConfig().min_length_px),
             min_sin_angle=f.min_sin_angle,
@@ -295,7 +392,11 @@ def settings_from_scenario(scenario, seed: int | None = None) -> RunSettings:
             iterations=f.iterations,
             rate_model=f.rate_model,
             attitude_dynamics=f.attitude_dynamics,
-            inertia_kg_m2=filter_inertia(scenario),
+            inertia_kg_m2=f.inertia_kg_m2 if fixed else None,
+            estimate_inertia=f.attitude_dynamics == "euler" and f.estimate_inertia,
+            inertia_walk=f.inertia_walk,
+            adaptive_noise=f.adaptive_noise,
+            adapt_time_s=f.adapt_time_s,
         ),
         initial=InitialErrors(
             position_m=tuple(f.position_error_m),
@@ -304,7 +405,19 @@ def settings_from_scenario(scenario, seed: int | None = None) -> RunSettings:
             omega_deg_s=tuple(f.omega_error_deg_s),
         ),
         outages_s=tuple(tuple(map(float, iv)) for iv in scenario.outages.intervals_s),
+        inertia_prior=inertia_prior(scenario, model),
     )
+
+
+def attitude_model_label(cfg: FilterConfig) -> str:
+    """Which attitude model the filter ran (for reports and Table 4)."""
+    if cfg.attitude_dynamics == "constant_rate":
+        label = f"constant {cfg.rate_model} rate (paper)"
+    elif cfg.estimate_inertia:
+        label = "Euler, inertia estimated"
+    else:
+        label = "Euler, inertia fixed"
+    return label + (", adaptive noise" if cfg.adaptive_noise else "")
 
 
 def truth_model_label(scenario) -> str:
@@ -358,7 +471,7 @@ def run_scenario(
     if truth is None:
         truth = simulate_truth(scenario, progress=prog("truth"))
     timings["truth"] = time.perf_counter() - t0
-    settings = settings_from_scenario(scenario, seed)
+    settings = settings_from_scenario(scenario, seed, model)
     source = (source_factory or simulated_source)(truth, model, camera, settings)
     run = run_filter(truth, model, camera, settings, source=source, progress=prog("filter"))
     timings.update(run.timings_s)
@@ -371,8 +484,21 @@ def run_scenario(
         "pixel_noise_px": settings.pixel_noise_px,
         "seed": settings.seed,
         "dynamics": settings.filter.dynamics,
+        "attitude_model": attitude_model_label(settings.filter),
         "truth_model": truth_model_label(scenario),
     }
+    inertia = inertia_summary(run, scenario.target.spacecraft.inertia, settings.inertia_prior)
+    if inertia is not None:
+        summary["inertia"] = inertia
+    if run.final_state is not None and run.final_state.adapt is not None:
+        from ..navigation.adaptive import SOURCES
+
+        lam = run.noise_scale
+        m = run.t_s >= run.t_s[-1] - settings.steady_state_window_s
+        summary["noise_scale"] = {
+            name: {"final": float(lam[-1, j]), "steady_state_median": float(np.median(lam[m, j]))}
+            for j, name in enumerate(SOURCES)
+        }
     result = ScenarioResult(scenario, truth, run, summary)
     if out_dir is not None:
         from . import report
@@ -383,6 +509,10 @@ def run_scenario(
         report.write_time_series(out, truth, run)
         figs = report.plot_errors(out, scenario.name, run, settings.outages_s)
         figs.append(report.plot_trajectory(out, {scenario.name: truth}))
+        if "inertia" in summary:
+            f = report.plot_inertia(out, scenario.name, run, summary["inertia"], settings.outages_s)
+            if f:
+                figs.append(f)
         timings["report"] = time.perf_counter() - t1
         timings["total"] = time.perf_counter() - t0
         summary["runtime_s"] = {k: round(v, 3) for k, v in timings.items()}

@@ -11,8 +11,13 @@ from .run import run_scenario
 CASES = ("roe1", "roe2", "roe3")
 
 
-def reproduce_table4(out_dir, seed: int | None = None, progress=None) -> dict:
-    """Run roe1-3 (each in out_dir/<case>) and write table4.md and table4.csv in out_dir."""
+def reproduce_table4(
+    out_dir, seed: int | None = None, progress=None, overrides: dict | None = None
+) -> dict:
+    """Run roe1-3 (each in out_dir/<case>) and write table4.md and table4.csv in out_dir.
+
+    `overrides` (scenario fields, e.g. {"filter.attitude_dynamics": "constant_rate"} for the
+    paper's own attitude model) apply to all three cases; each row names its attitude model."""
     from ..simulation.scenario import load_scenario
 
     out = Path(out_dir)
@@ -20,10 +25,16 @@ def reproduce_table4(out_dir, seed: int | None = None, progress=None) -> dict:
     results = {}
     for name in CASES:
         sc = load_scenario(name)
+        if overrides:
+            sc = sc.with_overrides(overrides)
         cb = None if progress is None else (lambda stage, f, n=name: progress(n, stage, f))
         results[name] = run_scenario(sc, out / name, seed=seed, progress=cb)
     lines = [
         "# Table 4 reproduced: steady-state errors (last 1000 s), mean ± std",
+        "",
+        "Each of our rows names the filter's attitude model: the paper's constant rate, or "
+        "Euler's equations with the inertia estimated (the default; it falls back to the "
+        "constant inertial rate while the target spins about a principal axis).",
         "",
         *TABLE4_HEADER,
     ]

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from ..orbits import KeplerianElements, roe_to_rtn_matrix, stm_j2, stm_keplerian
-from ..rotations import quat_integrate, skew
+from ..rotations import quat_integrate, quat_multiply, skew
 
 
 def _rodrigues_terms(w2: float, s: np.ndarray):
@@ -123,41 +123,73 @@ def propagate_state(roe, q_s_t, omega_t, chief: KeplerianElements, dt: float, dy
 
 
 # ---------------------------------------------------------------------------------------------
+def _tensor(inertia) -> np.ndarray:
+    J = np.asarray(inertia, dtype=float)
+    return np.diag(J) if J.shape == (3,) else J
+
+
 def euler_rate_derivative(omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
-    """Torque-free Euler equations in principal axes: dw/dt = -I^-1 (w x I w) (rad/s^2)."""
-    return -np.cross(omega, inertia * omega) / inertia
+    """Torque-free Euler equations dw/dt = -J^-1 (w x J w) (rad/s^2); ``inertia`` the tensor
+    (3, 3) in body axes or its 3 principal moments (body = principal axes)."""
+    J = _tensor(inertia)
+    return -np.linalg.solve(J, np.cross(omega, J @ omega))
 
 
 def euler_rate_jacobian(omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
-    """d(dw/dt)/dw = I^-1 ([I w x] - [w x] I) (3,3), I = diag(inertia)."""
-    return (skew(inertia * omega) - skew(omega) * inertia[None, :]) / inertia[:, None]
+    """d(dw/dt)/dw = J^-1 ([J w x] - [w x] J) (3,3)."""
+    J = _tensor(inertia)
+    return np.linalg.solve(J, skew(J @ omega) - skew(omega) @ J)
 
 
-def propagate_attitude_euler(q_s_t, omega_t, inertia, dt: float, max_step_s: float = 1.0):
-    """(q, omega, Phi_att (6,6)) after `dt` s of torque-free rotation (target principal axes).
+def euler_parameter_jacobian(omega: np.ndarray, inertia: np.ndarray, dJ: np.ndarray) -> np.ndarray:
+    """d(dw/dt)/dp (3, m) for inertia partials dJ (m, 3, 3) = dJ/dp:
+    column i = -J^-1 (dJ_i f + w x dJ_i w), f = dw/dt (differentiating J f = -w x J w)."""
+    J = _tensor(inertia)
+    f = euler_rate_derivative(omega, J)
+    cols = np.einsum("mij,j->mi", dJ, f) + np.cross(omega, np.einsum("mij,j->mi", dJ, omega))
+    return -np.linalg.solve(J, cols.T)
 
-    The rate by RK4 in sub-steps of at most `max_step_s`; the attitude with each sub-step's
-    mean rate (second order in the rate change: the rate of a tumbling body changes by ~1e-4
-    rad/s per second); Phi_att = prod expm(F h) with F = [[-[w x], I], [0, J(w)]] at that rate.
+
+def propagate_attitude_euler(
+    q_s_t, omega_t, inertia, dt: float, max_step_s: float = 1.0, dJ: np.ndarray | None = None
+):
+    """(q, omega, Phi) after `dt` s of torque-free rotation.
+
+    ``inertia``: the tensor (3, 3) in target axes (or 3 principal moments, target = principal
+    axes); ``dJ`` (m, 3, 3): partials of the tensor w.r.t. m estimated parameters, which adds
+    their m columns/rows to Phi ((6 + m) square, parameters constant). The rate by RK4 in
+    sub-steps of at most `max_step_s`; the attitude with each sub-step's mean rate (second
+    order in the rate change: the rate of a tumbling body changes by ~1e-4 rad/s per second);
+    Phi = prod expm(F h) with F = [[-[w x], I, 0], [0, J(w), F_p], [0, 0, 0]] at that rate,
+    J(w) = J^-1([J w x] - [w x] J), F_p = euler_parameter_jacobian.
     """
-    inertia = np.asarray(inertia, dtype=float)
+    J = _tensor(inertia)
+    m = 0 if dJ is None else len(dJ)
     n = max(1, math.ceil(dt / max_step_s - 1e-9))
     h = dt / n
     q = np.asarray(q_s_t, dtype=float)
     w = np.asarray(omega_t, dtype=float)
-    Phi = np.eye(6)
-    F = np.zeros((6, 6))
-    F[:3, 3:] = np.eye(3)
+    Phi = np.eye(6 + m)
+    F = np.zeros((6 + m, 6 + m))
+    F[:3, 3:6] = np.eye(3)
+
+    def rhs(q_, w_):
+        qd = 0.5 * quat_multiply(q_, np.r_[0.0, w_])
+        return qd, euler_rate_derivative(w_, J)
+
     for _ in range(n):
-        k1 = euler_rate_derivative(w, inertia)
-        k2 = euler_rate_derivative(w + 0.5 * h * k1, inertia)
-        k3 = euler_rate_derivative(w + 0.5 * h * k2, inertia)
-        k4 = euler_rate_derivative(w + h * k3, inertia)
-        w_new = w + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        # classical RK4 on (q, w) jointly (fourth order in the attitude too), then normalise
+        a1, b1 = rhs(q, w)
+        a2, b2 = rhs(q + 0.5 * h * a1, w + 0.5 * h * b1)
+        a3, b3 = rhs(q + 0.5 * h * a2, w + 0.5 * h * b2)
+        a4, b4 = rhs(q + h * a3, w + h * b3)
+        q_new = q + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        w_new = w + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
         w_mid = 0.5 * (w + w_new)
-        q = quat_integrate(q, w_mid, h)
         F[:3, :3] = -skew(w_mid)
-        F[3:, 3:] = euler_rate_jacobian(w_mid, inertia)
+        F[3:6, 3:6] = euler_rate_jacobian(w_mid, J)
+        if m:
+            F[3:6, 6:] = euler_parameter_jacobian(w_mid, J, dJ)
         Phi = expm(F * h) @ Phi
-        w = w_new
+        q, w = q_new / np.linalg.norm(q_new), w_new
     return q, w, Phi

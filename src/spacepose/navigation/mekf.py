@@ -22,15 +22,28 @@ from ..rotations import (
     quat_multiply,
     quat_normalize,
 )
+from .adaptive import (
+    AdaptiveNoise,
+    adapt_after_update,
+    new_adaptive_noise,
+    propagate_sensitivities,
+)
 from .dynamics import (
     attitude_stm_and_noise,
     propagate_attitude_euler,
     propagate_state,
     translational_noise,
 )
+from .inertia import (
+    N_INERTIA,
+    InertiaPrior,
+    apply_inertia_error,
+    inertia_partials,
+    inertia_tensor,
+)
 from .measurement import LineMeasurements, predict_normals
 
-N_ERR = 12
+N_ERR = 12  # without the inertia states (N_ERR + N_INERTIA with them)
 REJECT_REASONS = ("short", "degenerate", "gated", "invalid")
 RATE_MODELS = ("inertial", "relative")
 ATTITUDE_DYNAMICS = ("constant_rate", "euler")
@@ -42,6 +55,8 @@ class FilterConfig:
 
     accel_noise_m_s2: translational white acceleration in RTN, m/s^2/sqrt(Hz): covers the
         unmodelled differential drag/SRP/geopotential (Keplerian or J2 dynamics).
+    alpha_noise_euler_rad_s2: the same while the Euler model runs (it leaves only unmodelled
+        torques and the inertia still being learnt; the adaptive scale inflates it as needed).
     alpha_noise_rad_s2: white angular acceleration, rad/s^2/sqrt(Hz): covers the variation of the
         relative angular velocity of a torque-free tumbling target (constant-omega model).
     gate_sigma: innovation gate on each scalar (|nu| / sqrt(S) above it -> rejected).
@@ -57,11 +72,31 @@ class FilterConfig:
         follows Euler's torque-free equations with `inertia_kg_m2`; needs rate_model
         "inertial"). Worth it when the filter must coast (eclipse, outages) on a target whose
         inertia is known, e.g. from its CAD model; only the ratios of the moments matter.
-    inertia_kg_m2: the target's principal moments of inertia (T axes), for "euler".
+    inertia_kg_m2: the target's inertia for "euler" when it is NOT estimated: 3 principal
+        moments (T = principal axes) or the 3x3 tensor in T axes (any scale).
+    estimate_inertia: with "euler", estimate the inertia up to scale (5 states: two log
+        second-moment ratios and the principal axes, `navigation.inertia`); the prior is given
+        to `initialize_state(inertia_prior=...)`. The state then has 17 error components.
+    inertia_walk: random-walk density of the 5 inertia states (1/sqrt(s)): keeps them
+        adaptable (default 1e-4: 0.6 % of a ratio per hour, which also keeps their covariance
+        from collapsing on a weakly excited tumble).
+    adaptive_noise: scale the translational and rotational process noise by factors estimated
+        on line from the innovations (`navigation.adaptive`, recursive maximum likelihood),
+        within [adapt_min, adapt_max] of the nominal densities above, with memory adapt_time_s.
+    inertia_excitation_deg: with estimated inertia, Euler's equations are used (and the
+        inertia states updated) only while the tumble excites them: the angle between the
+        estimated rate and angular momentum (body axes) rises above this (and the rate is known
+        to 5 % of its size); it falls back below 60 % of it for the constant inertial-rate
+        model, exact for a spin about a principal axis, while the inertia states are held as
+        "consider" states (Schmidt-Kalman: value and variance kept). Without it an EKF on a
+        near-pure spin, where the ratios are unobservable, invents information about them from
+        its own linearisation (measured on roe3: ratios 70 % off with 3 % sigma, and a worse
+        attitude than the constant-rate model). 0 = always Euler.
     """
 
     accel_noise_m_s2: float = 5e-6
     alpha_noise_rad_s2: float = 1e-4
+    alpha_noise_euler_rad_s2: float = 3e-5
     gate_sigma: float = 5.0
     min_length_px: float = 15.0
     min_sin_angle: float = 2e-3
@@ -70,6 +105,13 @@ class FilterConfig:
     rate_model: str = "inertial"
     attitude_dynamics: str = "constant_rate"
     inertia_kg_m2: tuple | None = None
+    estimate_inertia: bool = False
+    inertia_walk: float = 1e-4
+    adaptive_noise: bool = False
+    adapt_time_s: float = 300.0
+    adapt_min: float = 1.0
+    adapt_max: float = 1e3
+    inertia_excitation_deg: float = 2.0
 
     def __post_init__(self):
         check_fields(
@@ -77,12 +119,21 @@ class FilterConfig:
             (
                 "accel_noise_m_s2",
                 "alpha_noise_rad_s2",
+                "alpha_noise_euler_rad_s2",
                 "gate_sigma",
                 "min_length_px",
                 "min_sin_angle",
+                "inertia_walk",
+                "inertia_excitation_deg",
             ),
             "filter",
         )
+        check_fields(self, ("adapt_time_s", "adapt_min", "adapt_max"), "filter", positive=True)
+        if self.adapt_min > 1.0 or self.adapt_max < 1.0:
+            raise InputError(
+                f"filter.adapt_min <= 1 <= filter.adapt_max needed, got {self.adapt_min}, "
+                f"{self.adapt_max}"
+            )
         if int(self.iterations) < 1:
             raise InputError(f"filter.iterations must be >= 1, got {self.iterations}")
         if self.rate_model not in RATE_MODELS:
@@ -99,22 +150,50 @@ class FilterConfig:
         if self.attitude_dynamics == "euler":
             if self.rate_model != "inertial":
                 raise InputError('filter.attitude_dynamics "euler" needs rate_model "inertial"')
-            if self.inertia_kg_m2 is None:
-                raise InputError('filter.attitude_dynamics "euler" needs filter.inertia_kg_m2')
+            if self.inertia_kg_m2 is None and not self.estimate_inertia:
+                raise InputError(
+                    'filter.attitude_dynamics "euler" needs filter.inertia_kg_m2 or '
+                    "estimate_inertia"
+                )
         if self.inertia_kg_m2 is not None:
-            inertia = np.asarray(self.inertia_kg_m2, dtype=float)
-            if inertia.shape != (3,) or not np.all(np.isfinite(inertia)) or np.any(inertia <= 0):
-                raise InputError(
-                    "filter.inertia_kg_m2 must be 3 finite principal moments > 0, "
-                    f"got {self.inertia_kg_m2}"
-                )
-            a, b, c = inertia
-            if a + b < c or b + c < a or a + c < b:
-                raise InputError(
-                    "filter.inertia_kg_m2 violates the triangle inequality (no rigid body has "
-                    f"these principal moments): {self.inertia_kg_m2}"
-                )
-            object.__setattr__(self, "inertia_kg_m2", tuple(float(x) for x in inertia))
+            object.__setattr__(
+                self, "inertia_kg_m2", _checked_inertia(self.inertia_kg_m2, "filter.inertia_kg_m2")
+            )
+
+    @property
+    def inertia_tensor(self) -> np.ndarray | None:
+        """The fixed inertia (3, 3) in T axes (None when not given)."""
+        if self.inertia_kg_m2 is None:
+            return None
+        J = np.asarray(self.inertia_kg_m2, dtype=float)
+        return np.diag(J) if J.shape == (3,) else J
+
+
+def _checked_inertia(value, name: str) -> tuple:
+    """3 principal moments or a 3x3 tensor, finite, symmetric, positive definite, triangle
+    inequality; returned as (nested) tuples."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must be numeric, got {value!r}") from exc
+    if arr.shape not in ((3,), (3, 3)) or not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} must be 3 finite principal moments or a 3x3 tensor, got {value}")
+    J = np.diag(arr) if arr.shape == (3,) else arr
+    if arr.shape == (3,) and np.any(arr <= 0):
+        raise InputError(f"{name} must be > 0, got {value}")
+    if not np.allclose(J, J.T, rtol=1e-9, atol=0.0):
+        raise InputError(f"{name} must be symmetric, got {value}")
+    w = np.linalg.eigvalsh(J)
+    if w[0] <= 0:
+        raise InputError(f"{name} must be positive definite (eigenvalues {w.tolist()})")
+    if w[0] + w[1] < w[2] * (1 - 1e-12):
+        raise InputError(
+            f"{name} violates the triangle inequality (no rigid body has these principal "
+            f"moments): {w.tolist()}"
+        )
+    if arr.shape == (3,):
+        return tuple(float(x) for x in arr)
+    return tuple(tuple(float(x) for x in row) for row in arr)
 
 
 @dataclass(frozen=True)
@@ -144,7 +223,9 @@ class ServicerGeometry:
 @dataclass(frozen=True)
 class FilterState:
     """Filter state at time t: roe (6,) dimensionless, q_s_t (4,), omega_t (3,) rad/s in target
-    axes, P (12,12) covariance of [a_ref*dROE (m), a_p (rad), d_omega (rad/s)].
+    axes, P (12,12) covariance of [a_ref*dROE (m), a_p (rad), d_omega (rad/s)]; with the inertia
+    estimated also inertia_l (2,) and q_t_p (4,) (`navigation.inertia`) and P (17, 17) with
+    [dl (2), theta (3, rad)] appended; `adapt` the adaptive-noise state (or None).
 
     rate_model "relative" (the paper): omega_t is the rate of T relative to S, held constant.
     rate_model "inertial": omega_t is T's inertial rate, held constant, and the servicer's own
@@ -160,6 +241,22 @@ class FilterState:
     P: np.ndarray
     a_ref: float
     rate_model: str = "relative"
+    inertia_l: np.ndarray | None = None
+    q_t_p: np.ndarray | None = None
+    adapt: AdaptiveNoise | None = None
+    euler_active: bool = False
+
+    @property
+    def n_err(self) -> int:
+        """Length of the error state: 12, or 17 with the inertia states."""
+        return self.P.shape[0]
+
+    @property
+    def inertia(self) -> np.ndarray | None:
+        """The estimated inertia tensor (3, 3) in T axes up to scale (None if not estimated)."""
+        if self.inertia_l is None:
+            return None
+        return inertia_tensor(self.inertia_l, self.q_t_p)
 
 
 @dataclass
@@ -204,7 +301,7 @@ def pose_covariance_camera(state: FilterState, geom: ServicerGeometry) -> np.nda
     """(6,6) covariance of [t_c (m), attitude error about camera axes (rad)]."""
     T_pos, _ = _position_map(geom, state.a_ref)
     R_c_t = geom.R_c_s @ dcm_from_quat(state.q_s_t)
-    J = np.zeros((6, N_ERR))
+    J = np.zeros((6, state.n_err))
     J[:3, :6] = geom.R_c_rtn @ T_pos
     J[3:, 6:9] = R_c_t
     return J @ state.P @ J.T
@@ -223,6 +320,8 @@ def initialize_state(
     sigma_vel_c=(1.0, 1.0, 1.0),
     sigma_omega_c=np.deg2rad([0.6] * 3),
     rate_model: str = "inertial",
+    inertia_prior: InertiaPrior | None = None,
+    adaptive: bool = False,
 ) -> FilterState:
     """Filter state and covariance from a pose (q_c_t, t_c) plus velocity guesses.
 
@@ -231,6 +330,8 @@ def initialize_state(
     1-sigma per camera axis. ROE = M^-1 [rho; rho_dot] and P_roe = M^-1 P_rtn M^-T (exact
     first-order inverse, not the near-circular closed form). With rate_model "inertial" the
     state's rate is omega_rel + R_t_s omega_s (the servicer's rate from `geom`).
+    `inertia_prior` adds the 5 inertia states with their prior; `adaptive` the adaptive-noise
+    state (both needed by the corresponding FilterConfig options).
     """
     if rate_model not in RATE_MODELS:
         raise InputError(f"rate_model must be one of {RATE_MODELS}, got {rate_model!r}")
@@ -270,6 +371,13 @@ def initialize_state(
     omega_t = R_t_c @ omega_c
     if rate_model == "inertial":
         omega_t = omega_t + dcm_from_quat(q_s_t).T @ geom.omega_s
+    l = q_t_p = None
+    if inertia_prior is not None:
+        l, q_t_p, P_in = inertia_prior.mean_and_covariance()
+        P_full = np.zeros((N_ERR + N_INERTIA,) * 2)
+        P_full[:N_ERR, :N_ERR] = P
+        P_full[N_ERR:, N_ERR:] = P_in
+        P = P_full
     return FilterState(
         t=float(t),
         roe=roe,
@@ -278,7 +386,29 @@ def initialize_state(
         P=0.5 * (P + P.T),
         a_ref=a_ref,
         rate_model=rate_model,
+        inertia_l=l,
+        q_t_p=q_t_p,
+        adapt=new_adaptive_noise(len(P), t) if adaptive else None,
     )
+
+
+def carry_inertia(new: FilterState, old: FilterState | None) -> FilterState:
+    """`new` (a re-initialised state) keeping what `old` learnt of the target's inertia and of
+    the process noise: a track reset does not change the body (its inertia states and their
+    covariance block, the Euler flag and the adaptive-noise scales are copied)."""
+    if old is None:
+        return new
+    kw = {}
+    if old.inertia_l is not None:
+        P = np.zeros((old.n_err, old.n_err))
+        P[:N_ERR, :N_ERR] = new.P[:N_ERR, :N_ERR]
+        P[N_ERR:, N_ERR:] = old.P[N_ERR:, N_ERR:]
+        kw.update(inertia_l=old.inertia_l.copy(), q_t_p=old.q_t_p.copy(), P=P)
+        kw["euler_active"] = old.euler_active
+    if old.adapt is not None:
+        a = old.adapt
+        kw["adapt"] = AdaptiveNoise(a.log_scale.copy(), a.info.copy(), np.zeros_like(a.dP), a.t)
+    return replace(new, **kw) if kw else new
 
 
 def relative_rate(state: FilterState, geom: ServicerGeometry) -> np.ndarray:
@@ -299,33 +429,74 @@ def predict(state: FilterState, geom, dt: float, config: FilterConfig) -> Filter
     if dt == 0:
         return state
     chief = geom.chief
+    n = state.n_err
+    euler_active = state.euler_active
     roe, q, Phi_roe = propagate_state(
         state.roe, state.q_s_t, state.omega_t, chief, dt, config.dynamics
     )
     omega = state.omega_t
-    # the error dynamics F = [[-[w x], I], [0, 0]] hold with w = omega_t in both rate models
-    # (inertial: -[w_rel x] a - [(R_t_s w_s) x] a = -[w_t x] a; docs/navigation.md)
-    Phi_att, Q_att = attitude_stm_and_noise(state.omega_t, dt, config.alpha_noise_rad_s2**2)
+    lam = np.ones(2) if state.adapt is None else state.adapt.scale
     if config.attitude_dynamics == "euler":
         if state.rate_model != "inertial":
             raise InputError('attitude_dynamics "euler" needs a state with rate_model "inertial"')
+        euler_active = _euler_active(state, config) if state.inertia_l is not None else True
+    else:
+        euler_active = False
+    alpha = config.alpha_noise_euler_rad_s2 if euler_active else config.alpha_noise_rad_s2
+    # the error dynamics F = [[-[w x], I], [0, 0]] hold with w = omega_t in both rate models
+    # (inertial: -[w_rel x] a - [(R_t_s w_s) x] a = -[w_t x] a; docs/navigation.md)
+    Phi6, Q_att = attitude_stm_and_noise(state.omega_t, dt, alpha**2)
+    Phi_att = np.eye(n - 6)
+    Phi_att[:6, :6] = Phi6
+    if config.attitude_dynamics == "euler":
         # Q_att stays the constant-rate one (J(w) dt ~ 1e-3: a second-order change of Q)
-        q, omega, Phi_att = propagate_attitude_euler(
-            state.q_s_t, state.omega_t, np.asarray(config.inertia_kg_m2), dt
-        )
+        if state.inertia_l is not None:
+            if euler_active:
+                J = inertia_tensor(state.inertia_l, state.q_t_p)
+                dJ = inertia_partials(state.inertia_l, state.q_t_p)
+                q, omega, Phi_att = propagate_attitude_euler(
+                    state.q_s_t, state.omega_t, J, dt, dJ=dJ
+                )
+        elif config.estimate_inertia:
+            raise InputError(
+                "filter.estimate_inertia needs a state with inertia states "
+                "(initialize_state(..., inertia_prior=...))"
+            )
+        else:
+            q, omega, Phi_att[:6, :6] = propagate_attitude_euler(
+                state.q_s_t, state.omega_t, config.inertia_tensor, dt
+            )
     if state.rate_model == "inertial" and np.any(geom.omega_s):
         # q_s_t(t+dt) = exp(-w_s dt) * q_s_t * exp(w_t dt): the servicer turns under the target
         q = quat_multiply(quat_from_rotvec(-geom.omega_s * dt), q)
     Q_roe = translational_noise(
         chief, Phi_roe, dt, config.accel_noise_m_s2**2, state.a_ref, M=geom.roe_map
     )
-    P = state.P
-    P_new = np.empty_like(P)
-    P_new[:6, :6] = Phi_roe @ P[:6, :6] @ Phi_roe.T + Q_roe
-    P_new[6:, 6:] = Phi_att @ P[6:, 6:] @ Phi_att.T + Q_att
-    P_new[:6, 6:] = Phi_roe @ P[:6, 6:] @ Phi_att.T
-    P_new[6:, :6] = P_new[:6, 6:].T
-    return replace(state, t=state.t + dt, roe=roe, q_s_t=quat_normalize(q), omega_t=omega, P=P_new)
+    Phi = np.zeros((n, n))
+    Phi[:6, :6] = Phi_roe
+    Phi[6:, 6:] = Phi_att
+    Q_units = np.zeros((2, n, n))
+    Q_units[0, :6, :6] = Q_roe
+    Q_units[1, 6:12, 6:12] = Q_att
+    Q = lam[0] * Q_units[0] + lam[1] * Q_units[1]
+    if n > N_ERR:
+        Q[N_ERR:, N_ERR:] += np.eye(n - N_ERR) * (config.inertia_walk**2 * dt)
+    P_new = Phi @ state.P @ Phi.T + Q
+    adapt = state.adapt
+    if adapt is None and config.adaptive_noise:
+        adapt = new_adaptive_noise(n, state.t)
+    if adapt is not None:
+        adapt = propagate_sensitivities(adapt, Phi, Q_units)
+    return replace(
+        state,
+        t=state.t + dt,
+        roe=roe,
+        q_s_t=quat_normalize(q),
+        omega_t=omega,
+        P=0.5 * (P_new + P_new.T),
+        adapt=adapt,
+        euler_active=euler_active,
+    )
 
 
 def measurement_jacobian(state: FilterState, geom: ServicerGeometry, p1_t, p2_t):
@@ -338,7 +509,7 @@ def measurement_jacobian(state: FilterState, geom: ServicerGeometry, p1_t, p2_t)
     # body-frame (right) error: R_true = R_ref (I + [a x]) -> dP/da = -R_c_t [B x]
     dP1_da = -np.einsum("ij,kjl->kil", R_c_t, _skew_rows(p1_t))
     dP2_da = -np.einsum("ij,kjl->kil", R_c_t, _skew_rows(p2_t))
-    H = np.zeros((len(N), 3, N_ERR))
+    H = np.zeros((len(N), 3, state.n_err))
     H[:, :, :6] = (dN1 + dN2) @ dP_droe
     H[:, :, 6:9] = dN1 @ dP1_da + dN2 @ dP2_da
     return N, H, sin_angle
@@ -355,8 +526,16 @@ def _skew_rows(v):
 def _apply_error(state: FilterState, x: np.ndarray) -> FilterState:
     """State with the error vector x folded in (the MEKF reset)."""
     q = quat_normalize(quat_multiply(state.q_s_t, quat_from_mrp(x[6:9])))
+    extra = {}
+    if state.inertia_l is not None:
+        l, q_t_p = apply_inertia_error(state.inertia_l, state.q_t_p, x[N_ERR:])
+        extra = dict(inertia_l=l, q_t_p=q_t_p)
     return replace(
-        state, roe=state.roe + x[:6] / state.a_ref, q_s_t=q, omega_t=state.omega_t + x[9:]
+        state,
+        roe=state.roe + x[:6] / state.a_ref,
+        q_s_t=q,
+        omega_t=state.omega_t + x[9:N_ERR],
+        **extra,
     )
 
 
@@ -367,19 +546,23 @@ def _sequential_pass(
     config: FilterConfig,
     x_lin: np.ndarray,
     accept: np.ndarray | None,
+    records: list | None = None,
 ):
     """One pass of sequential scalar updates from the prior, linearised at prior (+) x_lin.
 
     Measurement k, row j: z = e_kj . (s n_k - N_k(x_lin)) + h_kj x_lin  (IEKF form; with
     x_lin = 0 it is the plain EKF update). `accept` fixes which lines are used (None: decide
-    here with the gates). Returns (x, P, accepted mask, stats).
+    here with the gates). `records` (a list) receives (h, K, S, nu) of every scalar update.
+    Returns (x, P, accepted mask, stats).
     """
     lin = prior if not np.any(x_lin) else _apply_error(prior, x_lin)
     N, H, sin_angle = measurement_jacobian(lin, geom, meas.model_p1_t, meas.model_p2_t)
     stats = UpdateStats()
-    x = np.zeros(N_ERR)
+    n = prior.n_err
+    consider = _consider_states(prior, config)
+    x = np.zeros(n)
     P = prior.P.copy()
-    eye = np.eye(N_ERR)
+    eye = np.eye(n)
     gate2 = config.gate_sigma**2
     finite = np.isfinite(meas.normals_c).all(axis=1) & np.isfinite(meas.variances).all(axis=1)
     signs = np.where(np.einsum("ki,ki->k", meas.normals_c, N) >= 0, 1.0, -1.0)
@@ -419,13 +602,49 @@ def _sequential_pass(
             S = h @ Ph + var[j]
             nu = zk[j] - h @ x
             Kg = Ph / S
+            if consider is not None:
+                Kg[consider] = 0.0  # Schmidt-Kalman: the Joseph form holds for any gain
             x = x + Kg * nu
             A = eye - np.outer(Kg, h)
             P = A @ P @ A.T + var[j] * np.outer(Kg, Kg)  # Joseph form: stays SPD
             stats.nis.append(nu * nu / S)
+            if records is not None:
+                records.append((h, Kg, S, nu))
         used[k] = True
         stats.used += 1
     return x, 0.5 * (P + P.T), used, stats
+
+
+def excitation_angle(state: FilterState) -> float:
+    """Angle (rad) between the estimated rate and the angular momentum direction in body axes:
+    0 for a spin about a principal axis (where the moment ratios are unobservable)."""
+    w = state.omega_t
+    h = state.inertia @ w
+    den = np.linalg.norm(w) * np.linalg.norm(h)
+    if den <= 0:
+        return 0.0
+    return float(np.arctan2(np.linalg.norm(np.cross(w, h)), w @ h))
+
+
+def _euler_active(state: FilterState, config: FilterConfig) -> bool:
+    """Whether the estimated-inertia Euler model runs in the next prediction (hysteresis:
+    on above `inertia_excitation_deg` with the rate known to 5 %, off below 60 % of it)."""
+    thr = np.deg2rad(config.inertia_excitation_deg)
+    if thr <= 0:
+        return True
+    eps = excitation_angle(state)
+    if state.euler_active:
+        return eps >= 0.6 * thr
+    sig_w = np.sqrt(np.max(np.diag(state.P)[9:12]))
+    return eps >= thr and sig_w < 0.05 * np.linalg.norm(state.omega_t)
+
+
+def _consider_states(state: FilterState, config: FilterConfig):
+    """Indices of the error states held as consider parameters in this update (or None): the
+    inertia states while the Euler model is off."""
+    if state.inertia_l is None or state.euler_active:
+        return None
+    return np.arange(N_ERR, state.n_err)
 
 
 def _map_cost(
@@ -468,7 +687,7 @@ def _damped_iterations(
     relinearised step halved until the cost decreases, so a large first correction cannot
     overshoot. Returns (x, P) with P from the pass linearised at the final x."""
     P_inv = np.linalg.inv(prior.P)
-    x = np.zeros(N_ERR)
+    x = np.zeros(prior.n_err)
     cost = _map_cost(prior, geom, meas, used, x, P_inv)
     proposal = x_first
     for _ in range(config.iterations):
@@ -508,16 +727,26 @@ def update_lines(
     """
     if len(meas) == 0:
         return state, UpdateStats() if stats is None else stats
-    x, P, used, st = _sequential_pass(state, geom, meas, config, np.zeros(N_ERR), None)
-    if config.iterations > 1 and used.any() and _nonlinear_step(state, geom, x):
+    records = [] if state.adapt is not None else None
+    x, P, used, st = _sequential_pass(
+        state, geom, meas, config, np.zeros(state.n_err), None, records
+    )
+    iterated = config.iterations > 1 and used.any() and _nonlinear_step(state, geom, x)
+    if iterated:
         x, P = _damped_iterations(state, geom, meas, config, used, x)
+    adapt = state.adapt
+    if adapt is not None:
+        adapt = adapt_after_update(
+            adapt, records, state.t, config, config.adaptive_noise and not iterated
+        )
     if stats is not None:
         stats.used += st.used
         for r, c in st.rejected.items():
             stats.rejected[r] += c
         stats.nis.extend(st.nis)
         st = stats
-    return replace(_apply_error(state, x), P=_keep_positive_definite(P)), st
+    new = replace(_apply_error(state, x), P=_keep_positive_definite(P), adapt=adapt)
+    return new, st
 
 
 def _keep_positive_definite(P: np.ndarray) -> np.ndarray:
@@ -567,6 +796,7 @@ __all__ = [
     "FilterConfig",
     "FilterState",
     "NavigationFilter",
+    "carry_inertia",
     "ServicerGeometry",
     "UpdateStats",
     "initialize_state",

@@ -9,9 +9,11 @@ to S in target axes: ``omega_t = w_t - R_t_s w_s`` (``dq_s_t/dt = 0.5 q_s_t * [0
   (camera boresight along a fixed RTN direction). Its inertial angular velocity is the RTN frame
   rate ``w_rtn = [|r| a_N / |h|, 0, |h| / r^2]`` (RTN components; ``a_N`` the out-of-plane
   acceleration, which turns the orbit plane about R).
-- :func:`propagate_torque_free`: Euler's rotation equations ``J dw/dt = -w x J w`` (any
+- :func:`propagate_torque_free`: Euler's rotation equations ``J dw/dt = -w x J w + tau`` (any
   symmetric positive-definite J, body axes) with quaternion kinematics, integrated by scipy's
-  DOP853 at rtol = atol = 1e-12 (momentum and energy conserved to ~1e-12 relative over an orbit).
+  DOP853 at rtol = atol = 1e-12 (momentum and energy conserved to ~1e-12 relative over an orbit
+  when torque-free). With ``r_i`` the body's position is given and the gravity-gradient torque
+  :func:`gravity_gradient_torque` acts (Hughes, Spacecraft Attitude Dynamics, section 8.2).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from spacepose.rotations import dcm_from_quat, quat_conj, quat_from_dcm, quat_mu
 
 __all__ = [
     "angular_momentum_inertial",
+    "gravity_gradient_torque",
     "kinetic_energy",
     "make_sign_continuous",
     "propagate_torque_free",
@@ -99,14 +102,51 @@ def _check_inertia(inertia) -> np.ndarray:
     return J
 
 
+def gravity_gradient_torque(r_b, inertia, mu: float) -> np.ndarray:
+    """Gravity-gradient torque (3,) or (N, 3) [N m] on a body at ``r_b`` [m] from the Earth's
+    centre, in body axes: ``tau = 3 mu / |r|^5 (r x J r)`` (Hughes 2004, Eq. 8.2.14; first order
+    in body size / |r|)."""
+    J = _check_inertia(inertia)
+    r = np.asarray(r_b, dtype=float)
+    rn = np.linalg.norm(r, axis=-1, keepdims=True)
+    return 3.0 * mu / rn**5 * np.cross(r, r @ J.T)
+
+
+def _position_interpolator(t: np.ndarray, r: np.ndarray):
+    """r(t) between samples: a cubic Hermite arc through the neighbouring samples with finite-
+    difference slopes (the torque is first order in r, so mm-level accuracy is ample)."""
+    v = np.gradient(r, t, axis=0)
+
+    def position(t_):
+        k = min(max(int(np.searchsorted(t, t_)) - 1, 0), len(t) - 2)
+        h = t[k + 1] - t[k]
+        s = (t_ - t[k]) / h
+        h00, h10 = (1 + 2 * s) * (1 - s) ** 2, s * (1 - s) ** 2
+        h01, h11 = s * s * (3 - 2 * s), s * s * (s - 1)
+        return h00 * r[k] + h10 * h * v[k] + h01 * r[k + 1] + h11 * h * v[k + 1]
+
+    return position
+
+
 def propagate_torque_free(
-    q0_i_b, w0_b, inertia, t_s, *, rtol: float = 1e-12, atol: float = 1e-12
+    q0_i_b,
+    w0_b,
+    inertia,
+    t_s,
+    *,
+    rtol: float = 1e-12,
+    atol: float = 1e-12,
+    r_i=None,
+    mu: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Torque-free rigid-body attitude at the times ``t_s`` (N,) [s] (t_s[0] is the initial time).
+    """Rigid-body attitude at the times ``t_s`` (N,) [s] (t_s[0] is the initial time).
 
     q0_i_b (4,) initial attitude (normalised here), w0_b (3,) [rad/s] inertial rate in body axes,
-    inertia (3, 3) [kg m^2] in body axes. Integrates ``J dw/dt = -w x J w`` and
+    inertia (3, 3) [kg m^2] in body axes. Integrates ``J dw/dt = -w x J w + tau`` and
     ``dq/dt = 0.5 q * [0, w]`` with DOP853 (scipy), output at ``t_s`` from its dense output.
+    ``tau = 0`` (torque-free) unless ``r_i`` (N, 3) [m], the body's inertial position at
+    ``t_s``, and ``mu`` [m^3/s^2] are given: then the gravity-gradient torque acts, with the
+    position interpolated by a cubic spline between the samples.
     Returns ``q_i_b`` (N, 4), unit, sign-continuous, and ``w_b`` (N, 3) [rad/s].
     """
     q0 = as_array(q0_i_b, (4,), "q0_i_b")
@@ -121,12 +161,30 @@ def propagate_torque_free(
     if len(t) == 1:
         return (q0 / nq)[None, :], w0[None, :]
     J_inv = np.linalg.inv(J)
+    position = None
+    if r_i is not None:
+        if mu is None or not np.isfinite(mu) or mu <= 0:
+            raise InputError("the gravity-gradient torque needs mu > 0")
+        position = _position_interpolator(t, as_array(r_i, (len(t), 3), "r_i"))
+        k_gg = 3.0 * float(mu)
 
-    def rhs(_t, y):
+    def rhs(t_, y):
         q0_, q1, q2, q3, wx, wy, wz = y
         hx, hy, hz = J @ y[4:]
         # w x J w written out (np.cross is slow on 3-vectors)
         g = np.array([wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx])
+        if position is not None:
+            # tau = 3 mu / r^5 (r_b x J r_b), r_b = R_b_i r_i = q* r q; g holds w x J w - tau
+            rx, ry, rz = position(t_)
+            # v' = v + 2 q0 (v x u) + 2 u x (v x u) with u = -q_vec (conjugate rotation)
+            cx, cy, cz = ry * q3 - rz * q2, rz * q1 - rx * q3, rx * q2 - ry * q1  # r x (-u)
+            bx = rx + 2.0 * (q0_ * cx + (-q2 * cz + q3 * cy))
+            by = ry + 2.0 * (q0_ * cy + (-q3 * cx + q1 * cz))
+            bz = rz + 2.0 * (q0_ * cz + (-q1 * cy + q2 * cx))
+            r_b = np.array([bx, by, bz])
+            jx, jy, jz = J @ r_b
+            k = k_gg / (bx * bx + by * by + bz * bz) ** 2.5
+            g = g - k * np.array([by * jz - bz * jy, bz * jx - bx * jz, bx * jy - by * jx])
         dw = J_inv @ g
         # 0.5 q * [0, w] (Hamilton, scalar first), then J dw/dt = -w x J w
         return np.array(

@@ -295,12 +295,21 @@ class FilterConfig:
     dynamics: str = "keplerian"
     accel_noise_m_s2: float = 5e-6
     alpha_noise_rad_s2: float = 1e-4
+    alpha_noise_euler_rad_s2: float = 3e-5
     gate_sigma: float = 5.0
     min_sin_angle: float = 2e-3
     iterations: int = 10
     rate_model: str = "inertial"
-    attitude_dynamics: str = "constant_rate"
-    inertia_kg_m2: tuple[float, float, float] | None = None
+    attitude_dynamics: str = "euler"
+    # inertia for "euler": estimated (the prior is inertia_kg_m2 if given, else the model's
+    # homogeneous-solid inertia) or, with estimate_inertia = false, fixed at inertia_kg_m2
+    inertia_kg_m2: tuple | None = None
+    estimate_inertia: bool = True
+    inertia_ratio_sigma: float = 0.3
+    inertia_axes_sigma_deg: float = 10.0
+    inertia_walk: float = 1e-4
+    adaptive_noise: bool = True
+    adapt_time_s: float = 300.0
 
 
 @dataclass(frozen=True)
@@ -314,6 +323,15 @@ class TruthConfig:
     srp: bool = True
     sun_moon: bool = True
     integrator_step_s: float = 1.0
+    # the target's attitude feels the gravity-gradient torque; None (the default) = on unless
+    # the Earth is a point mass ("two-body mode"); see `gravity_gradient_on`
+    gravity_gradient: bool | None = None
+
+    @property
+    def gravity_gradient_on(self) -> bool:
+        if self.gravity_gradient is None:
+            return self.gravity_degree > 0
+        return bool(self.gravity_gradient)
 
 
 @dataclass(frozen=True)
@@ -577,7 +595,21 @@ _FILTER_VEC_KEYS = (
     "velocity_error_m_s",
     "omega_error_deg_s",
 )
-_FILTER_NUM_KEYS = ("accel_noise_m_s2", "alpha_noise_rad_s2", "gate_sigma", "min_sin_angle")
+_FILTER_NUM_KEYS = (
+    "accel_noise_m_s2",
+    "alpha_noise_rad_s2",
+    "alpha_noise_euler_rad_s2",
+    "gate_sigma",
+    "min_sin_angle",
+)
+_FILTER_INERTIA_KEYS = (
+    "estimate_inertia",
+    "inertia_ratio_sigma",
+    "inertia_axes_sigma_deg",
+    "inertia_walk",
+    "adaptive_noise",
+    "adapt_time_s",
+)
 _TRUTH_KEYS = (
     "gravity_degree",
     "gravity_model",
@@ -586,6 +618,7 @@ _TRUTH_KEYS = (
     "srp",
     "sun_moon",
     "integrator_step_s",
+    "gravity_gradient",
 )
 _TOP_KEYS = ("name", "description", "epoch", "duration_s", "step_s")
 _TOP_TABLES = ("servicer", "target", "camera", "measurements", "filter", "truth", "outages")
@@ -717,7 +750,8 @@ def _parse_filter(data) -> FilterConfig:
         "filter",
         _FILTER_VEC_KEYS
         + _FILTER_NUM_KEYS
-        + ("dynamics", "iterations", "rate_model", "attitude_dynamics", "inertia_kg_m2"),
+        + ("dynamics", "iterations", "rate_model", "attitude_dynamics", "inertia_kg_m2")
+        + _FILTER_INERTIA_KEYS,
     )
     d = FilterConfig()
     kw: dict[str, Any] = {k: t.vector(k, 3, getattr(d, k), ge=0.0) for k in _FILTER_VEC_KEYS}
@@ -731,11 +765,26 @@ def _parse_filter(data) -> FilterConfig:
         "attitude_dynamics", d.attitude_dynamics, ("constant_rate", "euler")
     )
     if t.raw("inertia_kg_m2", None) is not None:
-        kw["inertia_kg_m2"] = t.vector("inertia_kg_m2", 3)
-        if min(kw["inertia_kg_m2"]) <= 0:
-            raise ConfigError(f"filter.inertia_kg_m2 must be > 0, got {list(kw['inertia_kg_m2'])}")
+        kw["inertia_kg_m2"] = _inertia("filter.inertia_kg_m2", t.raw("inertia_kg_m2"))
+    kw["estimate_inertia"] = t.boolean("estimate_inertia", d.estimate_inertia)
+    kw["inertia_ratio_sigma"] = t.number("inertia_ratio_sigma", d.inertia_ratio_sigma, gt=0.0)
+    kw["inertia_axes_sigma_deg"] = t.number(
+        "inertia_axes_sigma_deg", d.inertia_axes_sigma_deg, gt=0.0, le=90.0
+    )
+    kw["inertia_walk"] = t.number("inertia_walk", d.inertia_walk, ge=0.0)
+    kw["adaptive_noise"] = t.boolean("adaptive_noise", d.adaptive_noise)
+    kw["adapt_time_s"] = t.number("adapt_time_s", d.adapt_time_s, gt=0.0)
     if kw["attitude_dynamics"] == "euler" and kw["rate_model"] != "inertial":
         raise ConfigError('filter.attitude_dynamics = "euler" needs rate_model = "inertial"')
+    if (
+        kw["attitude_dynamics"] == "euler"
+        and not kw["estimate_inertia"]
+        and kw.get("inertia_kg_m2") is None
+    ):
+        raise ConfigError(
+            'filter.attitude_dynamics = "euler" with estimate_inertia = false needs '
+            "filter.inertia_kg_m2 (the filter never reads the truth's inertia)"
+        )
     return FilterConfig(**kw)
 
 
@@ -755,6 +804,9 @@ def _parse_truth(data) -> TruthConfig:
         srp=t.boolean("srp", True),
         sun_moon=t.boolean("sun_moon", True),
         integrator_step_s=t.number("integrator_step_s", 1.0, gt=0.0, le=60.0),
+        gravity_gradient=(
+            t.boolean("gravity_gradient") if t.raw("gravity_gradient", None) is not None else None
+        ),
     )
 
 
@@ -988,10 +1040,11 @@ def _to_dict(s: Scenario) -> dict:
         "iterations": f.iterations,
         "rate_model": f.rate_model,
         "attitude_dynamics": f.attitude_dynamics,
+        **{k: getattr(f, k) for k in _FILTER_INERTIA_KEYS},
     }
     if f.inertia_kg_m2 is not None:
-        d["filter"]["inertia_kg_m2"] = list(f.inertia_kg_m2)
-    d["truth"] = {k: getattr(s.truth, k) for k in _TRUTH_KEYS}
+        d["filter"]["inertia_kg_m2"] = _plain(f.inertia_kg_m2)
+    d["truth"] = {k: getattr(s.truth, k) for k in _TRUTH_KEYS if getattr(s.truth, k) is not None}
     d["outages"] = {"intervals_s": [list(p) for p in s.outages.intervals_s]}
     return d
 

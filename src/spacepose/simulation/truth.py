@@ -15,8 +15,9 @@ two-body comparison; pass ``mu=truth.mu`` when comparing against two-body formul
 
 Attitude truth: the servicer (= camera) frame is fixed in RTN (boresight along
 ``camera.boresight_rtn``, image-down along ``camera.image_down_rtn``); the target is a
-torque-free rigid body (``simulation.attitude``) started from ``q_i_t = q_i_s q_s_t(0)`` and the
-inertial rate ``omega_t(0) + R_t_s w_s(0)``.
+rigid body (``simulation.attitude``) under the gravity-gradient torque
+(``truth.gravity_gradient``, on unless the Earth is a point mass; torque-free otherwise)
+started from ``q_i_t = q_i_s q_s_t(0)`` and the inertial rate ``omega_t(0) + R_t_s w_s(0)``.
 """
 
 from __future__ import annotations
@@ -431,7 +432,8 @@ def simulate_truth(scenario, progress: Callable[[float], None] | None = None) ->
     R_s_t0 = dcm_from_quat(att.q_s_t0)
     q_i_t0 = quat_multiply(q_i_s[0], att.q_s_t0)
     w_t0 = att.omega_t0 + R_s_t0.T @ w_s[0]
-    q_i_t, w_t = propagate_torque_free(q_i_t0, w_t0, scenario.target.spacecraft.inertia, t)
+    gg = dict(r_i=r_t, mu=mu) if scenario.truth.gravity_gradient_on else {}
+    q_i_t, w_t = propagate_torque_free(q_i_t0, w_t0, scenario.target.spacecraft.inertia, t, **gg)
     q_s_t, omega_t = relative_attitude(q_i_s, w_s, q_i_t, w_t)
     if progress is not None:
         progress(_PROPAGATION_SHARE + 0.05)
