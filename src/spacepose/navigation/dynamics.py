@@ -109,10 +109,14 @@ def translational_noise(
     M: np.ndarray | None = None,
 ) -> np.ndarray:
     """Discrete process noise (6,6) of a_ref*dROE for white RTN acceleration of PSD `accel_psd`
-    (m^2/s^3), trapezoidal approximation of int Phi Gamma q Gamma^T Phi^T ds."""
-    G = a_ref * impulse_map(chief, M)
-    Q0 = accel_psd * dt * (G @ G.T)
-    Q = 0.5 * (Q0 + Phi_roe @ Q0 @ Phi_roe.T)
+    (m^2/s^3) over the step [t, t + dt] from the chief's elements at t: the trapezoidal rule
+    of Q = int_t^{t+dt} Phi(t+dt, s) Gamma(s) q Gamma(s)^T Phi(t+dt, s)^T ds,
+    (Phi Gamma(t) q Gamma(t)^T Phi^T + Gamma(t+dt) q Gamma(t+dt)^T) dt / 2, with the impulse map
+    at both ends (Gamma(t+dt) from the chief propagated by dt: a Gamma frozen at t was 2 % off
+    after 10 s and 11 % after 60 s, tests/test_noise_models.py). `M`: the map at t if known."""
+    G0 = a_ref * impulse_map(chief, M)
+    G1 = a_ref * impulse_map(chief.propagate(dt)) if dt else G0
+    Q = 0.5 * accel_psd * dt * (Phi_roe @ G0 @ G0.T @ Phi_roe.T + G1 @ G1.T)
     return 0.5 * (Q + Q.T)
 
 
