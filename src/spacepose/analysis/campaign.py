@@ -499,8 +499,10 @@ def _load_existing(out: Path, job: Job) -> dict | None:
         return None
     try:
         rec = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None  # unreadable (cannot happen with atomic writes): run it again
+    if not isinstance(rec, dict):
+        return None  # valid JSON but no run record ("[]", "null"): run it again
     if rec.get("job") != job.spec():
         raise InputError(
             f"{path} was written by a different job (scenario, overrides, seed or window "
