@@ -9,7 +9,6 @@ from __future__ import annotations
 import csv
 import json
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -108,14 +107,27 @@ def test_bad_campaign_inputs(short, tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
-def test_unreachable_scheduler_fails_fast(short, tmp_path):
-    t0 = time.perf_counter()
+def test_unreachable_scheduler_fails_fast(short, tmp_path, monkeypatch):
     with pytest.raises(InputError, match="cannot reach the Dask scheduler"):
         run_campaign(
             _jobs(short, 1), tmp_path, scheduler_address="tcp://127.0.0.1:1", connect_timeout_s=1
         )
-    assert time.perf_counter() - t0 < 10
     assert not (tmp_path / "runs").exists()  # nothing written
+    # "fast" = the connect timeout given is the one Dask gets (no clock read in the test)
+    import distributed
+
+    seen = {}
+
+    def refusing_client(address, timeout=None, **kw):
+        seen.update(address=address, timeout=timeout)
+        raise OSError("refused")
+
+    monkeypatch.setattr(distributed, "Client", refusing_client)
+    with pytest.raises(InputError, match="within 1.5 s"):
+        run_campaign(
+            _jobs(short, 1), tmp_path, scheduler_address="tcp://10.0.0.1:1", connect_timeout_s=1.5
+        )
+    assert seen == {"address": "tcp://10.0.0.1:1", "timeout": 1.5}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -248,7 +260,9 @@ def test_dask_campaign_interrupted_then_resumed(short, tmp_path, by_value, dask_
     with pytest.raises(Stop):
         run_campaign(jobs, out2, scheduler_address=dask_cluster, progress=stop_after_one)
     n_done = len(_mtimes(out2))
-    assert 1 <= n_done < 4
+    # the client writes the run files: the first finished run is written, then its progress
+    # call raises and the other three are cancelled, whatever Dask's scheduling
+    assert n_done == 1
     calls = []
 
     def counting(job):

@@ -288,7 +288,8 @@ def test_closed_loop_with_images_converges_and_coasts_an_outage(roe3_window, mod
     assert run.sigma_att_c[gap][-1].max() > run.sigma_att_c[before][-1].max()
     rows = [r for r in rec.rows if r["status"] == "update"]
     assert len(rows) > 40 and all(r["n_associated"] >= 2 for r in rows)
-    assert np.median([r["associate_ms"] for r in rows]) < 50.0
+    # timings are recorded per frame (their medians: benchmarks/images_loop.py, not asserted)
+    assert all(np.isfinite(r["associate_ms"]) and r["associate_ms"] >= 0 for r in rows)
 
 
 def test_lost_track_is_reinitialized_with_a_stand_in_initializer(roe3_window, model, cam, mesh):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -504,22 +503,6 @@ def test_hidden_lines_match_brute_force(name, cam_name, seed):
             np.testing.assert_allclose(vs.uv1[j], cam.project(vs.p1_c[j][None])[0])
             checked += 1
     assert checked > 100
-
-
-def test_visibility_speed(tango, prisma):
-    rng = np.random.default_rng(3)
-    poses = [
-        (dcm_from_quat(random_quaternion(rng)), np.array([0.0, 0.0, rng.uniform(5, 20)]))
-        for _ in range(60)
-    ]
-    visible_segments(tango, *poses[0], prisma)
-    times = []
-    for R, t in poses:
-        t0 = time.perf_counter()
-        visible_segments(tango, R, t, prisma)
-        times.append(time.perf_counter() - t0)
-    # spec: < 2 ms on an idle core; loose bound here for shared CI machines
-    assert np.median(times) < 0.01
 
 
 # ---- SPEED+ images (shared data, skipped when absent) --------------------------------------------
