@@ -31,8 +31,10 @@ def test_closed_loop_two_body_reaches_accuracy_and_consistency(two_body_roe1):
     assert np.allclose(np.linalg.norm(truth.rho_rtn[0]), 10.0, atol=0.01)
     res = run_scenario(sc, truth=truth)
     s = res.summary
-    # Table 3 initial errors: 0.1 m per axis, [1, 1, 10] deg, 1 m/s, 0.6 deg/s per axis
-    assert s["position_error_m"]["rms_3d"] < 0.02
+    # Table 3 initial errors: 0.1 m per axis, [1, 1, 10] deg, 1 m/s, 0.6 deg/s per axis.
+    # Measured over noise seeds 1-8 (this truth): 3D rms 0.0144-0.0216 m (mean 0.0168, sd
+    # 0.0024; this seed 0.0185), attitude 0.80-1.05 deg: limits from that spread, not at its edge
+    assert s["position_error_m"]["rms_3d"] < 0.03
     assert s["attitude_error_deg"]["rms_3d"] < 1.5
     assert s["within_3sigma"]["position"] >= 0.95
     assert s["within_3sigma"]["attitude"] >= 0.95
