@@ -307,3 +307,25 @@ def test_full_force_short_run_pose_nees_is_inside_two_sided_bounds():
         nees.append(np.asarray(rec.nees)[:, 0])
     nees = np.array(nees)
     _assert_inside(float(nees.mean()), chi2_band(len(seeds), 6), "ANEES (pose, full force)")
+
+
+def test_covariance_stays_positive_definite_without_the_repair(monkeypatch):
+    """The filter floors P's eigenvalues when round-off makes it indefinite (acquisition from
+    1 m/s); in this well-conditioned loop the Joseph updates must never need that repair, or the
+    repair would hide a broken update (every SPD assert after it would pass)."""
+    from spacepose.navigation import mekf
+
+    repaired = []
+    keep = mekf._keep_positive_definite
+
+    def watching(P):
+        try:
+            np.linalg.cholesky(P)
+        except np.linalg.LinAlgError:
+            repaired.append(P)
+        return keep(P)
+
+    monkeypatch.setattr(mekf, "_keep_positive_definite", watching)
+    res = two_body_run(7, n_steps=30)
+    assert np.all(np.isfinite(res["nees"]))
+    assert repaired == []
