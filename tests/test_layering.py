@@ -11,6 +11,8 @@ LAYER = {
     "rotations": 0,
     "orbits": 1,
     "camera": 1,
+    "validation": 1,
+    "io_atomic": 0,
     "lines": 1,
     "models": 2,
     "simulation": 3,

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from .errors import ConfigError, InputError, as_array
+from .validation import check_camera_dict, check_pixel_count
 
 _PRESETS: dict[str, dict] = {
     "prisma": {
@@ -68,12 +69,10 @@ class Camera:
                 "camera.K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0"
             )
         dist = as_array(self.dist, (5,), "camera.dist")
-        if int(self.width) <= 0 or int(self.height) <= 0:
-            raise InputError(f"camera size must be positive, got {self.width}x{self.height}")
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "dist", dist)
-        object.__setattr__(self, "width", int(self.width))
-        object.__setattr__(self, "height", int(self.height))
+        object.__setattr__(self, "width", check_pixel_count(self.width, "camera.width"))
+        object.__setattr__(self, "height", check_pixel_count(self.height, "camera.height"))
         object.__setattr__(self, "K_inv", np.linalg.inv(K))
 
     # ---- construction -------------------------------------------------------------------
@@ -110,6 +109,10 @@ class Camera:
         for key in ("width", "height"):
             if key not in d:
                 raise ConfigError(f"{source}: camera is missing the field '{key}'")
+        try:
+            check_camera_dict(d, source)
+        except InputError as exc:
+            raise ConfigError(str(exc)) from None
         dist = d.get("dist_opencv_k1_k2_p1_p2_k3", d.get("dist", [0.0] * 5))
         name = str(d.get("name", source))
         try:

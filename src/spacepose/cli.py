@@ -15,10 +15,34 @@ from pathlib import Path
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from typer.core import TyperGroup
 
 from .errors import NoPoseFound, SpaceposeError
+from .validation import check_output_dir, check_output_file, check_run, check_seed
+
+
+class _Group(TyperGroup):
+    """The top-level command group: whatever a command lets through ends as one line and a
+    documented exit code (docs/errors.md), never a traceback: Ctrl-C/SIGTERM -> 130, an
+    operating-system error (disk full, permission) or MemoryError -> 2."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            typer.echo("interrupted: no output was changed by the unfinished step", err=True)
+            raise typer.Exit(130) from None
+        except OSError as exc:
+            where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+            typer.echo(f"error: {where}{exc.strerror or exc}", err=True)
+            raise typer.Exit(2) from None
+        except MemoryError:
+            typer.echo("error: out of memory (reduce the run's size)", err=True)
+            raise typer.Exit(2) from None
+
 
 app = typer.Typer(
+    cls=_Group,
     add_completion=False,
     no_args_is_help=True,
     help="Monocular pose estimation and relative navigation of a "
@@ -140,6 +164,9 @@ def run(
     from .simulation.scenario import load_scenario, with_overrides
 
     try:
+        seed = check_seed(seed, "--seed")
+        if out is not None:
+            check_output_dir(out, "--out")
         sc = load_scenario(scenario)
         if set_:
             sc = with_overrides(sc, parse_sets(set_))
@@ -148,6 +175,8 @@ def run(
             sc = with_overrides(
                 sc, {"outages.intervals_s": [list(iv) for iv in sc.outages.intervals_s] + extra}
             )
+        check_run(sc, seed)
+        out = check_output_dir(out or Path("runs") / (f"{sc.name}-images" if images else sc.name))
     except SpaceposeError as exc:
         _fail(exc)
     if images:
@@ -163,7 +192,6 @@ def run(
             eclipses=not no_eclipse,
         )
     try:
-        out = out or Path("runs") / sc.name
         with _progress() as bar:
             res = run_scenario(sc, out, seed=seed, progress=_stage_callback(bar))
     except SpaceposeError as exc:
@@ -175,6 +203,23 @@ def run(
     )
     typer.echo("time split [s]: " + ", ".join(f"{k} {v:.2f}" for k, v in s["runtime_s"].items()))
     typer.echo(f"report: {out / 'report.md'}")
+    report_status(s, sc.name)
+
+
+def report_status(summary: dict, name: str) -> None:
+    """Print the summary's status reasons; exit 1 when the result is not backed by
+    measurements (status "failed", analysis/evidence.py)."""
+    status = summary.get("status", "ok")
+    reasons = summary.get("status_reasons", [])
+    if status == "failed":
+        typer.echo(
+            f"error: {name}: result not backed by measurements (summary.json status "
+            f'"failed"): {"; ".join(reasons)}',
+            err=True,
+        )
+        raise typer.Exit(1)
+    for r in reasons:
+        typer.echo(f"warning: {name}: {r}", err=True)
 
 
 @reproduce_app.command("table4")
@@ -186,6 +231,8 @@ def reproduce_table4_cmd(
     from .analysis.table4 import reproduce_table4
 
     try:
+        seed = check_seed(seed, "--seed")
+        check_output_dir(out, "--out")
         with _progress() as bar:
             tasks = {}
 
@@ -204,6 +251,8 @@ def reproduce_table4_cmd(
             f"{s['attitude_error_deg']['rms_3d']:.3f} deg"
         )
     typer.echo(f"table: {out / 'table4.md'}")
+    for name, s in summaries.items():
+        report_status(s, name)
 
 
 @app.command()
@@ -325,28 +374,40 @@ def init_cmd(
     ),
 ):
     """Pose initialization from one image and a wireframe model, with no prior."""
+    from .analysis.report import write_text_atomic
     from .camera import load_camera
+    from .io_atomic import staged_dir
     from .models import load_wireframe
+    from .validation import check_input_file
     from .vision.debug import pose_file_dict, save_debug_images
     from .vision.pose_init import initialize_pose
 
+    def write_debug(est):
+        with staged_dir(debug) as tmp:  # all old or all new
+            save_debug_images(str(image), cam, mdl, est, tmp)
+
     try:
+        check_input_file(image, "image")
+        if out is not None:
+            check_output_file(out, "--out")
+        if debug is not None:
+            check_output_dir(debug, "--debug")
         cam, mdl = load_camera(camera), load_wireframe(model)
         est = initialize_pose(str(image), cam, mdl)
     except NoPoseFound as exc:
         typer.echo(f"no pose found: {' '.join(str(exc).split())}", err=True)
         if debug is not None:
-            save_debug_images(str(image), cam, mdl, None, debug)
+            write_debug(None)
         raise typer.Exit(1) from exc
     except SpaceposeError as exc:
         _fail(exc)
     pose = pose_file_dict(est)
     text = json.dumps(pose, indent=2)
-    if out is not None:
+    if out is not None:  # the pose first: a failing debug folder does not lose it
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
+        write_text_atomic(out, text)
     if debug is not None:
-        save_debug_images(str(image), cam, mdl, est, debug)
+        write_debug(est)
     typer.echo(
         text
         if out is None
@@ -370,6 +431,10 @@ def init_eval_cmd(
     from .vision.evaluate import evaluate_folder
 
     try:
+        if limit is not None and limit < 1:
+            raise SpaceposeError(f"--limit must be >= 1, got {limit}")
+        if out is not None:
+            check_output_dir(out, "--out")
         res = evaluate_folder(folder, camera, model, out_dir=out, limit=limit)
     except SpaceposeError as exc:
         _fail(exc)
@@ -394,6 +459,10 @@ _register_campaigns()
 
 def main():  # pragma: no cover - console entry
     app()
+
+
+if __name__ == "__main__":  # pragma: no cover - python -m spacepose.cli
+    main()
 
 
 __all__ = ["app"]

@@ -24,7 +24,7 @@ def run_images_on(
     """Run `analysis.images.run_images` on the Scenario `sc` with a progress bar and print the
     headline figures; a SpaceposeError becomes one `error:` line and exit code 2."""
     from .analysis.images import run_images
-    from .cli import _fail, _progress, _stage_callback
+    from .cli import _fail, _progress, _stage_callback, report_status
 
     try:
         out = out or Path("runs") / f"{sc.name}-images"
@@ -65,6 +65,7 @@ def run_images_on(
         + ", ".join(f"{k.replace('_ms', '')} {v['median']:.1f}" for k, v in tm.items())
     )
     typer.echo(f"report: {out / 'report.md'}")
+    report_status(s, f"{sc.name} (images)")
 
 
 __all__ = ["run_images_on"]

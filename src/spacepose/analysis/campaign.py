@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, SpaceposeError
+from ..validation import check_output_dir, check_run
 
 #: steady-state 3D rms position error below which a run counts as converged (m)
 CONVERGED_RMS_M = 0.5
@@ -468,6 +469,7 @@ def _resolve_jobs(jobs: Iterable[Job]) -> list[Job]:
         if okey not in checked:
             try:
                 eff = with_overrides(sc, job.overrides) if job.overrides else sc
+                check_run(eff)  # size and initial geometry, before any cluster starts
             except SpaceposeError as exc:
                 raise InputError(f"{job.run_id}: {exc}") from exc
             if job.window_s > eff.duration_s:
@@ -511,16 +513,53 @@ def _load_existing(out: Path, job: Job) -> dict | None:
     return rec
 
 
+def probe_scheduler(address: str, timeout_s: float) -> None:
+    """Raise unless a Dask scheduler answers at `address` within `timeout_s` in all.
+
+    distributed's own connect timeout does not hold against a port that accepts the connection
+    and then stays silent or answers with something else (it waits for a handshake, or reads a
+    bogus frame length): here the whole exchange (connect, handshake, an ``identity`` request)
+    runs under one hard deadline, in its own event loop."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def ask():
+        comm = await connect(address, timeout=timeout_s)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    async def bounded():
+        return await asyncio.wait_for(ask(), timeout_s)
+
+    try:
+        info = asyncio.run(bounded())
+    except TimeoutError:
+        raise TimeoutError("no Dask handshake (the port answers, but not as a scheduler)") from None
+    except (OSError, ValueError) as exc:
+        raise exc from None
+    except Exception as exc:  # a malformed reply: MemoryError for a bogus frame length, ...
+        raise OSError(
+            f"the service there is not a Dask scheduler (malformed reply: {type(exc).__name__})"
+        ) from None
+    if not isinstance(info, dict) or info.get("type") != "Scheduler":
+        raise OSError(f"the service there is not a Dask scheduler (identity: {info!r:.80})")
+
+
 def _connect(workers: int, scheduler_address: str | None, timeout_s: float):
     from distributed import Client, LocalCluster
 
     if scheduler_address:
         try:
+            probe_scheduler(scheduler_address, timeout_s)
             return Client(scheduler_address, timeout=timeout_s), None
         except Exception as exc:  # OSError/TimeoutError (unreachable), ValueError (bad address)
             raise InputError(
                 f"cannot reach the Dask scheduler at {scheduler_address!r} within "
-                f"{timeout_s:g} s: {exc}"
+                f"{timeout_s:g} s: {type(exc).__name__}: {exc}"
             ) from exc
     with warnings.catch_warnings():
         # without a dashboard the scheduler still serves /health etc. on 8787, or on a random
@@ -570,8 +609,8 @@ def run_campaign(
         raise InputError("scheduler address must not be empty")
     task = task or run_job
     timeout_s = CONNECT_TIMEOUT_S if connect_timeout_s is None else float(connect_timeout_s)
+    out = check_output_dir(out_dir)
     jobs = _resolve_jobs(jobs)
-    out = Path(out_dir)
     records: dict[str, dict] = {}
     todo: list[Job] = []
     for job in jobs:

@@ -47,11 +47,13 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import InputError, NoPoseFound, SpaceposeError
+from ..io_atomic import staged_dir
 from ..models import visible_segments
 from ..navigation import FilterState, ServicerGeometry, initialize_state, predicted_pose
 from ..navigation.mekf import pose_covariance_camera
 from ..render import EarthView, RenderSettings, render
 from ..rotations import dcm_from_quat
+from ..validation import check_output_dir, check_run
 from ..vision.pose_init import InitParams, initialize_pose
 from ..vision.tracking import (
     REJECT_REASONS,
@@ -63,6 +65,7 @@ from ..vision.tracking import (
 )
 from . import report  # sets matplotlib's Agg backend before pyplot is imported
 from .errors import PAPER_TABLE4, paper_rms_3d, steady_state_stats
+from .evidence import evidence_status, steady_state_window
 from .run import (
     RunSettings,
     ScenarioResult,
@@ -871,7 +874,28 @@ def acquire(
     return None, None
 
 
-def run_images(
+def run_images(scenario, out_dir=None, *args, seed: int | None = None, **kwargs):
+    """Image-in-the-loop run of `scenario` (arguments as `_run_images`), checked before it
+    starts (spacepose.validation.check_run) and written transactionally (io_atomic): an
+    interrupted run leaves a previous result in `out_dir` untouched. When no image initialises
+    the filter, `out_dir` holds only the new frames.csv (why, frame by frame)."""
+    seed = check_run(scenario, seed)
+    if out_dir is None:
+        return _run_images(scenario, None, *args, seed=seed, **kwargs)
+    target = check_output_dir(out_dir)
+    failure = None
+    with staged_dir(target) as tmp:
+        try:
+            res = _run_images(scenario, tmp, *args, seed=seed, **kwargs)
+        except NoPoseFound as exc:
+            failure = NoPoseFound(str(exc).replace(str(tmp), str(target)))
+    if failure is not None:
+        raise failure
+    res.out_dir = target
+    return res
+
+
+def _run_images(
     scenario,
     out_dir=None,
     earth: bool | str = True,
@@ -966,6 +990,13 @@ def run_images(
     summary = _summary(
         scenario, truth, tr, run, settings, record, tracker, params, earth, sim, eclipses
     )
+    window, notes = steady_state_window(
+        settings.steady_state_window_s, float(tr.t_s[-1] - tr.t_s[0])
+    )
+    summary = {
+        **evidence_status(run, settings.interval_s, settings.outages_s, window, notes),
+        **summary,
+    }
     result = ImageRunResult(scenario, truth, run, summary, record, sim)
     if out is not None:
         t0 = time.perf_counter()

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io_atomic import staged_files
 from .campaign import CONVERGED_RMS_M, Job, _plain, load_series, run_campaign
 
 DRAW_KEY = 0x5EED
@@ -331,11 +332,19 @@ def _nees_rows(cons: dict, label: str) -> list[str]:
 
 def write_montecarlo_report(out_dir, records: list[dict], scenario) -> MonteCarloResult:
     """montecarlo.csv/.json/.md and figures; `scenario`: the campaign's effective scenario.
+    The previous report's files are replaced together (io_atomic.staged_files).
 
     Error statistics and the NEES test are given over the CONVERGED runs (`position_error_m`,
     `nees`), and the NEES also over all numerically finished runs (`nees_all_runs`), in which a
     diverged run shows as a huge ANEES; the 3D rms distribution is over all runs."""
-    out = Path(out_dir)
+    target = Path(out_dir)
+    with staged_files(target) as tmp:
+        res = _write_montecarlo_report(tmp, records, scenario)
+    res.files.update({k: target / res.files[k].name for k in ("csv", "json", "md")})
+    return res
+
+
+def _write_montecarlo_report(out: Path, records: list[dict], scenario) -> MonteCarloResult:
     scenario_name = scenario.name
     window = float(records[0]["job"]["window_s"])
     with (out / "montecarlo.csv.tmp").open("w", newline="") as f:

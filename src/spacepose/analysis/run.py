@@ -15,6 +15,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..camera import Camera
+from ..io_atomic import staged_dir
 from ..navigation import (
     FilterConfig,
     FilterState,
@@ -30,7 +31,9 @@ from ..navigation.mekf import REJECT_REASONS, relative_rate
 from ..orbits import KeplerianElements
 from ..rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
 from ..simulation.measurements import simulate_lines
+from ..validation import check_output_dir, check_run
 from .errors import fraction_within, pose_errors, steady_state_stats
+from .evidence import evidence_status, steady_state_window
 
 # A measurement source returns the associated lines at step k (or None and a reason to skip).
 MeasurementSource = Callable[[int, ServicerGeometry, FilterState], tuple]
@@ -351,6 +354,9 @@ def run_scenario(
     def prog(stage):
         return None if progress is None else (lambda f: progress(stage, f))
 
+    seed = check_run(scenario, seed)  # before computing: nothing runs on bad input
+    if out_dir is not None:
+        out_dir = check_output_dir(out_dir)
     timings = {}
     t0 = time.perf_counter()
     model = load_wireframe(scenario.target.spacecraft.model or "tango")
@@ -362,9 +368,12 @@ def run_scenario(
     source = (source_factory or simulated_source)(truth, model, camera, settings)
     run = run_filter(truth, model, camera, settings, source=source, progress=prog("filter"))
     timings.update(run.timings_s)
+    duration = float(truth.t_s[-1] - truth.t_s[0])
+    window, notes = steady_state_window(settings.steady_state_window_s, duration)
     summary = {
         "scenario": scenario.name,
-        **run.summary(settings.steady_state_window_s),
+        **evidence_status(run, settings.interval_s, settings.outages_s, window, notes),
+        **run.summary(window),
         "duration_s": float(truth.t_s[-1] - truth.t_s[0]),
         "interval_s": settings.interval_s,
         "lines": settings.lines,
@@ -378,17 +387,16 @@ def run_scenario(
         from . import report
 
         t1 = time.perf_counter()
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        report.write_time_series(out, truth, run)
-        figs = report.plot_errors(out, scenario.name, run, settings.outages_s)
-        figs.append(report.plot_trajectory(out, {scenario.name: truth}))
-        timings["report"] = time.perf_counter() - t1
-        timings["total"] = time.perf_counter() - t0
-        summary["runtime_s"] = {k: round(v, 3) for k, v in timings.items()}
-        report.write_json(out / "summary.json", summary)
-        report.write_run_report(out, scenario, summary, figs)
-        result.out_dir = out
+        with staged_dir(out_dir) as out:  # all old or all new (io_atomic)
+            report.write_time_series(out, truth, run)
+            figs = report.plot_errors(out, scenario.name, run, settings.outages_s)
+            figs.append(report.plot_trajectory(out, {scenario.name: truth}))
+            timings["report"] = time.perf_counter() - t1
+            timings["total"] = time.perf_counter() - t0
+            summary["runtime_s"] = {k: round(v, 3) for k, v in timings.items()}
+            report.write_json(out / "summary.json", summary)
+            report.write_run_report(out, scenario, summary, figs)
+        result.out_dir = Path(out_dir)
     else:
         timings["total"] = time.perf_counter() - t0
         summary["runtime_s"] = {k: round(v, 3) for k, v in timings.items()}

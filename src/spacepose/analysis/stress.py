@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io_atomic import staged_files
 from .campaign import CONVERGED_RMS_M, Job, run_campaign
 
 KINDS = ("noise", "interval", "init-error")
@@ -434,9 +435,15 @@ def _observations(kind: str, rows: list[dict]) -> list[str]:
 def write_stress_report(
     kind: str, records: list[dict], out_dir, scenario_name: str = "roe3"
 ) -> dict:
-    """stress_<kind>.csv, stress_<kind>_levels.csv, stress_<kind>.md and figures."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    """stress_<kind>.csv, stress_<kind>_levels.csv, stress_<kind>.md and figures, replacing
+    the previous report's files together (io_atomic.staged_files)."""
+    target = Path(out_dir)
+    with staged_files(target) as tmp:
+        files = _write_stress_report(kind, records, tmp, scenario_name)
+    return {**files, **{k: target / files[k].name for k in ("csv", "levels_csv", "md")}}
+
+
+def _write_stress_report(kind: str, records: list[dict], out: Path, scenario_name: str) -> dict:
     info = _INFO[kind]
     records = sorted(
         records,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..io_atomic import staged_dir
+from ..validation import check_output_dir, check_run, check_seed
 from .errors import PAPER_TABLE4, paper_rms_3d
 from .report import TABLE4_HEADER, plot_trajectory, table4_rows, write_csv
 from .run import run_scenario
@@ -15,13 +17,21 @@ def reproduce_table4(out_dir, seed: int | None = None, progress=None) -> dict:
     """Run roe1-3 (each in out_dir/<case>) and write table4.md and table4.csv in out_dir."""
     from ..simulation.scenario import load_scenario
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    results = {}
-    for name in CASES:
-        sc = load_scenario(name)
-        cb = None if progress is None else (lambda stage, f, n=name: progress(n, stage, f))
-        results[name] = run_scenario(sc, out / name, seed=seed, progress=cb)
+    seed = check_seed(seed)
+    target = check_output_dir(out_dir)
+    scenarios = {name: load_scenario(name) for name in CASES}
+    for sc in scenarios.values():
+        check_run(sc, seed)
+    with staged_dir(target) as out:  # the table and its three runs change together
+        results = {}
+        for name, sc in scenarios.items():
+            cb = None if progress is None else (lambda stage, f, n=name: progress(n, stage, f))
+            results[name] = run_scenario(sc, out / name, seed=seed, progress=cb)
+        _write_table(out, results)
+    return {n: r.summary for n, r in results.items()}
+
+
+def _write_table(out: Path, results: dict) -> None:
     lines = [
         "# Table 4 reproduced: steady-state errors (last 1000 s), mean ± std",
         "",
@@ -61,7 +71,6 @@ def reproduce_table4(out_dir, seed: int | None = None, progress=None) -> dict:
         w = csv.writer(f)
         w.writerow(header)
         w.writerows(rows)
-    return {n: r.summary for n, r in results.items()}
 
 
 __all__ = ["reproduce_table4", "write_csv"]

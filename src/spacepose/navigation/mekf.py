@@ -22,6 +22,13 @@ from ..rotations import (
     quat_multiply,
     quat_normalize,
 )
+from ..validation import (
+    check_geometry,
+    check_initial_pose,
+    check_lines,
+    check_predict,
+    check_state,
+)
 from .dynamics import (
     attitude_stm_and_noise,
     propagate_attitude_euler,
@@ -83,6 +90,7 @@ class FilterConfig:
             ),
             "filter",
         )
+        check_fields(self, ("gate_sigma",), "filter", positive=True)
         if int(self.iterations) < 1:
             raise InputError(f"filter.iterations must be >= 1, got {self.iterations}")
         if self.rate_model not in RATE_MODELS:
@@ -234,6 +242,8 @@ def initialize_state(
     """
     if rate_model not in RATE_MODELS:
         raise InputError(f"rate_model must be one of {RATE_MODELS}, got {rate_model!r}")
+    check_initial_pose(t, t_c)
+    check_geometry(geom)
     q_c_t = quat_normalize(as_array(q_c_t, (4,), "q_c_t"), "q_c_t")
     t_c = as_array(t_c, (3,), "t_c")
     v_c = np.zeros(3) if v_c is None else as_array(v_c, (3,), "v_c")
@@ -294,8 +304,7 @@ def predict(state: FilterState, geom, dt: float, config: FilterConfig) -> Filter
     servicer at rest in inertial space)."""
     if isinstance(geom, KeplerianElements):
         geom = ServicerGeometry(chief=geom, R_c_rtn=np.eye(3))
-    if not np.isfinite(dt) or dt < 0:
-        raise InputError(f"propagation step must be finite and >= 0, got {dt}")
+    dt = check_predict(state, geom, dt)  # finite inputs, bounded step (spacepose.validation)
     if dt == 0:
         return state
     chief = geom.chief
@@ -506,6 +515,9 @@ def update_lines(
     state one pass is enough and no iteration happens.
     The lines accepted by the gates of the first pass are kept for the later passes.
     """
+    check_lines(meas)
+    check_state(state)
+    check_geometry(geom)
     if len(meas) == 0:
         return state, UpdateStats() if stats is None else stats
     x, P, used, st = _sequential_pass(state, geom, meas, config, np.zeros(N_ERR), None)

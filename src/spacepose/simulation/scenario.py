@@ -18,7 +18,7 @@ import difflib
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from importlib import resources
 from pathlib import Path
@@ -29,6 +29,7 @@ import numpy as np
 
 from spacepose.errors import ConfigError
 from spacepose.orbits import MU_EARTH, KeplerianElements
+from spacepose.validation import check_perigee, check_scenario_size, plain
 
 __all__ = [
     "AttitudeConfig",
@@ -593,14 +594,9 @@ _TOP_TABLES = ("servicer", "target", "camera", "measurements", "filter", "truth"
 
 def _parse_orbit(data) -> OrbitConfig:
     t = _Table(data, "servicer.orbit", _ORBIT_KEYS)
-    from spacepose.orbits import R_EARTH
-
     a = t.number("a_m", gt=0.0)
     e = t.number("e", ge=0.0, lt=1.0)
-    if a * (1.0 - e) <= R_EARTH:
-        raise ConfigError(
-            f"servicer.orbit.a_m, e give a perigee radius {a * (1.0 - e):.1f} m inside the Earth"
-        )
+    check_perigee(a, e)
     i_deg = t.number("i_deg", ge=0.0, le=180.0)
     if abs(math.sin(math.radians(i_deg))) < 1e-6:
         raise ConfigError(
@@ -705,7 +701,7 @@ def _parse_measurements(data, step_s: float) -> MeasurementConfig:
     return MeasurementConfig(
         interval_s=interval,
         lines=t.integer("lines", 4, ge=1),
-        pixel_noise_px=t.number("pixel_noise_px", 5.0, ge=0.0),
+        pixel_noise_px=t.number("pixel_noise_px", 5.0, gt=0.0),
         seed=t.integer("seed", 1, ge=0),
         min_length_px=t.number("min_length_px", 20.0, ge=0.0),
     )
@@ -824,6 +820,7 @@ def _from_dict(d, source, base) -> Scenario:
         from_period = True
     if duration < step:
         raise ConfigError(f"duration_s must be >= step_s = {step}, got {duration}")
+    check_scenario_size(duration, step)
 
     tgt = _Table(top.raw("target"), "target", (), ("roe_m", "attitude", "spacecraft"))
     roe_t = _Table(tgt.raw("roe_m"), "target.roe_m", _ROE_KEYS)
@@ -926,10 +923,15 @@ def with_overrides(
             node = nxt
         leaf = parts[-1]
         if isinstance(value, Mapping) and isinstance(node.get(leaf), dict):
-            node[leaf].update(value)
+            node[leaf].update({k: plain(v) for k, v in value.items()})
         else:
-            node[leaf] = value.tolist() if isinstance(value, np.ndarray) else value
-    return scenario_from_dict(d, source=scenario.source, check_assets=check_assets)
+            node[leaf] = plain(value)  # numpy scalars/arrays as Python numbers/lists
+    try:  # the error names the override, not the scenario file it did not come from
+        new = scenario_from_dict(d, check_assets=check_assets)
+    except ConfigError as exc:
+        keys = ", ".join(str(k) for k in overrides)
+        raise ConfigError(f"with overrides {keys}: {exc}") from exc.__cause__
+    return replace(new, source=scenario.source)
 
 
 # ============================================================================================

@@ -49,6 +49,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..camera import Camera
 from ..errors import InputError, NoPoseFound, check_fields
+from ..validation import check_image_complete, check_input_file
 
 REF_DIAG_PX = float(np.hypot(752.0, 580.0))  # the PRISMA image: pixel-scale parameters refer to it
 
@@ -223,9 +224,8 @@ def load_image(image) -> np.ndarray:
     arrays, wrong dtypes/shapes or non-finite values.
     """
     if isinstance(image, str | Path):
-        path = Path(image)
-        if not path.is_file():
-            raise InputError(f"image file not found: {path}")
+        path = check_input_file(image, "image file")
+        check_image_complete(path)
         img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if img is None:
             raise InputError(f"image file {path} is not a readable image")

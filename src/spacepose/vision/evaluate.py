@@ -35,10 +35,12 @@ import cv2
 import numpy as np
 
 from ..camera import Camera, load_camera
-from ..errors import InputError, NoPoseFound
+from ..errors import InputError, NoPoseFound, as_array
+from ..io_atomic import staged_dir
 from ..models import Wireframe, load_wireframe, visible_segments
 from ..render.labels import pose_from_speed_label as pose_from_speed
 from ..rotations import attitude_error_euler, dcm_from_quat, quat_from_dcm, rotation_angle
+from ..validation import check_image_complete, check_int, check_output_dir
 from .pose_init import InitParams, initialize_pose
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
@@ -98,18 +100,43 @@ class EvalResult:
 # labels
 
 
-def _label_entry(lab) -> tuple[np.ndarray, np.ndarray, bool | None] | None:
+def _label_vector(lab: dict, key: str, n: int, where: str) -> np.ndarray:
+    v = lab[key]
+    if isinstance(v, str | bytes) or not isinstance(v, list | tuple):
+        raise InputError(f"{where}: {key} must be a list of {n} numbers, got {v!r}")
+    try:
+        arr = as_array(v, (n,), f"{where}: {key}")
+    except InputError as exc:
+        raise InputError(f"{where}: {key} must be a list of {n} finite numbers, got {v!r}") from exc
+    return arr
+
+
+def _label_entry(lab, where: str = "label", strict: bool = True):
+    """(q_c_t, t_c, earth) from one label; None for null (an unlabelled image). A label with
+    bad values raises InputError naming `where` and the field; one with neither pose
+    convention raises too (`strict`) or counts as unlabelled."""
     if lab is None:
         return None
+    if not isinstance(lab, dict):
+        raise InputError(f"{where} must be an object, got {lab!r}")
     if "q_c_t" in lab and ("t_c_m" in lab or "t_c" in lab):
-        q = np.asarray(lab["q_c_t"], float)
+        q = _label_vector(lab, "q_c_t", 4, where)
+        if np.linalg.norm(q) < 1e-9:
+            raise InputError(f"{where}: q_c_t must be a non-zero quaternion")
         q = q / np.linalg.norm(q)
-        t = np.asarray(lab.get("t_c_m", lab.get("t_c")), float)
+        t = _label_vector(lab, "t_c_m" if "t_c_m" in lab else "t_c", 3, where)
         earth = lab.get("earth")
         return q, t, (bool(earth) if earth is not None else None)
     if "q_vbs2tango_true" in lab and "r_Vo2To_vbs_true" in lab:
-        q, t = pose_from_speed(lab["q_vbs2tango_true"], lab["r_Vo2To_vbs_true"])
+        q0 = _label_vector(lab, "q_vbs2tango_true", 4, where)
+        t0 = _label_vector(lab, "r_Vo2To_vbs_true", 3, where)
+        q, t = pose_from_speed(q0, t0)
         return q, t, None
+    if strict:
+        raise InputError(
+            f"{where} has neither q_c_t + t_c_m nor q_vbs2tango_true + r_Vo2To_vbs_true "
+            f"(keys: {sorted(lab)})"
+        )
     return None
 
 
@@ -127,22 +154,28 @@ def read_labels(folder) -> dict:
         entries = data.get("images", data) if isinstance(data, dict) else data
         if isinstance(entries, dict):
             for name, lab in entries.items():
-                labels[name] = _label_entry(lab)
+                labels[name] = _label_entry(lab, f"{index} [{name!r}]")
         elif isinstance(entries, list):
-            for lab in entries:
+            for k, lab in enumerate(entries):
                 if not isinstance(lab, dict):
-                    continue
+                    raise InputError(f"{index}: entry {k} must be an object, got {lab!r}")
                 name = lab.get("image", lab.get("filename"))
-                if name:
-                    labels[name] = _label_entry(lab)
+                if not isinstance(name, str) or not name:
+                    raise InputError(f"{index}: entry {k} needs an 'image' file name")
+                labels[name] = _label_entry(lab, f"{index} [{name!r}]")
+        else:
+            raise InputError(
+                f"{index} must hold an object or a list of labels, got {type(entries).__name__}"
+            )
     for name in images:
         if labels.get(name) is None:
             side = (folder / name).with_suffix(".json")
             if side.is_file() and side.name != "labels.json":
                 try:
-                    labels[name] = _label_entry(json.loads(side.read_text()))
-                except (OSError, json.JSONDecodeError):
-                    labels[name] = None
+                    lab = json.loads(side.read_text())
+                except (OSError, json.JSONDecodeError) as exc:
+                    raise InputError(f"{side} is not readable JSON: {exc}") from exc
+                labels[name] = _label_entry(lab, str(side), strict=False)
     return {k: v for k, v in labels.items() if k in images}
 
 
@@ -218,14 +251,15 @@ def _errors(q_est, t_est, q_true, t_true):
 
 def evaluate_image(image_path, camera, model, label=None, params=InitParams()):
     """(ImageResult, PoseEstimate | None, the loaded image) for one image file."""
-    img = cv2.imread(str(image_path), cv2.IMREAD_GRAYSCALE)
     name = Path(image_path).name
+    try:
+        check_image_complete(image_path)
+        img = cv2.imread(str(image_path), cv2.IMREAD_GRAYSCALE)
+        why = "unreadable image file"
+    except InputError:
+        img, why = None, "truncated image file"
     if img is None:
-        return (
-            ImageResult(name, label is not None, False, "unreadable image file", 0.0),
-            None,
-            None,
-        )
+        return ImageResult(name, label is not None, False, why, 0.0), None, None
     q_true = t_true = earth = None
     if label is not None:
         q_true, t_true, earth = label
@@ -438,12 +472,27 @@ def evaluate_folder(
         raise InputError(f"not a folder: {folder}")
     cam = camera if isinstance(camera, Camera) else load_camera(camera)
     mdl = model if isinstance(model, Wireframe) else load_wireframe(model)
+    if limit is not None:
+        limit = check_int(limit, "limit", ge=1)
+    target = check_output_dir(
+        Path(out_dir) if out_dir is not None else Path("runs") / "pose_init_eval" / folder.name
+    )
     labels = read_labels(folder)
     names = sorted(labels)[: limit if limit is not None else None]
     if not names:
         raise InputError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {folder}")
-    out = Path(out_dir) if out_dir is not None else Path("runs") / "pose_init_eval" / folder.name
-    out.mkdir(parents=True, exist_ok=True)
+    with staged_dir(target) as out:  # all old or all new (io_atomic)
+        res = _evaluate(folder, names, labels, cam, mdl, params, out, overlays)
+    return EvalResult(
+        res.results,
+        res.summary,
+        target / res.csv_path.name,
+        target / res.markdown_path.name,
+        None if res.overlay_dir is None else target / res.overlay_dir.name,
+    )
+
+
+def _evaluate(folder, names, labels, cam, mdl, params, out: Path, overlays: bool) -> EvalResult:
     ov_dir = out / "overlays" if overlays else None
     if ov_dir is not None:
         ov_dir.mkdir(exist_ok=True)

@@ -1,0 +1,79 @@
+"""Is a run's result backed by measurements? The `status` of summary.json.
+
+status "ok": the filter used lines at most measurement epochs, also in the steady-state window.
+status "warning": the result is what the user asked for but means less than usual: requested
+outages cover every measurement time or the whole steady-state window, or the run is shorter
+than the window (statistics then span the whole run, transient included). The reasons are in
+``status_reasons`` and printed by the CLI.
+status "failed": the filter received no, or almost no, measurements (fewer than
+``MIN_USED_FRACTION`` of the epochs outside requested outages gave a used line), or none in the
+steady-state window, without an outage asking for it. The CLI exits with code 1 and the reason.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..validation import MIN_USED_FRACTION
+
+__all__ = ["STATUSES", "evidence_status", "steady_state_window"]
+
+STATUSES = ("ok", "warning", "failed")
+
+
+def steady_state_window(window_s: float, duration_s: float) -> tuple[float, list[str]]:
+    """(window actually used, reasons): the window clipped to the run, said so when clipped."""
+    if window_s <= duration_s:
+        return window_s, []
+    return duration_s, [
+        f"the run ({duration_s:g} s) is shorter than the steady-state window ({window_s:g} s): "
+        "statistics span the whole run, convergence transient included"
+    ]
+
+
+def _epochs(t_s: np.ndarray, interval_s: float) -> np.ndarray:
+    """Indices of the measurement epochs (as the filter loop: every interval after t0)."""
+    out, nxt = [], t_s[0] + interval_s
+    for k in range(1, len(t_s)):
+        if t_s[k] >= nxt - 1e-9:
+            out.append(k)
+            nxt += interval_s
+    return np.asarray(out, int)
+
+
+def evidence_status(run, interval_s: float, outages, window_s: float, notes=()) -> dict:
+    """{"status", "status_reasons", "evidence": {...}} for a FilterRun."""
+    t = np.asarray(run.t_s, float)
+    ep = _epochs(t, interval_s)
+    in_out = np.array([any(a <= t[k] <= b for a, b in outages) for k in ep], bool)
+    used_ep = run.used[ep] > 0 if len(ep) else np.zeros(0, bool)
+    win = t[ep] >= t[-1] - window_s if len(ep) else np.zeros(0, bool)
+    avail, avail_win = ~in_out, ~in_out & win
+    ev = {
+        "measurement_epochs": int(len(ep)),
+        "in_requested_outages": int(in_out.sum()),
+        "epochs_with_lines_used": int(used_ep.sum()),
+        "steady_state_epochs": int(win.sum()),
+        "steady_state_epochs_with_lines_used": int((used_ep & win).sum()),
+    }
+    failed, warn = [], list(notes)
+    skipped = ", ".join(f"{k} {v}" for k, v in run.skipped.items() if k != "outage")
+    why = f" (skipped: {skipped})" if skipped else ""
+    if len(ep) and not avail.any():
+        warn.append("requested outages cover every measurement time: the filter only propagated")
+    elif avail.any() and not used_ep[avail].any():
+        failed.append(
+            f"the filter used no line measurement at any of {int(avail.sum())} epochs{why}"
+        )
+    elif avail.any() and used_ep[avail].mean() < MIN_USED_FRACTION:
+        failed.append(
+            f"the filter used lines at only {int(used_ep[avail].sum())} of {int(avail.sum())} "
+            f"measurement epochs (< {MIN_USED_FRACTION:.0%}){why}"
+        )
+    if not failed and win.any():
+        if not avail_win.any() and avail.any():
+            warn.append("requested outages cover the whole steady-state window")
+        elif avail_win.any() and not used_ep[avail_win].any():
+            failed.append(f"no line measurement was used in the steady-state window{why}")
+    status = "failed" if failed else "warning" if warn else "ok"
+    return {"status": status, "status_reasons": failed + warn, "evidence": ev}
