@@ -10,6 +10,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import json
+import signal
 from pathlib import Path
 
 import typer
@@ -27,10 +28,14 @@ class _Group(TyperGroup):
     operating-system error (disk full, permission) or MemoryError -> 2."""
 
     def invoke(self, ctx):
+        old = _interrupt_handlers()
         try:
             return super().invoke(ctx)
         except KeyboardInterrupt:
-            typer.echo("interrupted: no output was changed by the unfinished step", err=True)
+            typer.echo(
+                "interrupted: the unfinished output was discarded, earlier results are untouched",
+                err=True,
+            )
             raise typer.Exit(130) from None
         except OSError as exc:
             where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
@@ -39,6 +44,26 @@ class _Group(TyperGroup):
         except MemoryError:
             typer.echo("error: out of memory (reduce the run's size)", err=True)
             raise typer.Exit(2) from None
+        finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _interrupt_handlers() -> dict:
+    """SIGINT and SIGTERM unwind as KeyboardInterrupt (partial folders removed, exit 130),
+    also when the shell started us with SIGINT ignored (a background job); returns the old
+    handlers (none off the main thread)."""
+    old = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, _raise_interrupt)
+    except ValueError:  # not the main thread
+        pass
+    return old
 
 
 app = typer.Typer(

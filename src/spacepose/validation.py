@@ -94,12 +94,15 @@ def _nearest_existing(path: Path) -> Path:
     return p
 
 
-def _check_creatable(path: Path, what: str) -> None:
-    base = _nearest_existing(path.parent if not path.exists() else path)
-    if base != path and not base.is_dir():
-        raise InputError(f"{what} {path} is under {base}, which is a file, not a folder")
+def _check_creatable(path: Path, what: str, shown: Path | None = None) -> None:
+    """The folder `path` exists or can be made: its nearest existing ancestor (or itself) is a
+    writable folder."""
+    shown = path if shown is None else shown
+    base = _nearest_existing(path)
+    if not base.is_dir():
+        raise InputError(f"{what} {shown} is under {base}, which is a file, not a folder")
     if not os.access(base, os.W_OK | os.X_OK):
-        raise InputError(f"{what} {path}: {base} is not writable")
+        raise InputError(f"{what} {shown}: {base} is not writable")
 
 
 def check_output_dir(path, what: str = "output folder") -> Path:
@@ -118,7 +121,7 @@ def check_output_dir(path, what: str = "output folder") -> Path:
         if not os.access(p, os.W_OK | os.X_OK):
             raise InputError(f"{what} {p} is not writable")
     else:
-        _check_creatable(p, what)
+        _check_creatable(p.parent, what, p)
     return p
 
 
@@ -129,11 +132,9 @@ def check_output_file(path, what: str = "output file") -> Path:
     p = Path(path).expanduser()
     if p.is_dir():
         raise InputError(f"{what} {p} is an existing folder, not a file")
+    _check_creatable(p.parent, what, p)
     if p.exists() and not os.access(p, os.W_OK):
         raise InputError(f"{what} {p} is not writable")
-    _check_creatable(p.parent, what)
-    if p.parent.exists() and not p.parent.is_dir():
-        raise InputError(f"{what} {p} is under {p.parent}, which is a file, not a folder")
     return p
 
 

@@ -225,10 +225,10 @@ def load_image(image) -> np.ndarray:
     """
     if isinstance(image, str | Path):
         path = check_input_file(image, "image file")
-        check_image_complete(path)
         img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if img is None:
             raise InputError(f"image file {path} is not a readable image")
+        check_image_complete(path)
         return img
     if not isinstance(image, np.ndarray):
         raise InputError(f"image must be a numpy array or a file path, got {type(image).__name__}")

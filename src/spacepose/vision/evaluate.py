@@ -252,10 +252,11 @@ def _errors(q_est, t_est, q_true, t_true):
 def evaluate_image(image_path, camera, model, label=None, params=InitParams()):
     """(ImageResult, PoseEstimate | None, the loaded image) for one image file."""
     name = Path(image_path).name
+    img = cv2.imread(str(image_path), cv2.IMREAD_GRAYSCALE)
+    why = "unreadable image file"
     try:
-        check_image_complete(image_path)
-        img = cv2.imread(str(image_path), cv2.IMREAD_GRAYSCALE)
-        why = "unreadable image file"
+        if img is not None:
+            check_image_complete(image_path)
     except InputError:
         img, why = None, "truncated image file"
     if img is None:

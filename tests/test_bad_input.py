@@ -1,0 +1,566 @@
+"""Bad input, hostile or careless (issue 14): one test per case and per class of case.
+
+Every rejected input gives one line `error: ...` naming the field or path, exit code 2, in under
+2 s, with nothing written and any previous output intact; a result that no measurement backs
+exits 1 (or, when the user asked for it, says so with exit 0); Ctrl-C exits 130 with the old
+result intact. Most cases are refused before any computation, so the file runs in seconds.
+"""
+
+import errno
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from spacepose import validation
+from spacepose.analysis import report
+from spacepose.analysis.run import run_scenario
+from spacepose.cli import app
+from spacepose.errors import ConfigError, InputError
+from spacepose.navigation import (
+    FilterConfig,
+    LineMeasurements,
+    ServicerGeometry,
+    initialize_state,
+    predict,
+    update_lines,
+)
+from spacepose.orbits import KeplerianElements
+from spacepose.simulation.scenario import CameraConfig, load_scenario, with_overrides
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = (ROOT / "examples" / "my_scenario.toml").read_text()
+runner = CliRunner()
+
+
+def cli(args, code=2, contains=None):
+    """Invoke the CLI; assert the exit code, < 2 s and (code 2) one `error:` line."""
+    t0 = time.perf_counter()
+    res = runner.invoke(app, [str(a) for a in args])
+    dt = time.perf_counter() - t0
+    assert res.exit_code == code, (args, res.output, res.exception)
+    if code == 2:
+        lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("error:"), (args, res.output)
+        assert dt < 2.0, (args, dt)
+    if contains is not None:
+        assert contains in res.output, (args, res.output)
+    return res
+
+
+def toml(tmp_path, *replacements, name="s.toml"):
+    text = EXAMPLE.replace("duration_s = 3000.0", "duration_s = 30.0")
+    for old, new in replacements:
+        assert old in text, old
+        text = text.replace(old, new)
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def snapshot(folder: Path) -> dict:
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes() for p in folder.rglob("*") if p.is_file()
+    }
+
+
+@pytest.fixture
+def old_result(tmp_path):
+    """A folder holding a 'previous result' that must survive every failure."""
+    d = tmp_path / "prev"
+    d.mkdir()
+    (d / "summary.json").write_text('{"old": true}')
+    (d / "report.md").write_text("old report")
+    return d
+
+
+@pytest.fixture
+def fast_report(monkeypatch):
+    """Plots replaced by tiny files (the CSV/JSON/Markdown writers stay real): runs that must
+    compute take ~1 s."""
+
+    def plot_errors(out, name, run, outages):
+        for f in ("position_error.png", "attitude_error.png"):
+            (Path(out) / f).write_text(f"stub {run.t_s[-1]}")
+        return ["position_error.png", "attitude_error.png"]
+
+    def plot_trajectory(out, truths):
+        (Path(out) / "trajectory.png").write_text("stub")
+        return "trajectory.png"
+
+    monkeypatch.setattr(report, "plot_errors", plot_errors)
+    monkeypatch.setattr(report, "plot_trajectory", plot_trajectory)
+
+
+def no_partials(parent: Path):
+    left = [p.name for p in parent.iterdir() if ".partial-" in p.name or ".old-" in p.name]
+    assert not left, left
+
+
+# =============================================================================================
+# A. output paths, seeds and sizes: refused before computing
+# =============================================================================================
+def test_run_out_is_an_existing_file(tmp_path):
+    f = tmp_path / "file.txt"
+    f.write_text("keep")
+    cli(["run", "--set", "duration_s=30", "--out", f], contains="is an existing file")
+    assert f.read_text() == "keep"
+
+
+def test_run_out_under_a_file(tmp_path):
+    f = tmp_path / "file.txt"
+    f.write_text("keep")
+    cli(["run", "--set", "duration_s=30", "--out", f / "sub"], contains="which is a file")
+
+
+def _read_only(monkeypatch, folder: Path):
+    """Root ignores permission bits: make `folder` read-only for the checks' os.access."""
+    real = os.access
+    folder = folder.resolve()
+
+    def access(path, mode, *a, **k):
+        p = Path(path).resolve()
+        if (p == folder or folder in p.parents) and mode & os.W_OK:
+            return False
+        return real(path, mode, *a, **k)
+
+    monkeypatch.setattr(validation.os, "access", access)
+
+
+def test_run_out_in_a_read_only_folder(tmp_path, monkeypatch):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    _read_only(monkeypatch, ro)
+    cli(["run", "--set", "duration_s=30", "--out", ro / "out"], contains="is not writable")
+    assert not (ro / "out").exists()
+
+
+def test_run_default_out_in_a_read_only_working_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _read_only(monkeypatch, tmp_path)
+    cli(["run", "--set", "duration_s=30"], contains="is not writable")
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("seed", ["-1", "-5"])
+def test_run_negative_seed(tmp_path, seed):
+    cli(
+        ["run", "--set", "duration_s=30", "--seed", seed, "--out", tmp_path / "o"],
+        contains="--seed",
+    )
+    assert not (tmp_path / "o").exists()
+
+
+def test_table4_negative_seed_leaves_no_folder(tmp_path):
+    cli(["reproduce", "table4", "--seed", "-1", "--out", tmp_path / "t4"], contains="--seed")
+    assert not (tmp_path / "t4").exists()
+
+
+def test_table4_out_is_a_file(tmp_path):
+    f = tmp_path / "t4"
+    f.write_text("keep")
+    cli(["reproduce", "table4", "--out", f], contains="is an existing file")
+
+
+@pytest.mark.parametrize("spec", ["duration_s=1e15", "step_s=1e-6"])
+def test_run_size_beyond_the_stated_maximum(tmp_path, spec):
+    cli(["run", "--set", spec, "--out", tmp_path / "o"], contains="more than the maximum")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.fixture
+def image(tmp_path):
+    p = tmp_path / "img.png"
+    cv2.imwrite(str(p), np.zeros((580, 752), np.uint8))
+    return p
+
+
+def test_init_out_is_an_existing_folder(tmp_path, image):
+    cli(["init", image, "--out", tmp_path], contains="is an existing folder")
+
+
+def test_init_out_under_a_file(tmp_path, image):
+    cli(["init", image, "--out", image / "pose.json"], contains="which is a file")
+
+
+def test_init_out_read_only(tmp_path, image, monkeypatch):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    _read_only(monkeypatch, ro)
+    cli(["init", image, "--out", ro / "pose.json"], contains="is not writable")
+
+
+def test_init_debug_is_an_existing_file(tmp_path, image):
+    f = tmp_path / "dbg"
+    f.write_text("keep")
+    cli(["init", image, "--debug", f], contains="is an existing file")
+
+
+def _stub_pose(monkeypatch):
+    est = SimpleNamespace(
+        to_dict=lambda: {"q_c_t": [1.0, 0, 0, 0], "t_c_m": [0, 0, 5.0]},
+        hypotheses_tried=1,
+        candidates=[],
+        reprojection_error_px=0.5,
+        runtime_s=0.1,
+    )
+    import spacepose.vision.pose_init as pi
+
+    monkeypatch.setattr(pi, "initialize_pose", lambda *a, **k: est)
+
+
+def test_init_on_a_full_device_is_one_line(tmp_path, image, monkeypatch):
+    _stub_pose(monkeypatch)
+
+    def full(path, text):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(report, "write_text_atomic", full)
+    cli(["init", image, "--out", tmp_path / "pose.json"], contains="No space left on device")
+
+
+def _eval_folder(tmp_path, labels=None, side=None):
+    d = tmp_path / "set"
+    d.mkdir()
+    cv2.imwrite(str(d / "a.png"), np.zeros((580, 752), np.uint8))
+    if labels is not None:
+        (d / "labels.json").write_text(json.dumps(labels))
+    if side is not None:
+        (d / "a.json").write_text(json.dumps(side))
+    return d
+
+
+@pytest.mark.parametrize(
+    "q, word",
+    [([1.0, 0.0, 0.0], "q_c_t must be a list of 4"), ("1,0,0,0", "q_c_t must be a list of 4")],
+)
+def test_init_eval_bad_label_quaternion(tmp_path, q, word):
+    d = _eval_folder(tmp_path, {"images": [{"image": "a.png", "q_c_t": q, "t_c_m": [0, 0, 5]}]})
+    cli(["init-eval", d, "--out", tmp_path / "o"], contains=word)
+    assert not (tmp_path / "o").exists()
+
+
+def test_init_eval_per_image_json_with_a_string_position(tmp_path):
+    d = _eval_folder(tmp_path, side={"q_c_t": [1, 0, 0, 0], "t_c_m": "0 0 5"})
+    cli(["init-eval", d, "--out", tmp_path / "o"], contains="t_c_m must be a list of 3")
+
+
+def test_init_eval_malformed_labels_is_not_unlabelled(tmp_path):
+    d = _eval_folder(tmp_path, {"images": {"a.png": {"pose": [1, 2, 3]}}})
+    cli(["init-eval", d, "--out", tmp_path / "o"], contains="has neither q_c_t")
+
+
+def test_init_eval_negative_limit(tmp_path):
+    d = _eval_folder(tmp_path)
+    cli(["init-eval", d, "--limit", "-1", "--out", tmp_path / "o"], contains="--limit")
+
+
+def test_init_eval_out_is_a_file_or_read_only(tmp_path, monkeypatch):
+    d = _eval_folder(tmp_path)
+    f = tmp_path / "f"
+    f.write_text("keep")
+    cli(["init-eval", d, "--out", f], contains="is an existing file")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    _read_only(monkeypatch, ro)
+    cli(["init-eval", d, "--out", ro / "o"], contains="is not writable")
+
+
+def test_stress_out_is_a_file_or_read_only(tmp_path, monkeypatch):
+    f = tmp_path / "f"
+    f.write_text("keep")
+    args = ["stress", "noise", "--levels", "1", "--seeds", "1", "--workers", "0"]
+    cli([*args, "--out", f], contains="is an existing file")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    _read_only(monkeypatch, ro)
+    cli([*args, "--out", ro / "o"], contains="is not writable")
+
+
+def test_stress_window_longer_than_the_run(tmp_path):
+    toml_p = toml(tmp_path)
+    cli(
+        ["stress", "noise", "--scenario", toml_p, "--levels", "1", "--seeds", "1"]
+        + ["--workers", "0", "--window", "1000", "--out", tmp_path / "o"],
+        contains="longer than the run",
+    )
+    assert not (tmp_path / "o").exists()
+
+
+# =============================================================================================
+# B. transactional output folders: all old or all new
+# =============================================================================================
+STAGES = ("write_time_series", "plot_errors", "plot_trajectory", "write_json", "write_run_report")
+
+
+@pytest.mark.parametrize("stage", STAGES)
+@pytest.mark.parametrize("exc", [RuntimeError, KeyboardInterrupt])
+def test_interrupted_overwrite_leaves_the_previous_result(
+    tmp_path, fast_report, monkeypatch, stage, exc
+):
+    """A failure (or Ctrl-C) injected at each write stage of `run` over a finished run."""
+    sc = with_overrides(load_scenario("roe3"), {"duration_s": 20.0})
+    out = tmp_path / "run"
+    run_scenario(sc, out, seed=1)
+    before = snapshot(out)
+    assert {"summary.json", "report.md", "errors.csv", "trajectory.png"} <= set(before)
+    real = getattr(report, stage)
+
+    def boom(*a, **k):
+        if stage == "write_json" or stage == "write_run_report":
+            real(*a, **k)  # the file is written, then the failure: still all old
+        raise exc("injected")
+
+    monkeypatch.setattr(report, stage, boom)
+    with pytest.raises(exc):
+        run_scenario(sc, out, seed=2)
+    assert snapshot(out) == before
+    no_partials(tmp_path)
+
+
+def test_ctrl_c_exits_130_and_keeps_the_old_folder(tmp_path, fast_report, monkeypatch):
+    """Ctrl-C during CSV formatting: exit 130, not swallowed, old folder intact."""
+    sc_out = tmp_path / "o"
+    cli(["run", "--set", "duration_s=20", "--out", sc_out], code=0)
+    before = snapshot(sc_out)
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "write_csv", interrupted)
+    res = cli(["run", "--set", "duration_s=20", "--seed", "9", "--out", sc_out], code=130)
+    assert "interrupted" in res.output
+    assert snapshot(sc_out) == before
+    no_partials(tmp_path)
+
+
+def test_killed_run_leaves_a_consistent_folder(tmp_path):
+    """The real thing: `spacepose run` in a subprocess over a finished run, interrupted by
+    SIGINT during the computation and by SIGTERM while it writes its files."""
+    out = tmp_path / "o"
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    base = [sys.executable, "-m", "spacepose.cli", "run", "--set", "duration_s=20"]
+    base += ["--out", str(out)]
+    run_scenario(with_overrides(load_scenario("roe3"), {"duration_s": 20.0}), out, seed=1)
+    old = snapshot(out)
+    for k, (sig, when) in enumerate([(signal.SIGINT, "truth"), (signal.SIGTERM, "write")]):
+        log = tmp_path / f"stderr{k}.txt"
+        with log.open("w") as err:
+            p = subprocess.Popen(base + ["--seed", str(10 + k)], env=env, stdout=err, stderr=err)
+            t0 = time.time()
+            while time.time() - t0 < 60 and p.poll() is None:
+                if when == "write":
+                    if any(".partial-" in q.name for q in tmp_path.iterdir()):
+                        break
+                elif when in log.read_text():
+                    break
+                time.sleep(0.01)
+            p.send_signal(sig)
+            rc = p.wait(timeout=60)
+        now = snapshot(out)
+        if rc == 130:
+            assert now == old, f"{sig!r} during {when}: folder changed"
+            assert "interrupted" in log.read_text()
+        else:  # finished before the signal took effect (0, or killed at interpreter exit)
+            assert set(now) == set(old), (rc, log.read_text())
+            assert all(now[f] != old[f] for f in ("summary.json", "errors.csv"))
+            old = now
+        no_partials(tmp_path)
+
+
+_NEAR = "dlambda = -0.5\ndex = 0.0\ndey = 0.0\ndix = 0.0\ndiy = 0.0"
+
+
+# =============================================================================================
+# C. a result that means nothing: refused, or a loud status
+# =============================================================================================
+@pytest.mark.parametrize(
+    "repl, word",
+    [
+        (("boresight_rtn = [0.0, -1.0, 0.0]", "boresight_rtn = [0.0, 1.0, 0.0]"), "behind"),
+        (("dlambda = -15.0", "dlambda = -100000.0"), "no line can be measured"),
+        (("dlambda = -15.0\ndex = 0.0\ndey = 1.0\ndix = 0.0\ndiy = 1.0", _NEAR), "inside"),
+        (("boresight_rtn = [0.0, -1.0, 0.0]", "boresight_rtn = [1.0, -1.0, 0.0]"), "field of view"),
+        (("width = 1024\nheight = 768", "width = 1\nheight = 1"), "too small"),
+        (("a_m = 6978137.0", "a_m = 6478137.0"), "sensible atmosphere"),
+        (("a_m = 6978137.0", "a_m = 6000000.0"), "inside the Earth"),
+    ],
+    ids=["behind", "100km", "inside-servicer", "out-of-fov", "1px-camera", "atmosphere", "earth"],
+)
+def test_implausible_geometry_is_refused(tmp_path, repl, word):
+    cli(["run", "--scenario", toml(tmp_path, repl), "--out", tmp_path / "o"], contains=word)
+    assert not (tmp_path / "o").exists()
+
+
+def test_requested_whole_run_outage_is_said(tmp_path, fast_report):
+    out = tmp_path / "o"
+    res = cli(["run", "--set", "duration_s=20", "--outage", "0:20", "--out", out], code=0)
+    assert "warning:" in res.output and "outages cover every measurement time" in res.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "warning" and s["evidence"]["epochs_with_lines_used"] == 0
+
+
+def test_no_measurement_used_fails_loudly(tmp_path, fast_report):
+    """Every line gated out (not asked for): exit 1 with the reason; status failed on disk."""
+    out = tmp_path / "o"
+    res = cli(
+        ["run", "--set", "duration_s=20", "--set", "filter.gate_sigma=1e-9", "--out", out], code=1
+    )
+    assert "not backed by measurements" in res.output and "no line measurement" in res.output
+    assert json.loads((out / "summary.json").read_text())["status"] == "failed"
+
+
+def test_short_run_says_its_window_is_the_whole_run(tmp_path, fast_report):
+    out = tmp_path / "o"
+    res = cli(["run", "--set", "duration_s=20", "--out", out], code=0)
+    assert "shorter than the steady-state window" in res.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "warning" and s["steady_state_window_s"] == 20.0
+
+
+def test_unreachable_scheduler_that_answers_otherwise(tmp_path, monkeypatch):
+    """A TCP port that accepts and stays silent: refused within the timeout, not hung."""
+    import socket
+    import threading
+
+    from spacepose.analysis import campaign
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    conns = []
+    threading.Thread(target=lambda: conns.append(srv.accept()), daemon=True).start()
+    monkeypatch.setattr(campaign, "CONNECT_TIMEOUT_S", 1.0)
+    t0 = time.perf_counter()
+    res = runner.invoke(
+        app,
+        ["stress", "noise", "--levels", "1", "--seeds", "1", "--out", str(tmp_path / "o")]
+        + ["--scheduler", f"tcp://127.0.0.1:{srv.getsockname()[1]}"],
+    )
+    assert time.perf_counter() - t0 < 4.0
+    assert res.exit_code == 2 and "cannot reach the Dask scheduler" in res.output
+    srv.close()
+
+
+# =============================================================================================
+# D. messages that name the field
+# =============================================================================================
+@pytest.mark.parametrize(
+    "repl, word",
+    [
+        (("width = 1024", 'width = "wide"'), "camera.width must be an integer"),
+        (("width = 1024", "width = 752.7"), "camera.width must be a whole number"),
+        (("pixel_pitch_m = 5.5e-6", 'pixel_pitch_m = "5.5e-6"'), "camera.pixel_pitch_m"),
+        (("pixel_pitch_m = 5.5e-6", "pixel_pitch_m = [5.5e-6, 1e-6, 2e-6]"), "pixel_pitch_m"),
+        (("focal_length_m = 0.025", "K = [[1.0, 2.0], [3.0, 4.0]]"), "camera.K must be numeric"),
+        (("pixel_noise_px = 2.0", "pixel_noise_px = 0.0"), "pixel_noise_px must be > 0"),
+    ],
+    ids=["width-str", "width-float", "pitch-str", "pitch-3", "K-shape", "noise-0"],
+)
+def test_field_errors_name_the_field(tmp_path, repl, word):
+    cli(["run", "--scenario", toml(tmp_path, repl), "--out", tmp_path / "o"], contains=word)
+
+
+def test_set_unknown_key_blames_the_override_not_the_file(tmp_path):
+    res = cli(["run", "--set", "nosuch.key=3", "--out", tmp_path / "o"], contains="nosuch")
+    assert "with overrides nosuch.key" in res.output and "roe3.toml" not in res.output
+
+
+def test_init_on_a_folder(tmp_path):
+    cli(["init", tmp_path], contains="is a folder, not a file")
+
+
+def test_truncated_jpeg_is_refused(tmp_path):
+    img = np.full((580, 752), 80, np.uint8)
+    ok, buf = cv2.imencode(".jpg", img)
+    p = tmp_path / "cut.jpg"
+    p.write_bytes(buf.tobytes()[: len(buf) // 2])
+    cli(["init", p], contains="truncated")
+
+
+# =============================================================================================
+# E. the Python API raises InputError with the CLI's messages
+# =============================================================================================
+@pytest.fixture
+def geom():
+    chief = KeplerianElements(6.978e6, 0.001, 1.7, 0.1, 0.2, 0.3)
+    return ServicerGeometry(chief=chief, R_c_rtn=CameraConfig().R_c_rtn)
+
+
+@pytest.fixture
+def state(geom):
+    return initialize_state(0.0, [1.0, 0, 0, 0], [0.0, 0.0, 5.0], geom, omega_c=[0.01, 0, 0])
+
+
+@pytest.mark.parametrize("dt", [1e15, 1e6, math.inf, math.nan, -1.0])
+def test_predict_refuses_a_huge_or_bad_step_at_once(state, geom, dt):
+    t0 = time.perf_counter()
+    with pytest.raises(InputError, match="propagation step dt"):
+        predict(state, geom, dt, FilterConfig())
+    assert time.perf_counter() - t0 < 0.5
+
+
+def test_update_with_end_points_not_matching_the_line_count(state, geom):
+    k = 2
+    meas = LineMeasurements(
+        model_p1_t=np.zeros((3, 3)),
+        model_p2_t=np.ones((k, 3)),
+        normals_c=np.tile([1.0, 0, 0], (k, 1)),
+        basis_c=np.zeros((k, 2, 3)),
+        variances=np.ones((k, 2)),
+        length_px=np.full(k, 50.0),
+        edge_index=np.arange(k),
+    )
+    with pytest.raises(InputError, match="meas.model_p1_t has shape"):
+        update_lines(state, geom, meas, FilterConfig())
+
+
+@pytest.mark.parametrize("seed, word", [(-1, ">= 0"), ("abc", "integer"), (1.5, "integer")])
+def test_run_scenario_bad_seed(seed, word, tmp_path):
+    sc = with_overrides(load_scenario("roe3"), {"duration_s": 20.0})
+    with pytest.raises(InputError, match=f"seed must be .*{word}"):
+        run_scenario(sc, tmp_path / "o", seed=seed)
+    assert not (tmp_path / "o").exists()
+
+
+def test_nan_attitude_or_covariance_is_refused(state, geom):
+    bad_geom = replace(geom, R_c_rtn=np.full((3, 3), np.nan))
+    with pytest.raises(InputError, match="geom.R_c_rtn contains non-finite"):
+        predict(state, bad_geom, 1.0, FilterConfig())
+    P = state.P.copy()
+    P[3, 3] = np.nan
+    with pytest.raises(InputError, match="state.P contains non-finite"):
+        predict(replace(state, P=P), geom, 1.0, FilterConfig())
+
+
+def test_initialize_state_nan_time_or_target_behind(geom):
+    with pytest.raises(InputError, match="t must be finite"):
+        initialize_state(math.nan, [1.0, 0, 0, 0], [0, 0, 5.0], geom)
+    with pytest.raises(InputError, match="behind the camera"):
+        initialize_state(0.0, [1.0, 0, 0, 0], [0, 0, -5.0], geom)
+
+
+def test_filter_config_gate_sigma_zero_as_the_loader():
+    with pytest.raises(InputError, match="filter.gate_sigma must be finite and > 0"):
+        FilterConfig(gate_sigma=0.0)
+    with pytest.raises(ConfigError, match="filter.gate_sigma must be > 0"):
+        with_overrides(load_scenario("roe3"), {"filter.gate_sigma": 0.0})
+
+
+def test_with_overrides_accepts_numpy_integers():
+    sc = with_overrides(
+        load_scenario("roe3"), {"measurements.lines": np.int64(6), "measurements.seed": np.int32(3)}
+    )
+    assert sc.measurements.lines == 6 and type(sc.measurements.lines) is int
+    assert sc.measurements.seed == 3
