@@ -112,15 +112,13 @@ def no_partials(parent: Path):
 # A. output paths, seeds and sizes: refused before computing
 # =============================================================================================
 def test_run_out_is_an_existing_file(tmp_path):
-    f = tmp_path / "file.txt"
-    f.write_text("keep")
+    f = _file(tmp_path, "file.txt")
     cli(["run", "--set", "duration_s=30", "--out", f], contains="is an existing file")
     assert f.read_text() == "keep"
 
 
 def test_run_out_under_a_file(tmp_path):
-    f = tmp_path / "file.txt"
-    f.write_text("keep")
+    f = _file(tmp_path, "file.txt")
     cli(["run", "--set", "duration_s=30", "--out", f / "sub"], contains="which is a file")
 
 
@@ -138,10 +136,21 @@ def _read_only(monkeypatch, folder: Path):
     monkeypatch.setattr(validation.os, "access", access)
 
 
-def test_run_out_in_a_read_only_folder(tmp_path, monkeypatch):
+def _ro(tmp_path, monkeypatch) -> Path:
     ro = tmp_path / "ro"
     ro.mkdir()
     _read_only(monkeypatch, ro)
+    return ro
+
+
+def _file(tmp_path, name: str) -> Path:
+    f = tmp_path / name
+    f.write_text("keep")
+    return f
+
+
+def test_run_out_in_a_read_only_folder(tmp_path, monkeypatch):
+    ro = _ro(tmp_path, monkeypatch)
     cli(["run", "--set", "duration_s=30", "--out", ro / "out"], contains="is not writable")
     assert not (ro / "out").exists()
 
@@ -168,8 +177,7 @@ def test_table4_negative_seed_leaves_no_folder(tmp_path):
 
 
 def test_table4_out_is_a_file(tmp_path):
-    f = tmp_path / "t4"
-    f.write_text("keep")
+    f = _file(tmp_path, "t4")
     cli(["reproduce", "table4", "--out", f], contains="is an existing file")
 
 
@@ -195,15 +203,12 @@ def test_init_out_under_a_file(tmp_path, image):
 
 
 def test_init_out_read_only(tmp_path, image, monkeypatch):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    _read_only(monkeypatch, ro)
+    ro = _ro(tmp_path, monkeypatch)
     cli(["init", image, "--out", ro / "pose.json"], contains="is not writable")
 
 
 def test_init_debug_is_an_existing_file(tmp_path, image):
-    f = tmp_path / "dbg"
-    f.write_text("keep")
+    f = _file(tmp_path, "dbg")
     cli(["init", image, "--debug", f], contains="is an existing file")
 
 
@@ -268,23 +273,17 @@ def test_init_eval_negative_limit(tmp_path):
 
 def test_init_eval_out_is_a_file_or_read_only(tmp_path, monkeypatch):
     d = _eval_folder(tmp_path)
-    f = tmp_path / "f"
-    f.write_text("keep")
+    f = _file(tmp_path, "f")
     cli(["init-eval", d, "--out", f], contains="is an existing file")
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    _read_only(monkeypatch, ro)
+    ro = _ro(tmp_path, monkeypatch)
     cli(["init-eval", d, "--out", ro / "o"], contains="is not writable")
 
 
 def test_stress_out_is_a_file_or_read_only(tmp_path, monkeypatch):
-    f = tmp_path / "f"
-    f.write_text("keep")
+    f = _file(tmp_path, "f")
     args = ["stress", "noise", "--levels", "1", "--seeds", "1", "--workers", "0"]
     cli([*args, "--out", f], contains="is an existing file")
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    _read_only(monkeypatch, ro)
+    ro = _ro(tmp_path, monkeypatch)
     cli([*args, "--out", ro / "o"], contains="is not writable")
 
 
