@@ -368,6 +368,8 @@ def dataset(
     try:
         if n < 1:
             raise SpaceposeError(f"--n must be >= 1, got {n}")
+        check_seed(seed, "--seed")
+        check_output_dir(out, "--out")
         cam = load_camera(camera)
         with _progress() as bar:
             task = bar.add_task("rendering", total=n)

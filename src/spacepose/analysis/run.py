@@ -31,7 +31,13 @@ from ..navigation.mekf import REJECT_REASONS, relative_rate
 from ..orbits import KeplerianElements
 from ..rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
 from ..simulation.measurements import simulate_lines
-from ..validation import check_output_dir, check_run
+from ..validation import (
+    check_int,
+    check_number,
+    check_output_dir,
+    check_run,
+    check_seed,
+)
 from .errors import fraction_within, pose_errors, steady_state_stats
 from .evidence import evidence_status, steady_state_window
 
@@ -66,6 +72,14 @@ class RunSettings:
     initial: InitialErrors = field(default_factory=InitialErrors)
     outages_s: tuple = ()
     steady_state_window_s: float = 1000.0
+
+    def __post_init__(self):  # the API's RunSettings obey the scenario file's rules
+        check_number(self.interval_s, "measurements.interval_s", gt=0.0)
+        check_int(self.lines, "measurements.lines", ge=1)
+        check_number(self.pixel_noise_px, "measurements.pixel_noise_px", gt=0.0)
+        check_number(self.min_length_px, "measurements.min_length_px", ge=0.0)
+        check_seed(self.seed, "measurements.seed")
+        check_number(self.steady_state_window_s, "steady_state_window_s", gt=0.0)
 
 
 @dataclass

@@ -25,6 +25,7 @@ from ..rotations import (
 from ..validation import (
     check_geometry,
     check_initial_pose,
+    check_int,
     check_lines,
     check_predict,
     check_state,
@@ -91,8 +92,9 @@ class FilterConfig:
             "filter",
         )
         check_fields(self, ("gate_sigma",), "filter", positive=True)
-        if int(self.iterations) < 1:
-            raise InputError(f"filter.iterations must be >= 1, got {self.iterations}")
+        object.__setattr__(
+            self, "iterations", check_int(self.iterations, "filter.iterations", ge=1)
+        )
         if self.rate_model not in RATE_MODELS:
             raise InputError(
                 f"filter.rate_model must be one of {RATE_MODELS}, got {self.rate_model!r}"
