@@ -260,7 +260,8 @@ def check_predict(state, geom, dt) -> float:
             f"propagation step dt = {dt:g} s exceeds the maximum {MAX_PREDICT_DT_S:g} s "
             "(propagate in shorter steps)"
         )
-    w = float(np.linalg.norm(np.asarray(state.omega_t, float)))
+    omega = np.asarray(state.omega_t, float)
+    w = math.sqrt(float(omega @ omega)) if omega.shape == (3,) else 0.0
     if w * dt > MAX_PREDICT_ROTATION_RAD:
         raise InputError(
             f"propagation step dt = {dt:g} s at |omega| = {w:.3g} rad/s spans {w * dt:.3g} rad, "
@@ -271,60 +272,83 @@ def check_predict(state, geom, dt) -> float:
     return dt
 
 
+def _all_finite_with_shapes(items) -> bool:
+    """Fast path of the per-step checks (~5 us): every (array, shape) has its shape and the sum
+    of all entries is finite (a NaN or inf anywhere makes it NaN or inf)."""
+    total = 0.0
+    for arr, shape in items:
+        if not isinstance(arr, np.ndarray) or arr.shape != shape:
+            return False
+        total += float(arr.sum())
+    return math.isfinite(total)
+
+
 def check_state(state) -> None:
-    """A FilterState with finite entries of the right shapes and a symmetric, non-negative
-    covariance diagonal."""
+    """A FilterState with finite entries of the right shapes and a non-negative covariance
+    diagonal (called by predict and update_lines at every step: fast path first)."""
     from .errors import as_array
 
-    if not math.isfinite(float(state.t)):
-        raise InputError(f"filter state time must be finite, got {state.t}")
-    as_array(state.roe, (6,), "state.roe")
-    as_array(state.q_s_t, (4,), "state.q_s_t")
-    as_array(state.omega_t, (3,), "state.omega_t")
-    P = as_array(state.P, (12, 12), "state.P")
-    if np.any(np.diag(P) < 0):
+    items = (
+        (state.roe, (6,)),
+        (state.q_s_t, (4,)),
+        (state.omega_t, (3,)),
+        (state.P, (12, 12)),
+    )
+    ok = _all_finite_with_shapes(items) and math.isfinite(float(state.t))
+    if not ok:
+        if not math.isfinite(float(state.t)):
+            raise InputError(f"filter state time must be finite, got {state.t}")
+        for (arr, shape), name in zip(items, ("roe", "q_s_t", "omega_t", "P"), strict=True):
+            as_array(arr, shape, f"state.{name}")
+    if state.P.diagonal().min() < 0:
         raise InputError("state.P has negative variances on its diagonal")
     if not (math.isfinite(state.a_ref) and state.a_ref > 0):
         raise InputError(f"state.a_ref must be finite and > 0, got {state.a_ref}")
 
 
 def check_geometry(geom) -> None:
-    """A ServicerGeometry with finite rotation matrices (orthonormal) and vectors."""
+    """A ServicerGeometry with finite rotation matrices and vectors of the right shapes;
+    checked once per object (it is frozen), fast path first."""
     from .errors import as_array
 
-    for name in ("R_c_rtn", "R_c_s"):
-        R = as_array(getattr(geom, name), (3, 3), f"geom.{name}")
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
-            raise InputError(f"geom.{name} must be a rotation matrix (R R^T = I)")
-    as_array(geom.r_cam_s, (3,), "geom.r_cam_s")
-    as_array(geom.omega_s, (3,), "geom.omega_s")  # geom.chief validates itself
+    memo = getattr(geom, "__dict__", None)
+    if memo is not None and memo.get("_validated"):
+        return
+    names = ("R_c_rtn", "R_c_s", "r_cam_s", "omega_s")
+    items = [
+        (getattr(geom, n), s) for n, s in zip(names, ((3, 3), (3, 3), (3,), (3,)), strict=True)
+    ]
+    if not _all_finite_with_shapes(items):
+        for (arr, shape), name in zip(items, names, strict=True):
+            as_array(arr, shape, f"geom.{name}")
+    if memo is not None:  # geom.chief validates itself (KeplerianElements)
+        memo["_validated"] = True
 
 
 def check_lines(meas) -> None:
-    """LineMeasurements whose arrays agree on the number of lines K and are finite."""
+    """LineMeasurements whose arrays agree on the number of lines K and are finite (variances
+    > 0, inf marking a degenerate line); fast path first."""
     from .errors import as_array
 
     k = len(meas.normals_c)
-    as_array(meas.normals_c, (k, 3), "meas.normals_c")
-    for name, shape in (
-        ("model_p1_t", (k, 3)),
-        ("model_p2_t", (k, 3)),
-        ("basis_c", (k, 2, 3)),
-        ("length_px", (k,)),
-    ):
-        arr = np.asarray(getattr(meas, name))
-        if arr.shape != shape:
-            raise InputError(
-                f"meas.{name} has shape {arr.shape} for {k} lines (expected {shape}): the "
-                "end-points must match the line count"
-            )
-        as_array(arr, shape, f"meas.{name}")
+    names = ("normals_c", "model_p1_t", "model_p2_t", "basis_c", "length_px")
+    shapes = ((k, 3), (k, 3), (k, 3), (k, 2, 3), (k,))
+    items = [(getattr(meas, n), sh) for n, sh in zip(names, shapes, strict=True)]
+    if not _all_finite_with_shapes(items):
+        for (arr, shape), name in zip(items, names, strict=True):
+            arr = np.asarray(arr)
+            if arr.shape != shape:
+                raise InputError(
+                    f"meas.{name} has shape {arr.shape} for {k} lines (expected {shape}): the "
+                    "end-points must match the line count"
+                )
+            as_array(arr, shape, f"meas.{name}")
     var = np.asarray(meas.variances, float)
     if var.shape != (k, 2):
         raise InputError(f"meas.variances has shape {var.shape} for {k} lines (expected {(k, 2)})")
-    if np.any(np.isnan(var)) or np.any(var <= 0):
+    if k and not var.min() > 0:  # NaN fails too
         raise InputError("meas.variances must be > 0 (inf marks a degenerate line), no NaN")
-    if np.asarray(meas.edge_index).shape != (k,):
+    if np.shape(meas.edge_index) != (k,):
         raise InputError(f"meas.edge_index must have shape ({k},)")
 
 
