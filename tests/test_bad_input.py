@@ -563,3 +563,99 @@ def test_with_overrides_accepts_numpy_integers():
     )
     assert sc.measurements.lines == 6 and type(sc.measurements.lines) is int
     assert sc.measurements.seed == 3
+
+
+# =============================================================================================
+# the transaction and evidence helpers themselves
+# =============================================================================================
+def test_staged_dir_all_old_or_all_new(old_result):
+    from spacepose.io_atomic import staged_dir
+
+    before = snapshot(old_result)
+    with pytest.raises(RuntimeError), staged_dir(old_result) as tmp:
+        (tmp / "summary.json").write_text("new")
+        raise RuntimeError("half way")
+    assert snapshot(old_result) == before
+    with staged_dir(old_result) as tmp:
+        (tmp / "summary.json").write_text("new")
+    assert snapshot(old_result) == {"summary.json": b"new"}
+    no_partials(old_result.parent)
+
+
+def test_staged_dir_recovers_what_a_killed_process_left(old_result):
+    """SIGKILL between the two renames: the result set aside is put back, partials removed."""
+    from spacepose.io_atomic import staged_dir
+
+    before = snapshot(old_result)
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True
+    )
+    pid = int(dead.stdout)
+    aside = old_result.parent / f".{old_result.name}.old-{pid}-abcdef"
+    old_result.rename(aside)
+    (old_result.parent / f".{old_result.name}.partial-{pid}-123456").mkdir()
+    with pytest.raises(RuntimeError), staged_dir(old_result):
+        raise RuntimeError("the next run fails too")
+    assert snapshot(old_result) == before
+    no_partials(old_result.parent)
+
+
+def test_campaign_report_files_change_together(tmp_path):
+    from spacepose.io_atomic import staged_files
+
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "runs" / "a.json").write_text("run a")
+    (tmp_path / "report.md").write_text("old")
+    (tmp_path / "table.csv").write_text("old")
+    before = snapshot(tmp_path)
+    with pytest.raises(KeyboardInterrupt), staged_files(tmp_path) as tmp:
+        assert (tmp / "runs" / "a.json").read_text() == "run a"  # run files readable
+        (tmp / "table.csv").write_text("new")
+        raise KeyboardInterrupt
+    assert snapshot(tmp_path) == before
+    with staged_files(tmp_path) as tmp:
+        (tmp / "table.csv").write_text("new")
+        (tmp / "report.md").write_text("new")
+    after = snapshot(tmp_path)
+    assert after["table.csv"] == after["report.md"] == b"new"
+    assert after["runs/a.json"] == b"run a" and len(after) == 3
+
+
+def test_signals_are_held_during_the_swap():
+    from spacepose.io_atomic import held_signals
+
+    done = False
+    with pytest.raises(KeyboardInterrupt):
+        with held_signals():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            done = True
+    assert done
+
+
+def _fake_run(used, t_end=100.0, skipped=None):
+    t = np.arange(0.0, t_end + 1.0)
+    u = np.zeros(len(t), int)
+    u[1:] = used(t[1:])
+    return SimpleNamespace(t_s=t, used=u, skipped=skipped or {})
+
+
+@pytest.mark.parametrize(
+    "used, outages, status, word",
+    [
+        (lambda t: 4, (), "ok", None),
+        (lambda t: 0, (), "failed", "no line measurement at any"),
+        (lambda t: 4 * (t < 5), (), "failed", "only 4 of 100"),
+        (lambda t: 4 * (t < 50), (), "failed", "steady-state window"),
+        (lambda t: 0, ((0.0, 200.0),), "warning", "cover every measurement time"),
+        (lambda t: 4 * (t < 50), ((50.0, 200.0),), "warning", "whole steady-state window"),
+    ],
+    ids=["ok", "none", "almost-none", "none-in-window", "asked-whole-run", "asked-window"],
+)
+def test_evidence_status(used, outages, status, word):
+    from spacepose.analysis.evidence import evidence_status
+
+    s = evidence_status(_fake_run(used, skipped={"nothing_visible": 3}), 1.0, outages, 40.0)
+    assert s["status"] == status, s
+    if word:
+        assert any(word in r for r in s["status_reasons"]), s

@@ -23,7 +23,14 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["held_signals", "replace_files", "staged_dir", "staged_files", "staging_dir_for"]
+__all__ = [
+    "held_signals",
+    "recover",
+    "replace_files",
+    "staged_dir",
+    "staged_files",
+    "staging_dir_for",
+]
 
 
 @contextlib.contextmanager
@@ -55,11 +62,40 @@ def staging_dir_for(target: Path, tag: str = "partial") -> Path:
     return target.parent / f".{target.name}.{tag}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def recover(target) -> None:
+    """Tidy what a killed process (SIGKILL, power loss) left beside `target`: a previous result
+    renamed aside but not yet replaced is put back; partial folders of dead processes are
+    removed. Folders of live processes are left alone."""
+    target = Path(target)
+    if not target.parent.is_dir():
+        return
+    for p in sorted(target.parent.glob(f".{target.name}.*-*-*")):
+        tag, _, rest = p.name[len(target.name) + 2 :].partition("-")
+        pid = rest.split("-")[0]
+        if tag not in ("partial", "old") or not pid.isdigit() or _alive(int(pid)):
+            continue
+        if tag == "old" and not target.exists():
+            p.rename(target)
+        else:
+            shutil.rmtree(p, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def staged_dir(target) -> Iterator[Path]:
     """Yield a new empty folder beside `target`; swap it in as `target` on success."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
+    recover(target)
     tmp = staging_dir_for(target)
     tmp.mkdir()
     try:
@@ -105,6 +141,10 @@ def staged_files(target, links: tuple[str, ...] = ("runs",)) -> Iterator[Path]:
     files replace their old versions together (`replace_files`), on failure they vanish."""
     target = Path(target)
     target.mkdir(parents=True, exist_ok=True)
+    for stale in target.glob(".report.partial-*-*"):  # left by a killed process
+        pid = stale.name.split("-")[1]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(stale, ignore_errors=True)
     tmp = target / f".report.partial-{os.getpid()}-{uuid.uuid4().hex[:6]}"
     tmp.mkdir()
     try:
