@@ -44,8 +44,27 @@ EXAMPLE = (ROOT / "examples" / "my_scenario.toml").read_text()
 runner = CliRunner()
 
 
+_ROOT: list[Path] = []
+
+
+@pytest.fixture(autouse=True)
+def _test_root(tmp_path):
+    """The folder each test works in: a refused command must leave it exactly as it was."""
+    _ROOT[:] = [tmp_path]
+    yield
+
+
+def tree(folder: Path) -> dict:
+    return {
+        p.relative_to(folder).as_posix(): (p.read_bytes() if p.is_file() else None)
+        for p in folder.rglob("*")
+    }
+
+
 def cli(args, code=2, contains=None):
-    """Invoke the CLI; assert the exit code, < 2 s and (code 2) one `error:` line."""
+    """Invoke the CLI; assert the exit code and, for code 2: one `error:` line, < 2 s, nothing
+    written or changed in the test's folder."""
+    before = tree(_ROOT[0])
     t0 = time.perf_counter()
     res = runner.invoke(app, [str(a) for a in args])
     dt = time.perf_counter() - t0
@@ -54,6 +73,7 @@ def cli(args, code=2, contains=None):
         lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("error:"), (args, res.output)
         assert dt < 2.0, (args, dt)
+        assert tree(_ROOT[0]) == before, f"{args}: files written or changed"
     if contains is not None:
         assert contains in res.output, (args, res.output)
     return res
@@ -279,9 +299,17 @@ def test_init_eval_out_is_a_file_or_read_only(tmp_path, monkeypatch):
     cli(["init-eval", d, "--out", ro / "o"], contains="is not writable")
 
 
-def test_stress_out_is_a_file_or_read_only(tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["stress", "noise", "--levels", "1", "--seeds", "1", "--workers", "0"],
+        ["montecarlo", "--seeds", "1", "--workers", "0"],
+        ["reproduce", "stress", "--seeds", "1", "--workers", "0"],
+    ],
+    ids=["stress", "montecarlo", "reproduce-stress"],
+)
+def test_campaign_out_is_a_file_or_read_only(tmp_path, monkeypatch, args):
     f = _file(tmp_path, "f")
-    args = ["stress", "noise", "--levels", "1", "--seeds", "1", "--workers", "0"]
     cli([*args, "--out", f], contains="is an existing file")
     ro = _ro(tmp_path, monkeypatch)
     cli([*args, "--out", ro / "o"], contains="is not writable")
