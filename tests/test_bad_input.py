@@ -504,6 +504,32 @@ def test_set_unknown_key_blames_the_override_not_the_file(tmp_path):
     assert "with overrides nosuch.key" in res.output and "roe3.toml" not in res.output
 
 
+@pytest.mark.parametrize(
+    "args, word",
+    [
+        (["render", "--out", "{t}/r.png", "--scenario", "roe3", "--time", "nan"], "--time"),
+        (["render", "--out", "{t}/r.png", "--scenario", "roe3", "--every", "0"], "--every"),
+        (["render", "--out", "{t}/f/x.png", "--scenario", "roe3", "--time", "1"], "a file"),
+        (["render", "--out", "{t}/r.png", "--pose", "{t}/f"], "pose file"),
+        (["dataset", "--out", "{t}/d", "--n", "1", "--min-range", "nan"], "ranges_m"),
+        (["dataset", "--out", "{t}/d", "--n", "1", "--min-range", "30", "--max-range", "3"], "min"),
+        (["dataset", "--out", "{t}/f", "--n", "1"], "is an existing file"),
+        (["run", "--set", "duration_s=nan", "--out", "{t}/o"], "duration_s must be finite"),
+        (["run", "--outage", "5:inf", "--out", "{t}/o"], "must be finite"),
+        (["run", "--images", "--every", "-1", "--out", "{t}/o"], "--every"),
+        (["run", "--seed", "99999999999999999999", "--out", "{t}/o"], "--seed"),
+        (["stress", "noise", "--levels", "nan", "--workers", "0", "--out", "{t}/s"], "levels"),
+        (["stress", "noise", "--window", "nan", "--workers", "0", "--out", "{t}/s"], "window"),
+        (["montecarlo", "--seeds", "0", "--out", "{t}/m"], "--seeds"),
+        (["init", "{t}/f", "--camera", "nope"], "unknown camera"),
+        (["init-eval", "{t}/nonexist"], "not a folder"),
+    ],
+)
+def test_other_options_are_checked_first(tmp_path, args, word):
+    (tmp_path / "f").write_bytes(b"\x89PNG not json")
+    cli([a.format(t=tmp_path) for a in args], contains=word)
+
+
 def test_init_on_a_folder(tmp_path):
     cli(["init", tmp_path], contains="is a folder, not a file")
 

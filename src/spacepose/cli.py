@@ -19,7 +19,13 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from typer.core import TyperGroup
 
 from .errors import NoPoseFound, SpaceposeError
-from .validation import check_output_dir, check_output_file, check_run, check_seed
+from .validation import (
+    check_number,
+    check_output_dir,
+    check_output_file,
+    check_run,
+    check_seed,
+)
 
 
 class _Group(TyperGroup):
@@ -201,6 +207,8 @@ def run(
                 sc, {"outages.intervals_s": [list(iv) for iv in sc.outages.intervals_s] + extra}
             )
         check_run(sc, seed)
+        if every < 0:
+            raise SpaceposeError(f"--every must be >= 0, got {every}")
         out = check_output_dir(out or Path("runs") / (f"{sc.name}-images" if images else sc.name))
     except SpaceposeError as exc:
         _fail(exc)
@@ -295,6 +303,10 @@ def render(
 ):
     """Render camera images with ground-truth labels (PNG + JSON beside it)."""
     try:
+        if out.suffix.lower() == ".png":
+            check_output_file(out, "--out")
+        else:
+            check_output_dir(out, "--out")
         if pose is not None:
             from .camera import load_camera
             from .models import load_mesh
@@ -320,6 +332,10 @@ def render(
             return
         if scenario is None:
             raise SpaceposeError("give --scenario (with --time or --every) or --pose")
+        if time_s is not None:
+            check_number(time_s, "--time", ge=0.0)
+        if every is not None:
+            check_number(every, "--every", gt=0.0)
         from .analysis.frames import render_scenario
         from .simulation.scenario import load_scenario
 
@@ -345,6 +361,8 @@ def _read_pose(path: Path) -> dict:
         return {"q_c_t": p["q_c_t"], "t_c_m": p["t_c_m"], **p}
     except FileNotFoundError as exc:
         raise SpaceposeError(f"pose file not found: {path}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpaceposeError(f"pose file {path} is not a readable text file: {exc}") from exc
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         raise SpaceposeError(f"pose file {path} needs JSON with q_c_t and t_c_m: {exc}") from exc
 
@@ -372,7 +390,13 @@ def dataset(
         check_output_dir(out, "--out")
         cam = load_camera(camera)
         with _progress() as bar:
-            task = bar.add_task("rendering", total=n)
+            tasks = []
+
+            def advance(i, tot):  # the bar appears with the first image (not on bad input)
+                if not tasks:
+                    tasks.append(bar.add_task("rendering", total=tot))
+                bar.update(tasks[0], completed=i)
+
             make_dataset(
                 n,
                 out,
@@ -381,7 +405,7 @@ def dataset(
                 (min_range, max_range),
                 earth_fraction,
                 seed,
-                progress=lambda i, tot: bar.update(task, completed=i),
+                progress=advance,
                 backend=backend,
             )
     except SpaceposeError as exc:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from .errors import SpaceposeError
+from .errors import NoPoseFound, SpaceposeError
 
 
 def run_images_on(
@@ -39,6 +39,9 @@ def run_images_on(
                 progress=_stage_callback(bar),
                 eclipses=eclipses,
             )
+    except NoPoseFound as exc:  # computed, but no image initialised: not an input error
+        typer.echo(f"no pose found: {' '.join(str(exc).split())}", err=True)
+        raise typer.Exit(1) from exc
     except SpaceposeError as exc:
         _fail(exc)
     s = res.summary

@@ -53,7 +53,7 @@ def render_scenario(
             raise InputError(f"--every must be > 0 s, got {every_s}")
         times_s = np.arange(t[0], t[-1] + 1e-9, every_s)
     times_s = np.atleast_1d(np.asarray([0.0] if times_s is None else times_s, float))
-    if np.any(times_s < t[0]) or np.any(times_s > t[-1]):
+    if not np.all((times_s >= t[0]) & (times_s <= t[-1])):  # NaN fails too
         raise InputError(f"times must lie within the scenario, [{t[0]:g}, {t[-1]:g}] s")
     idx = np.searchsorted(t, times_s - 1e-9)
     out = Path(out)
