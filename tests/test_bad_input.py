@@ -448,6 +448,22 @@ def test_no_measurement_used_fails_loudly(tmp_path, fast_report):
     assert json.loads((out / "summary.json").read_text())["status"] == "failed"
 
 
+def test_a_diverging_filter_is_a_result_not_bad_input(tmp_path, fast_report, monkeypatch):
+    """The filter's own covariance turning NaN: exit 1 naming the time, old folder intact."""
+    from spacepose.analysis import run as run_mod
+
+    real = run_mod.predict
+
+    def nan_after_5s(state, geom, dt, cfg):
+        new = real(state, geom, dt, cfg)
+        return replace(new, P=new.P * np.nan) if new.t > 5 else new
+
+    monkeypatch.setattr(run_mod, "predict", nan_after_5s)
+    res = cli(["run", "--set", "duration_s=20", "--out", tmp_path / "o"], code=1)
+    assert "filter diverged at t = 6 s" in res.output and "state.P" in res.output
+    assert not (tmp_path / "o").exists()
+
+
 def test_short_run_says_its_window_is_the_whole_run(tmp_path, fast_report):
     out = tmp_path / "o"
     res = cli(["run", "--set", "duration_s=20", "--out", out], code=0)

@@ -18,7 +18,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from typer.core import TyperGroup
 
-from .errors import NoPoseFound, SpaceposeError
+from .errors import FilterDiverged, NoPoseFound, SpaceposeError
 from .validation import (
     check_number,
     check_output_dir,
@@ -227,6 +227,8 @@ def run(
     try:
         with _progress() as bar:
             res = run_scenario(sc, out, seed=seed, progress=_stage_callback(bar))
+    except FilterDiverged as exc:  # a result, not bad input
+        _fail(exc, 1)
     except SpaceposeError as exc:
         _fail(exc)
     s = res.summary
@@ -276,6 +278,8 @@ def reproduce_table4_cmd(
                 bar.update(tasks[key], completed=f)
 
             summaries = reproduce_table4(out, seed=seed, progress=cb)
+    except FilterDiverged as exc:
+        _fail(exc, 1)
     except SpaceposeError as exc:
         _fail(exc)
     for name, s in summaries.items():

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from .errors import NoPoseFound, SpaceposeError
+from .errors import FilterDiverged, NoPoseFound, SpaceposeError
 
 
 def run_images_on(
@@ -39,6 +39,8 @@ def run_images_on(
                 progress=_stage_callback(bar),
                 eclipses=eclipses,
             )
+    except FilterDiverged as exc:
+        _fail(exc, 1)
     except NoPoseFound as exc:  # computed, but no image initialised: not an input error
         typer.echo(f"no pose found: {' '.join(str(exc).split())}", err=True)
         raise typer.Exit(1) from exc

@@ -17,6 +17,11 @@ class ConfigError(InputError):
     """A scenario or camera/model file is missing a field, has a wrong type or an unknown name."""
 
 
+class FilterDiverged(SpaceposeError):
+    """The navigation filter's own state or covariance became non-finite during a run: a
+    result (exit code 1), not a bad input."""
+
+
 class NoPoseFound(SpaceposeError):
     """Pose initialization could not produce a trustworthy pose; the message says why."""
 

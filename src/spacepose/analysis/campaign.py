@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, SpaceposeError
+from ..errors import FilterDiverged, InputError, SpaceposeError
 from ..validation import check_output_dir, check_run
 
 #: steady-state 3D rms position error below which a run counts as converged (m)
@@ -350,7 +350,7 @@ def run_job(job: Job) -> dict:
     try:
         with np.errstate(all="ignore"):
             run = run_filter(truth, model, camera, settings, source=recorder, state0=state0)
-    except (np.linalg.LinAlgError, FloatingPointError, InputError) as exc:
+    except (np.linalg.LinAlgError, FloatingPointError, InputError, FilterDiverged) as exc:
         # numerical breakdown of the filter itself: a (non-converged) result, not a crash
         status, error = "diverged", f"{type(exc).__name__}: {exc}"
     rec = {

@@ -15,6 +15,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..camera import Camera
+from ..errors import FilterDiverged, InputError
 from ..io_atomic import staged_dir
 from ..navigation import (
     FilterConfig,
@@ -234,7 +235,10 @@ def _run_filter(
         geom = geometry_at(truth, k)
         if k > 0:
             t0 = time.perf_counter()
-            state = predict(state, geom_prev, truth.t_s[k] - truth.t_s[k - 1], cfg)
+            try:
+                state = predict(state, geom_prev, truth.t_s[k] - truth.t_s[k - 1], cfg)
+            except InputError as exc:  # the filter's own state: divergence, not bad input
+                raise FilterDiverged(f"filter diverged at t = {truth.t_s[k]:g} s: {exc}") from exc
             t_filter += time.perf_counter() - t0
         if k > 0 and truth.t_s[k] >= next_update - eps:
             next_update += settings.interval_s
@@ -248,7 +252,12 @@ def _run_filter(
                 if meas is None:
                     skipped[reason] = skipped.get(reason, 0) + 1
                 else:
-                    state, stats = update_lines(state, geom, meas, cfg, UpdateStats())
+                    try:
+                        state, stats = update_lines(state, geom, meas, cfg, UpdateStats())
+                    except InputError as exc:
+                        raise FilterDiverged(
+                            f"filter diverged at t = {truth.t_s[k]:g} s: {exc}"
+                        ) from exc
                     used[k], rejected[k] = stats.used, stats.n_rejected
                     for r, c in stats.rejected.items():
                         by_reason[r] += c
