@@ -69,6 +69,9 @@ def cli(args, code=2, contains=None):
     res = runner.invoke(app, [str(a) for a in args])
     dt = time.perf_counter() - t0
     assert res.exit_code == code, (args, res.output, res.exception)
+    if os.environ.get("SPACEPOSE_CASE_LOG"):  # for counting the cases (closing note)
+        with open(os.environ["SPACEPOSE_CASE_LOG"], "a") as f:
+            f.write(f"{code}\t{' '.join(str(a) for a in args[:2])}\t{dt:.2f}\n")
     if code == 2:
         lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("error:"), (args, res.output)
