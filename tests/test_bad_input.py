@@ -359,6 +359,23 @@ def test_interrupted_overwrite_leaves_the_previous_result(
     no_partials(tmp_path)
 
 
+def test_disk_full_while_writing_a_run(tmp_path, fast_report, monkeypatch):
+    """ENOSPC in the middle of the writing: one line, exit 2, the previous run intact."""
+    out = tmp_path / "o"
+    cli(["run", "--set", "duration_s=20", "--out", out], code=0)
+    before = snapshot(out)
+
+    def full(path, obj):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(report, "write_json", full)
+    res = runner.invoke(app, ["run", "--set", "duration_s=20", "--seed", "4", "--out", str(out)])
+    lines = [ln for ln in res.output.strip().splitlines() if ln.startswith("error:")]
+    assert res.exit_code == 2 and len(lines) == 1 and "No space left on device" in lines[0]
+    assert snapshot(out) == before
+    no_partials(tmp_path)
+
+
 def test_ctrl_c_exits_130_and_keeps_the_old_folder(tmp_path, fast_report, monkeypatch):
     """Ctrl-C during CSV formatting: exit 130, not swallowed, old folder intact."""
     sc_out = tmp_path / "o"
