@@ -416,10 +416,10 @@ def test_killed_run_leaves_a_consistent_folder(tmp_path):
             p.send_signal(sig)
             rc = p.wait(timeout=60)
         now = snapshot(out)
-        if rc == 130:
+        if rc == 130 and "complete and kept" not in log.read_text():
             assert now == old, f"{sig!r} during {when}: folder changed"
             assert "interrupted" in log.read_text()
-        else:  # finished before the signal took effect (0, or killed at interpreter exit)
+        else:  # finished (or swapped in) before the signal took effect: all new
             assert set(now) == set(old), (rc, log.read_text())
             assert all(now[f] != old[f] for f in ("summary.json", "errors.csv"))
             old = now
@@ -715,7 +715,9 @@ def test_signals_are_held_during_the_swap():
     from spacepose.io_atomic import held_signals
 
     done = False
-    with pytest.raises(KeyboardInterrupt):
+    from spacepose.io_atomic import InterruptedAfterCommit
+
+    with pytest.raises(InterruptedAfterCommit):
         with held_signals():
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.05)

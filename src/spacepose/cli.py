@@ -19,6 +19,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from typer.core import TyperGroup
 
 from .errors import FilterDiverged, NoPoseFound, SpaceposeError
+from .io_atomic import COMMITTED
 from .validation import (
     check_number,
     check_output_dir,
@@ -35,11 +36,16 @@ class _Group(TyperGroup):
 
     def invoke(self, ctx):
         old = _interrupt_handlers()
+        COMMITTED.clear()
         try:
             return super().invoke(ctx)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:  # InterruptedAfterCommit too: the swap had finished
+            done = ", ".join(str(p) for p in COMMITTED)
             typer.echo(
-                "interrupted: the unfinished output was discarded, earlier results are untouched",
+                f"interrupted: {done} complete and kept; nothing else changed"
+                if done
+                else "interrupted: the unfinished output was discarded, earlier results are "
+                "untouched",
                 err=True,
             )
             raise typer.Exit(130) from None

@@ -24,6 +24,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 __all__ = [
+    "InterruptedAfterCommit",
     "held_signals",
     "recover",
     "replace_files",
@@ -31,6 +32,16 @@ __all__ = [
     "staged_files",
     "staging_dir_for",
 ]
+
+
+#: folders swapped in by staged_dir in this process, in order (the CLI says which were complete
+#: when it is interrupted)
+COMMITTED: list[Path] = []
+
+
+class InterruptedAfterCommit(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM) arrived while a complete result was being swapped in: the swap was
+    finished, so the new result is in place; the command still stops."""
 
 
 @contextlib.contextmanager
@@ -52,8 +63,8 @@ def held_signals() -> Iterator[None]:
         for sig, handler in old.items():
             signal.signal(sig, handler)
         for sig in got[:1]:
-            if sig == signal.SIGINT:
-                raise KeyboardInterrupt
+            if sig == signal.SIGINT or signal.getsignal(sig) is not signal.SIG_DFL:
+                raise InterruptedAfterCommit
             os.kill(os.getpid(), sig)
 
 
@@ -111,6 +122,7 @@ def staged_dir(target) -> Iterator[Path]:
                 if old is not None:
                     old.rename(target)
                 raise
+            COMMITTED.append(target)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:
