@@ -113,21 +113,22 @@ def test_unreachable_scheduler_fails_fast(short, tmp_path, monkeypatch):
             _jobs(short, 1), tmp_path, scheduler_address="tcp://127.0.0.1:1", connect_timeout_s=1
         )
     assert not (tmp_path / "runs").exists()  # nothing written
-    # "fast" = the connect timeout given is the one Dask gets (no clock read in the test)
-    import distributed
+    # "fast" = the timeout given is the one the probe gets, as its one hard deadline (no clock
+    # read in the test; loopback only)
+    from spacepose.analysis import campaign
 
     seen = {}
 
-    def refusing_client(address, timeout=None, **kw):
-        seen.update(address=address, timeout=timeout)
+    def refusing_probe(address, timeout_s):
+        seen.update(address=address, timeout=timeout_s)
         raise OSError("refused")
 
-    monkeypatch.setattr(distributed, "Client", refusing_client)
+    monkeypatch.setattr(campaign, "probe_scheduler", refusing_probe)
     with pytest.raises(InputError, match="within 1.5 s"):
         run_campaign(
-            _jobs(short, 1), tmp_path, scheduler_address="tcp://10.0.0.1:1", connect_timeout_s=1.5
+            _jobs(short, 1), tmp_path, scheduler_address="tcp://127.0.0.1:2", connect_timeout_s=1.5
         )
-    assert seen == {"address": "tcp://10.0.0.1:1", "timeout": 1.5}
+    assert seen == {"address": "tcp://127.0.0.1:2", "timeout": 1.5}
 
 
 # ---------------------------------------------------------------------------------------------

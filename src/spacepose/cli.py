@@ -10,15 +10,76 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import json
+import signal
 from pathlib import Path
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from typer.core import TyperGroup
 
-from .errors import NoPoseFound, SpaceposeError
+from .errors import FilterDiverged, NoPoseFound, SpaceposeError
+from .io_atomic import COMMITTED
+from .validation import (
+    check_number,
+    check_output_dir,
+    check_output_file,
+    check_run,
+    check_seed,
+)
+
+
+class _Group(TyperGroup):
+    """The top-level command group: whatever a command lets through ends as one line and a
+    documented exit code (docs/errors.md), never a traceback: Ctrl-C/SIGTERM -> 130, an
+    operating-system error (disk full, permission) or MemoryError -> 2."""
+
+    def invoke(self, ctx):
+        old = _interrupt_handlers()
+        COMMITTED.clear()
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:  # InterruptedAfterCommit too: the swap had finished
+            done = ", ".join(str(p) for p in COMMITTED)
+            typer.echo(
+                f"interrupted: {done} complete and kept; nothing else changed"
+                if done
+                else "interrupted: the unfinished output was discarded, earlier results are "
+                "untouched",
+                err=True,
+            )
+            raise typer.Exit(130) from None
+        except OSError as exc:
+            where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+            typer.echo(f"error: {where}{exc.strerror or exc}", err=True)
+            raise typer.Exit(2) from None
+        except MemoryError:
+            typer.echo("error: out of memory (reduce the run's size)", err=True)
+            raise typer.Exit(2) from None
+        finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _interrupt_handlers() -> dict:
+    """SIGINT and SIGTERM unwind as KeyboardInterrupt (partial folders removed, exit 130),
+    also when the shell started us with SIGINT ignored (a background job); returns the old
+    handlers (none off the main thread)."""
+    old = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, _raise_interrupt)
+    except ValueError:  # not the main thread
+        pass
+    return old
+
 
 app = typer.Typer(
+    cls=_Group,
     add_completion=False,
     no_args_is_help=True,
     help="Monocular pose estimation and relative navigation of a "
@@ -140,6 +201,9 @@ def run(
     from .simulation.scenario import load_scenario, with_overrides
 
     try:
+        seed = check_seed(seed, "--seed")
+        if out is not None:
+            check_output_dir(out, "--out")
         sc = load_scenario(scenario)
         if set_:
             sc = with_overrides(sc, parse_sets(set_))
@@ -148,6 +212,10 @@ def run(
             sc = with_overrides(
                 sc, {"outages.intervals_s": [list(iv) for iv in sc.outages.intervals_s] + extra}
             )
+        check_run(sc, seed)
+        if every < 0:
+            raise SpaceposeError(f"--every must be >= 0, got {every}")
+        out = check_output_dir(out or Path("runs") / (f"{sc.name}-images" if images else sc.name))
     except SpaceposeError as exc:
         _fail(exc)
     if images:
@@ -163,9 +231,10 @@ def run(
             eclipses=not no_eclipse,
         )
     try:
-        out = out or Path("runs") / sc.name
         with _progress() as bar:
             res = run_scenario(sc, out, seed=seed, progress=_stage_callback(bar))
+    except FilterDiverged as exc:  # a result, not bad input
+        _fail(exc, 1)
     except SpaceposeError as exc:
         _fail(exc)
     s = res.summary
@@ -175,6 +244,23 @@ def run(
     )
     typer.echo("time split [s]: " + ", ".join(f"{k} {v:.2f}" for k, v in s["runtime_s"].items()))
     typer.echo(f"report: {out / 'report.md'}")
+    report_status(s, sc.name)
+
+
+def report_status(summary: dict, name: str) -> None:
+    """Print the summary's status reasons; exit 1 when the result is not backed by
+    measurements (status "failed", analysis/evidence.py)."""
+    status = summary.get("status", "ok")
+    reasons = summary.get("status_reasons", [])
+    if status == "failed":
+        typer.echo(
+            f"error: {name}: result not backed by measurements (summary.json status "
+            f'"failed"): {"; ".join(reasons)}',
+            err=True,
+        )
+        raise typer.Exit(1)
+    for r in reasons:
+        typer.echo(f"warning: {name}: {r}", err=True)
 
 
 @reproduce_app.command("table4")
@@ -193,6 +279,8 @@ def reproduce_table4_cmd(
 
     try:
         overrides = parse_sets(set_)
+        seed = check_seed(seed, "--seed")
+        check_output_dir(out, "--out")
         with _progress() as bar:
             tasks = {}
 
@@ -203,6 +291,8 @@ def reproduce_table4_cmd(
                 bar.update(tasks[key], completed=f)
 
             summaries = reproduce_table4(out, seed=seed, progress=cb, overrides=overrides)
+    except FilterDiverged as exc:
+        _fail(exc, 1)
     except SpaceposeError as exc:
         _fail(exc)
     for name, s in summaries.items():
@@ -211,6 +301,8 @@ def reproduce_table4_cmd(
             f"{s['attitude_error_deg']['rms_3d']:.3f} deg"
         )
     typer.echo(f"table: {out / 'table4.md'}")
+    for name, s in summaries.items():
+        report_status(s, name)
 
 
 @app.command()
@@ -228,6 +320,10 @@ def render(
 ):
     """Render camera images with ground-truth labels (PNG + JSON beside it)."""
     try:
+        if out.suffix.lower() == ".png":
+            check_output_file(out, "--out")
+        else:
+            check_output_dir(out, "--out")
         if pose is not None:
             from .camera import load_camera
             from .models import load_mesh
@@ -253,6 +349,10 @@ def render(
             return
         if scenario is None:
             raise SpaceposeError("give --scenario (with --time or --every) or --pose")
+        if time_s is not None:
+            check_number(time_s, "--time", ge=0.0)
+        if every is not None:
+            check_number(every, "--every", gt=0.0)
         from .analysis.frames import render_scenario
         from .simulation.scenario import load_scenario
 
@@ -278,6 +378,8 @@ def _read_pose(path: Path) -> dict:
         return {"q_c_t": p["q_c_t"], "t_c_m": p["t_c_m"], **p}
     except FileNotFoundError as exc:
         raise SpaceposeError(f"pose file not found: {path}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpaceposeError(f"pose file {path} is not a readable text file: {exc}") from exc
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         raise SpaceposeError(f"pose file {path} needs JSON with q_c_t and t_c_m: {exc}") from exc
 
@@ -301,9 +403,17 @@ def dataset(
     try:
         if n < 1:
             raise SpaceposeError(f"--n must be >= 1, got {n}")
+        check_seed(seed, "--seed")
+        check_output_dir(out, "--out")
         cam = load_camera(camera)
         with _progress() as bar:
-            task = bar.add_task("rendering", total=n)
+            tasks = []
+
+            def advance(i, tot):  # the bar appears with the first image (not on bad input)
+                if not tasks:
+                    tasks.append(bar.add_task("rendering", total=tot))
+                bar.update(tasks[0], completed=i)
+
             make_dataset(
                 n,
                 out,
@@ -312,7 +422,7 @@ def dataset(
                 (min_range, max_range),
                 earth_fraction,
                 seed,
-                progress=lambda i, tot: bar.update(task, completed=i),
+                progress=advance,
                 backend=backend,
             )
     except SpaceposeError as exc:
@@ -332,28 +442,40 @@ def init_cmd(
     ),
 ):
     """Pose initialization from one image and a wireframe model, with no prior."""
+    from .analysis.report import write_text_atomic
     from .camera import load_camera
+    from .io_atomic import staged_dir
     from .models import load_wireframe
+    from .validation import check_input_file
     from .vision.debug import pose_file_dict, save_debug_images
     from .vision.pose_init import initialize_pose
 
+    def write_debug(est):
+        with staged_dir(debug) as tmp:  # all old or all new
+            save_debug_images(str(image), cam, mdl, est, tmp)
+
     try:
+        check_input_file(image, "image")
+        if out is not None:
+            check_output_file(out, "--out")
+        if debug is not None:
+            check_output_dir(debug, "--debug")
         cam, mdl = load_camera(camera), load_wireframe(model)
         est = initialize_pose(str(image), cam, mdl)
     except NoPoseFound as exc:
         typer.echo(f"no pose found: {' '.join(str(exc).split())}", err=True)
         if debug is not None:
-            save_debug_images(str(image), cam, mdl, None, debug)
+            write_debug(None)
         raise typer.Exit(1) from exc
     except SpaceposeError as exc:
         _fail(exc)
     pose = pose_file_dict(est)
     text = json.dumps(pose, indent=2)
-    if out is not None:
+    if out is not None:  # the pose first: a failing debug folder does not lose it
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
+        write_text_atomic(out, text)
     if debug is not None:
-        save_debug_images(str(image), cam, mdl, est, debug)
+        write_debug(est)
     typer.echo(
         text
         if out is None
@@ -377,6 +499,10 @@ def init_eval_cmd(
     from .vision.evaluate import evaluate_folder
 
     try:
+        if limit is not None and limit < 1:
+            raise SpaceposeError(f"--limit must be >= 1, got {limit}")
+        if out is not None:
+            check_output_dir(out, "--out")
         res = evaluate_folder(folder, camera, model, out_dir=out, limit=limit)
     except SpaceposeError as exc:
         _fail(exc)
@@ -401,6 +527,10 @@ _register_campaigns()
 
 def main():  # pragma: no cover - console entry
     app()
+
+
+if __name__ == "__main__":  # pragma: no cover - python -m spacepose.cli
+    main()
 
 
 __all__ = ["app"]

@@ -15,7 +15,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..camera import Camera
-from ..errors import InputError
+from ..errors import FilterDiverged, InputError
+from ..io_atomic import staged_dir
 from ..navigation import (
     FilterConfig,
     FilterState,
@@ -32,7 +33,15 @@ from ..navigation.mekf import REJECT_REASONS, relative_rate
 from ..orbits import KeplerianElements
 from ..rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
 from ..simulation.measurements import simulate_lines
+from ..validation import (
+    check_int,
+    check_number,
+    check_output_dir,
+    check_run,
+    check_seed,
+)
 from .errors import fraction_within, pose_errors, steady_state_stats
+from .evidence import evidence_status, steady_state_window
 
 # A measurement source returns the associated lines at step k (or None and a reason to skip).
 MeasurementSource = Callable[[int, ServicerGeometry, FilterState], tuple]
@@ -76,6 +85,14 @@ class RunSettings:
                 raise InputError("filter.estimate_inertia needs RunSettings.inertia_prior")
             return {"inertia_prior": self.inertia_prior}
         return {}
+
+    def __post_init__(self):  # the API's RunSettings obey the scenario file's rules
+        check_number(self.interval_s, "measurements.interval_s", gt=0.0)
+        check_int(self.lines, "measurements.lines", ge=1)
+        check_number(self.pixel_noise_px, "measurements.pixel_noise_px", gt=0.0)
+        check_number(self.min_length_px, "measurements.min_length_px", ge=0.0)
+        check_seed(self.seed, "measurements.seed")
+        check_number(self.steady_state_window_s, "steady_state_window_s", gt=0.0)
 
 
 @dataclass
@@ -291,7 +308,10 @@ def _run_filter(
         geom = geometry_at(truth, k)
         if k > 0:
             t0 = time.perf_counter()
-            state = predict(state, geom_prev, truth.t_s[k] - truth.t_s[k - 1], cfg)
+            try:
+                state = predict(state, geom_prev, truth.t_s[k] - truth.t_s[k - 1], cfg)
+            except InputError as exc:  # the filter's own state: divergence, not bad input
+                raise FilterDiverged(f"filter diverged at t = {truth.t_s[k]:g} s: {exc}") from exc
             t_filter += time.perf_counter() - t0
         if k > 0 and truth.t_s[k] >= next_update - eps:
             next_update += settings.interval_s
@@ -305,7 +325,12 @@ def _run_filter(
                 if meas is None:
                     skipped[reason] = skipped.get(reason, 0) + 1
                 else:
-                    state, stats = update_lines(state, geom, meas, cfg, UpdateStats())
+                    try:
+                        state, stats = update_lines(state, geom, meas, cfg, UpdateStats())
+                    except InputError as exc:
+                        raise FilterDiverged(
+                            f"filter diverged at t = {truth.t_s[k]:g} s: {exc}"
+                        ) from exc
                     used[k], rejected[k] = stats.used, stats.n_rejected
                     for r, c in stats.rejected.items():
                         by_reason[r] += c
@@ -464,6 +489,9 @@ def run_scenario(
     def prog(stage):
         return None if progress is None else (lambda f: progress(stage, f))
 
+    seed = check_run(scenario, seed)  # before computing: nothing runs on bad input
+    if out_dir is not None:
+        out_dir = check_output_dir(out_dir)
     timings = {}
     t0 = time.perf_counter()
     model = load_wireframe(scenario.target.spacecraft.model or "tango")
@@ -475,9 +503,12 @@ def run_scenario(
     source = (source_factory or simulated_source)(truth, model, camera, settings)
     run = run_filter(truth, model, camera, settings, source=source, progress=prog("filter"))
     timings.update(run.timings_s)
+    duration = float(truth.t_s[-1] - truth.t_s[0])
+    window, notes = steady_state_window(settings.steady_state_window_s, duration)
     summary = {
         "scenario": scenario.name,
-        **run.summary(settings.steady_state_window_s),
+        **evidence_status(run, settings.interval_s, settings.outages_s, window, notes),
+        **run.summary(window),
         "duration_s": float(truth.t_s[-1] - truth.t_s[0]),
         "interval_s": settings.interval_s,
         "lines": settings.lines,
@@ -504,21 +535,22 @@ def run_scenario(
         from . import report
 
         t1 = time.perf_counter()
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        report.write_time_series(out, truth, run)
-        figs = report.plot_errors(out, scenario.name, run, settings.outages_s)
-        figs.append(report.plot_trajectory(out, {scenario.name: truth}))
-        if "inertia" in summary:
-            f = report.plot_inertia(out, scenario.name, run, summary["inertia"], settings.outages_s)
-            if f:
-                figs.append(f)
-        timings["report"] = time.perf_counter() - t1
-        timings["total"] = time.perf_counter() - t0
-        summary["runtime_s"] = {k: round(v, 3) for k, v in timings.items()}
-        report.write_json(out / "summary.json", summary)
-        report.write_run_report(out, scenario, summary, figs)
-        result.out_dir = out
+        with staged_dir(out_dir) as out:  # all old or all new (io_atomic)
+            report.write_time_series(out, truth, run)
+            figs = report.plot_errors(out, scenario.name, run, settings.outages_s)
+            figs.append(report.plot_trajectory(out, {scenario.name: truth}))
+            if "inertia" in summary:
+                f = report.plot_inertia(
+                    out, scenario.name, run, summary["inertia"], settings.outages_s
+                )
+                if f:
+                    figs.append(f)
+            timings["report"] = time.perf_counter() - t1
+            timings["total"] = time.perf_counter() - t0
+            summary["runtime_s"] = {k: round(v, 3) for k, v in timings.items()}
+            report.write_json(out / "summary.json", summary)
+            report.write_run_report(out, scenario, summary, figs)
+        result.out_dir = Path(out_dir)
     else:
         timings["total"] = time.perf_counter() - t0
         summary["runtime_s"] = {k: round(v, 3) for k, v in timings.items()}

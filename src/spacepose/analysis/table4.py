@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..io_atomic import staged_dir
+from ..validation import check_output_dir, check_run, check_seed
 from .errors import PAPER_TABLE4, paper_rms_3d
 from .report import TABLE4_HEADER, plot_trajectory, table4_rows, write_csv
 from .run import run_scenario
@@ -20,15 +22,23 @@ def reproduce_table4(
     paper's own attitude model) apply to all three cases; each row names its attitude model."""
     from ..simulation.scenario import load_scenario
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    results = {}
-    for name in CASES:
-        sc = load_scenario(name)
-        if overrides:
-            sc = sc.with_overrides(overrides)
-        cb = None if progress is None else (lambda stage, f, n=name: progress(n, stage, f))
-        results[name] = run_scenario(sc, out / name, seed=seed, progress=cb)
+    seed = check_seed(seed)
+    target = check_output_dir(out_dir)
+    scenarios = {name: load_scenario(name) for name in CASES}
+    if overrides:
+        scenarios = {n: sc.with_overrides(overrides) for n, sc in scenarios.items()}
+    for sc in scenarios.values():
+        check_run(sc, seed)
+    with staged_dir(target) as out:  # the table and its three runs change together
+        results = {}
+        for name, sc in scenarios.items():
+            cb = None if progress is None else (lambda stage, f, n=name: progress(n, stage, f))
+            results[name] = run_scenario(sc, out / name, seed=seed, progress=cb)
+        _write_table(out, results)
+    return {n: r.summary for n, r in results.items()}
+
+
+def _write_table(out: Path, results: dict) -> None:
     lines = [
         "# Table 4 reproduced: steady-state errors (last 1000 s), mean ± std",
         "",
@@ -72,7 +82,6 @@ def reproduce_table4(
         w = csv.writer(f)
         w.writerow(header)
         w.writerows(rows)
-    return {n: r.summary for n, r in results.items()}
 
 
 __all__ = ["reproduce_table4", "write_csv"]
