@@ -433,3 +433,20 @@ def check_camera_dict(d: dict, source: str) -> None:
             _numbers(d[key], (5,), f"{source}.{key}")
     if "name" in d and not isinstance(d["name"], str):
         raise InputError(f"{source}.name must be a string, got {d['name']!r}")
+
+
+def check_inertia_tensor(J, name: str, error: type[InputError] = InputError) -> np.ndarray:
+    """A rigid body's inertia tensor (3, 3): symmetric, positive definite and with principal
+    moments obeying the triangle inequality I1 + I2 >= I3; raises `error` naming `name`."""
+    J = np.asarray(J, dtype=float)
+    if not np.allclose(J, J.T, rtol=0.0, atol=1e-12 * max(np.abs(J).max(), 1e-300)):
+        raise error(f"{name} must be symmetric, got {J.tolist()}")
+    ev = np.linalg.eigvalsh(J)
+    if ev[0] <= 0.0:
+        raise error(f"{name} must be positive definite, got eigenvalues {ev.tolist()}")
+    if ev[0] + ev[1] < ev[2] * (1.0 - 1e-9):
+        raise error(
+            f"{name} violates the triangle inequality I1 + I2 >= I3 of a rigid body "
+            f"(principal moments {ev.tolist()})"
+        )
+    return J

@@ -24,6 +24,7 @@ from ..rotations import (
 )
 from ..validation import (
     check_geometry,
+    check_inertia_tensor,
     check_initial_pose,
     check_int,
     check_lines,
@@ -188,19 +189,9 @@ def _checked_inertia(value, name: str) -> tuple:
         raise InputError(f"{name} must be numeric, got {value!r}") from exc
     if arr.shape not in ((3,), (3, 3)) or not np.all(np.isfinite(arr)):
         raise InputError(f"{name} must be 3 finite principal moments or a 3x3 tensor, got {value}")
-    J = np.diag(arr) if arr.shape == (3,) else arr
     if arr.shape == (3,) and np.any(arr <= 0):
         raise InputError(f"{name} must be > 0, got {value}")
-    if not np.allclose(J, J.T, rtol=1e-9, atol=0.0):
-        raise InputError(f"{name} must be symmetric, got {value}")
-    w = np.linalg.eigvalsh(J)
-    if w[0] <= 0:
-        raise InputError(f"{name} must be positive definite (eigenvalues {w.tolist()})")
-    if w[0] + w[1] < w[2] * (1 - 1e-12):
-        raise InputError(
-            f"{name} violates the triangle inequality (no rigid body has these principal "
-            f"moments): {w.tolist()}"
-        )
+    check_inertia_tensor(np.diag(arr) if arr.shape == (3,) else arr, name)
     if arr.shape == (3,):
         return tuple(float(x) for x in arr)
     return tuple(tuple(float(x) for x in row) for row in arr)

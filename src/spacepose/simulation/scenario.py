@@ -29,7 +29,7 @@ import numpy as np
 
 from spacepose.errors import ConfigError
 from spacepose.orbits import MU_EARTH, KeplerianElements
-from spacepose.validation import check_perigee, check_scenario_size, plain
+from spacepose.validation import check_inertia_tensor, check_perigee, check_scenario_size, plain
 
 __all__ = [
     "AttitudeConfig",
@@ -569,16 +569,7 @@ def _inertia(name: str, v) -> tuple[tuple[float, float, float], ...]:
         raise ConfigError(
             f"{name} must be 3 principal moments or a 3x3 matrix [kg m^2], got {_fmt(v)}"
         )
-    if not np.allclose(J, J.T, rtol=0.0, atol=1e-12 * max(np.abs(J).max(), 1e-300)):
-        raise ConfigError(f"{name} must be symmetric, got {J.tolist()}")
-    ev = np.linalg.eigvalsh(J)
-    if ev[0] <= 0.0:
-        raise ConfigError(f"{name} must be positive definite, got eigenvalues {ev.tolist()}")
-    if ev[0] + ev[1] < ev[2] * (1.0 - 1e-9):
-        raise ConfigError(
-            f"{name} violates the triangle inequality I1 + I2 >= I3 of a rigid body "
-            f"(principal moments {ev.tolist()})"
-        )
+    check_inertia_tensor(J, name, ConfigError)
     return tuple(tuple(float(x) for x in row) for row in J)
 
 
