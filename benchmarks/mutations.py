@@ -35,6 +35,7 @@ DYN = "navigation/dynamics.py"
 CONSISTENCY = "tests/test_consistency.py"
 NOISE = "tests/test_noise_models.py"
 NAV_MATH = "tests/test_navigation_math.py"
+INERTIA = "tests/test_inertia.py"
 COV = "tests/test_covariance_propagation.py"
 
 
@@ -141,7 +142,7 @@ MUTATIONS = (
     Mutation(
         "attitude_process_noise_x0.1",
         "angular-acceleration PSD x 0.1 in predict",
-        ((NAV, "dt, config.alpha_noise_rad_s2**2)", "dt, 0.1 * config.alpha_noise_rad_s2**2)"),),
+        ((NAV, "state.omega_t, dt, alpha**2)", "state.omega_t, dt, 0.1 * alpha**2)"),),
         (CONSISTENCY,),
     ),
     Mutation(
@@ -168,8 +169,8 @@ MUTATIONS = (
         (
             (
                 NAV,
-                "P_new[:6, 6:] = Phi_roe @ P[:6, 6:] @ Phi_att.T",
-                "P_new[:6, 6:] = 0.0 * P[:6, 6:]",
+                "P_new = Phi @ state.P @ Phi.T + Q",
+                "P_new = Phi @ state.P @ Phi.T + Q; P_new[:6, 6:] = 0.0; P_new[6:, :6] = 0.0",
             ),
         ),
         (CONSISTENCY, COV),
@@ -264,6 +265,31 @@ MUTATIONS = (
             ),
         ),
         ("tests/test_campaign_resume.py",),
+    ),
+    # ---- inertia estimation and adaptive noise (issue 11) -------------------------------------
+    Mutation(
+        "inertia_parameter_jacobian_sign",
+        "d(dw/dt)/d(inertia) with the wrong sign in the augmented transition matrix",
+        ((DYN, "    return -np.linalg.solve(J, cols.T)", "    return np.linalg.solve(J, cols.T)"),),
+        (INERTIA,),
+    ),
+    Mutation(
+        "noise_sensitivity_not_updated",
+        "the adaptive noise's dP/dlambda not carried through the scalar updates",
+        (
+            (
+                "navigation/adaptive.py",
+                "        dP -= np.einsum(",
+                "        dP -= 0.0 * np.einsum(",
+            ),
+        ),
+        (INERTIA,),
+    ),
+    Mutation(
+        "consider_states_updated",
+        "the inertia states updated on a principal-axis spin (no Schmidt consider gain)",
+        ((NAV, "                Kg[consider] = 0.0", "                Kg[consider] *= 1.0"),),
+        (INERTIA,),
     ),
 )
 
