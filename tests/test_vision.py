@@ -259,7 +259,7 @@ def test_pose_init_recovers_rendered_pose(prisma, tango):
     _check_pose(est, q, t)
     assert est.reprojection_error_px < 2.0
     assert est.hypotheses_tried > 0 and len(est.candidates) >= 1
-    assert set(est.timings) == {"image_processing", "hypotheses", "refinement"}
+    assert set(est.timings) == {"image_processing", "hypotheses", "refinement", "verification"}
     assert est.runtime_s > 0
     # deterministic: the same image gives the same pose
     est2 = initialize_pose(img, prisma, tango)
@@ -417,4 +417,4 @@ def test_speedplus_labelled_images(tmp_path, record_property):
             )
             assert np.all(np.isfinite(e_r)) and np.all(np.isfinite(e_t))
         done += 1
-    assert done == 2
+    assert done == 5

@@ -18,9 +18,11 @@ Labels (first match wins):
 Images without a label (null or missing) are still processed and overlaid, but have no errors.
 Errors (Sharma & D'Amico Eq. 30-32): E_T = t_true - t_est (camera axes, m); E_R = Euler angles of
 R_est R_true^T about C1, C2, C3 (`rotations.attitude_error_euler`). Success: rotation angle of
-R_est R_true^T < 10 deg and |E_T| < 5 % of the range |t_true|. SPEED score: |E_T|/|t_true| +
-rotation angle (rad). Outputs in `out_dir`: results.csv, report.md (the paper's Table 1 format
-beside the paper's values) and overlays/<stem>.png (estimate red, truth green, segments blue).
+R_est R_true^T < 10 deg and |E_T| < 5 % of the range |t_true|. SPEED+ score as SLAB's
+reference code (`speed_score`): e_t + e_q with per-term thresholds. Precision: share of the
+returned poses that are successes. Outputs in `out_dir`: results.csv, report.md (the paper's
+Table 1 format beside the paper's values) and overlays/<stem>.png (estimate red, truth green,
+segments blue).
 """
 
 from __future__ import annotations
@@ -77,6 +79,9 @@ class ImageResult:
     range_m: float | None = None
     success: bool | None = None
     speed_score: float | None = None
+    speed_score_t: float | None = None
+    speed_score_q: float | None = None
+    confidence: float | None = None
     reprojection_error_px: float | None = None
     score: float | None = None
     hypotheses_tried: int | None = None
@@ -203,6 +208,33 @@ def overlay_image(image, camera, model, est=None, q_true=None, t_true=None, segm
 # evaluation
 
 
+# SPEED+ / SPEC2021 score (Park et al. 2022; SLAB's reference code `speed_score` in
+# tpark94/spnv2 core/utils/metrics.py): each term is set to 0 below the calibration accuracy
+# of SLAB's robotic testbed (TRON)
+SPEED_ROTATION_THRESHOLD_DEG = 0.169
+SPEED_TRANSLATION_THRESHOLD = 2.173e-3
+
+
+def speed_score(q_est, t_est, q_true, t_true, apply_threshold: bool = True):
+    """SLAB's SPEED+ score of one pose: (score_t, score_q, score) with
+    e_q = 2 acos(|q_est . q_true|) (rad), e_t = |t_true - t_est| / |t_true|; e_q is set to 0
+    when below 0.169 deg and e_t when below 2.173e-3 (strictly below, as the reference code),
+    score = e_t + e_q. Quaternions in any consistent order (the dot product does not care);
+    q and -q are the same rotation."""
+    q1 = np.asarray(q_est, float)
+    q2 = np.asarray(q_true, float)
+    q1 = q1 / np.linalg.norm(q1)
+    q2 = q2 / np.linalg.norm(q2)
+    e_q = 2.0 * float(np.arccos(min(abs(float(q1 @ q2)), 1.0)))
+    t_true = np.asarray(t_true, float)
+    e_t = float(np.linalg.norm(t_true - np.asarray(t_est, float)) / np.linalg.norm(t_true))
+    if apply_threshold and np.rad2deg(e_q) < SPEED_ROTATION_THRESHOLD_DEG:
+        e_q = 0.0
+    if apply_threshold and e_t < SPEED_TRANSLATION_THRESHOLD:
+        e_t = 0.0
+    return e_t, e_q, e_t + e_q
+
+
 def _errors(q_est, t_est, q_true, t_true):
     E_T = t_true - t_est
     E_R = np.rad2deg(attitude_error_euler(q_est, q_true))
@@ -213,7 +245,15 @@ def _errors(q_est, t_est, q_true, t_true):
     success = bool(
         np.rad2deg(ang) < SUCCESS_ROTATION_DEG and et < SUCCESS_TRANSLATION_FRACTION * rng
     )
-    return E_T, E_R, float(np.rad2deg(ang)), et, rng, success, et / max(rng, 1e-12) + ang
+    return (
+        E_T,
+        E_R,
+        float(np.rad2deg(ang)),
+        et,
+        rng,
+        success,
+        speed_score(q_est, t_est, q_true, t_true),
+    )
 
 
 def evaluate_image(image_path, camera, model, label=None, params=InitParams()):
@@ -244,6 +284,7 @@ def evaluate_image(image_path, camera, model, label=None, params=InitParams()):
             t_est=est.t_c,
             reprojection_error_px=est.reprojection_error_px,
             score=est.score,
+            confidence=float(getattr(est, "confidence", float("nan"))),
             hypotheses_tried=est.hypotheses_tried,
             timings=dict(est.timings),
         )
@@ -256,7 +297,9 @@ def evaluate_image(image_path, camera, model, label=None, params=InitParams()):
                 translation_error_m=et,
                 range_m=rng,
                 success=success,
-                speed_score=speed,
+                speed_score=speed[2],
+                speed_score_t=speed[0],
+                speed_score_q=speed[1],
             )
     elif q_true is not None:
         kw.update(success=False, range_m=float(np.linalg.norm(t_true)))
@@ -303,10 +346,18 @@ def summarize(results) -> dict:
             "median_speed_score": float(np.median([r.speed_score for r in found]))
             if found
             else None,
+            "mean_speed_score": float(np.mean([r.speed_score for r in found])) if found else None,
+            "mean_speed_score_t": float(np.mean([r.speed_score_t for r in found]))
+            if found
+            else None,
+            "mean_speed_score_q": float(np.mean([r.speed_score_q for r in found]))
+            if found
+            else None,
+            "p95_runtime_s": float(np.percentile(rt, 95)) if rt else None,
             "median_runtime_s": float(np.median(rt)) if rt else None,
             "median_timings_s": {
                 k: float(np.median([t.get(k, np.nan) for t in tim]))
-                for k in ("image_processing", "hypotheses", "refinement")
+                for k in ("image_processing", "hypotheses", "refinement", "verification")
             }
             if tim
             else {},
@@ -335,27 +386,33 @@ def write_markdown(path, results, summary, folder, camera, model) -> None:
         "",
         "## Table 1 format (this run beside Sharma & D'Amico, PRISMA flight images)",
         "",
-        "| Test case | E_R [deg] | E_T [m] | range [m] | runtime [s] | paper E_R [deg] | "
-        "paper E_T [m] |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| Test case | E_R [deg] | E_T [m] | range [m] | SPEED+ score (e_t + e_q) | confidence | "
+        "runtime [s] | paper E_R [deg] | paper E_T [m] |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     labelled = [r for r in results if r.labelled]
     for i, r in enumerate(labelled):
         paper = PAPER_TABLE_1[i] if i < len(PAPER_TABLE_1) else None
         er = _fmt(r.E_R_deg) if r.E_R_deg is not None else "no pose"
         et = _fmt(r.E_T_m, 3) if r.E_T_m is not None else "no pose"
+        sp = (
+            f"{r.speed_score:.4f} ({r.speed_score_t:.4f} + {r.speed_score_q:.4f})"
+            if r.speed_score is not None
+            else "-"
+        )
+        cf = f"{r.confidence:.2f}" if r.confidence is not None else "-"
         lines.append(
-            f"| {r.file} | {er} | {et} | {r.range_m:.2f} | {r.runtime_s:.2f} | "
+            f"| {r.file} | {er} | {et} | {r.range_m:.2f} | {sp} | {cf} | {r.runtime_s:.2f} | "
             f"{_fmt(paper[0]) if paper else ''} | {_fmt(paper[1], 3) if paper else ''} |"
         )
     for i in range(len(labelled), len(PAPER_TABLE_1)):
-        lines.append(f"| (paper case {i + 1}) | | | | | {_fmt(PAPER_TABLE_1[i][0])} | "
+        lines.append(f"| (paper case {i + 1}) | | | | | | | {_fmt(PAPER_TABLE_1[i][0])} | "
                      f"{_fmt(PAPER_TABLE_1[i][1], 3)} |")  # fmt: skip
     lines += ["", f"Paper runtime: {PAPER_RUNTIME_S} s per image (MATLAB, 2.4 GHz i5).", ""]
     lines += ["## Summary", "", "| set | images | labelled | success | found | precision | "
-              "median abs E_T [m] | median abs E_R [deg] | median runtime [s] | image proc. / "
-              "hypotheses / refinement [s] |", "| --- | --- | --- | --- | --- | --- | --- | --- "
-              "| --- | --- |"]  # fmt: skip
+              "median abs E_T [m] | median abs E_R [deg] | mean SPEED+ score (answered) | median / "
+              "p95 runtime [s] | image proc. / hypotheses / refinement / verification [s] |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
     for key in ("all", "without_earth", "with_earth"):
         b = summary.get(key)
         if not b or not b["n_images"]:
@@ -364,12 +421,13 @@ def write_markdown(path, results, summary, folder, camera, model) -> None:
         fr = f"{100 * b['found_rate']:.0f} %" if b["found_rate"] is not None else "-"
         pr = f"{100 * b['precision']:.0f} %" if b["precision"] is not None else "-"
         tm = b["median_timings_s"]
-        stages = ("image_processing", "hypotheses", "refinement")
+        stages = ("image_processing", "hypotheses", "refinement", "verification")
         split = " / ".join(f"{tm.get(k, np.nan):.3f}" for k in stages) if tm else "-"
+        ms = f"{b['mean_speed_score']:.4f}" if b.get("mean_speed_score") is not None else "-"
         lines.append(
             f"| {key} | {b['n_images']} | {b['n_labelled']} | {sr} | {fr} | {pr} | "
-            f"{_fmt(b['median_abs_E_T_m'], 3)} | {_fmt(b['median_abs_E_R_deg'])} | "
-            f"{b['median_runtime_s']:.3f} | {split} |"
+            f"{_fmt(b['median_abs_E_T_m'], 3)} | {_fmt(b['median_abs_E_R_deg'])} | {ms} | "
+            f"{b['median_runtime_s']:.3f} / {b['p95_runtime_s']:.3f} | {split} |"
         )
     lines += ["", "## Images without a pose", ""]
     for r in results:
@@ -381,7 +439,8 @@ def write_markdown(path, results, summary, folder, camera, model) -> None:
 CSV_FIELDS = (
     "file", "labelled", "earth", "found", "success", "range_m", "E_T1_m", "E_T2_m", "E_T3_m",
     "E_R1_deg", "E_R2_deg", "E_R3_deg", "rotation_error_deg", "translation_error_m",
-    "speed_score", "reprojection_error_px", "score", "hypotheses_tried", "runtime_s",
+    "speed_score", "speed_score_t", "speed_score_q", "confidence", "reprojection_error_px",
+    "score", "hypotheses_tried", "runtime_s",
     "t_image_processing_s", "t_hypotheses_s", "t_refinement_s", "q_est", "t_est_m", "q_true",
     "t_true_m", "reason",
 )  # fmt: skip
@@ -408,6 +467,7 @@ def write_csv(path, results) -> None:
                     vec(r.E_T_m, 0), vec(r.E_T_m, 1), vec(r.E_T_m, 2),
                     vec(r.E_R_deg, 0), vec(r.E_R_deg, 1), vec(r.E_R_deg, 2),
                     num(r.rotation_error_deg), num(r.translation_error_m), num(r.speed_score),
+                    num(r.speed_score_t), num(r.speed_score_q), num(r.confidence),
                     num(r.reprojection_error_px), num(r.score),
                     "" if r.hypotheses_tried is None else r.hypotheses_tried, f"{r.runtime_s:.4f}",
                     num(r.timings.get("image_processing")), num(r.timings.get("hypotheses")),

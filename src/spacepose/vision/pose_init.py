@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -65,6 +65,7 @@ from .groups import (
     model_features,
     orderings,
 )
+from .verify import VerifyParams, build_evidence, refine_dense, verification_score
 
 __all__ = [
     "ImageSizeError",
@@ -155,6 +156,24 @@ class InitParams:
     region_in_ranking: bool = False
     n_alternatives: int = 2
     max_border_contact: float = 0.5
+    verify: VerifyParams = VerifyParams()
+    n_verify: int = 16
+    n_perturb: int = 3
+    perturb_deg: float = 15.0
+    coverage_exponent: float = 1.0
+    min_verification: float = 0.3
+    verify_max_scale: float = 1.0
+    polish_search_px: tuple[float, ...] = (3.0, 2.0)
+    view_sphere: tuple[int, int] = (240, 24)
+    view_depth_factors: tuple[float, ...] = (0.95, 1.2)
+    n_view_refine: int = 4
+    view_fallback_below: float = 0.35
+    n_alternatives_out: int = 5
+    dim_sigma: float = 8.0
+    dim_min_pixels: float = 40.0
+    min_score_final: float = 0.2
+    min_confidence: float = 0.5
+    confidence_coefficients: tuple[float, float, float] = (-6.0, 10.0, 8.0)
 
     def __post_init__(self):
         lo, hi = self.range_m
@@ -192,10 +211,41 @@ class PoseCandidate:
     outside_fraction: float = 0.0
     region_inhomogeneity: float = float("nan")
     fit_score: float = float("nan")
+    verification: float = float("nan")
+    verification_parts: dict = field(default_factory=dict, compare=False)
+    dense_rms_px: float = float("nan")
+    covariance: np.ndarray | None = field(default=None, compare=False, repr=False)
+    source: str = ""
 
     @property
     def R_c_t(self) -> np.ndarray:
         return dcm_from_quat(self.q_c_t)
+
+
+COVARIANCE_CONVENTION = (
+    "6x6, state [dt_c (m, camera axes), a (rad)]: t_true = t_c + dt_c and R_true = R_c_t exp([a]x) "
+    "(body-frame / right attitude perturbation, as the navigation filter's MEKF error), from the "
+    "final robust dense-edge fit (Gauss-Newton information, inflated for correlated samples)"
+)
+
+
+def alternative_dict(c: PoseCandidate, est=None) -> dict:
+    """A ranked alternative of the pose file: pose, scores, and how it differs from the answer."""
+    d = {
+        "q_c_t": [float(x) for x in c.q_c_t],
+        "t_c_m": [float(x) for x in c.t_c],
+        "score": float(c.score),
+        "verification_score": float(c.verification),
+        "coverage": float(c.coverage),
+        "source": c.source,
+        "kind": c.kind,
+    }
+    if est is not None:
+        a, dt = _pose_distance(est.R_c_t, est.t_c, c.R_c_t, c.t_c)
+        d["rotation_from_answer_deg"] = float(np.rad2deg(a))
+        d["translation_from_answer_fraction"] = float(dt)
+        d["flip"] = bool(np.rad2deg(a) > 120.0)
+    return d
 
 
 @dataclass(frozen=True, eq=False)
@@ -223,14 +273,27 @@ class PoseEstimate:
     coverage: float = float("nan")
     segments: Segments | None = field(default=None, repr=False)
     group_counts: dict = field(default_factory=dict)
+    confidence: float = float("nan")
+    verification: float = float("nan")
+    dense_rms_px: float = float("nan")
+    covariance: np.ndarray | None = field(default=None, repr=False)
+    alternatives: tuple = ()
 
     @property
     def R_c_t(self) -> np.ndarray:
         return dcm_from_quat(self.q_c_t)
 
     def to_dict(self) -> dict:
-        """Pose-file dictionary (docs/conventions.md)."""
+        """Pose-file dictionary (docs/conventions.md): the pose, its confidence and 6x6
+        covariance (COVARIANCE_CONVENTION) and the ranked alternatives."""
+        cov = None if self.covariance is None else np.asarray(self.covariance).tolist()
         return {
+            "confidence": float(self.confidence),
+            "verification_score": float(self.verification),
+            "dense_fit_rms_px": float(self.dense_rms_px),
+            "covariance": cov,
+            "covariance_convention": COVARIANCE_CONVENTION,
+            "alternatives": [alternative_dict(c, self) for c in self.alternatives],
             "q_c_t": [float(x) for x in self.q_c_t],
             "t_c_m": [float(x) for x in self.t_c],
             "reprojection_error_px": float(self.reprojection_error_px),
@@ -692,6 +755,99 @@ def _generate(img_groups, feats, img: _ImageData, params: InitParams, fx: float)
 
 
 # ---------------------------------------------------------------------------------------------
+# view-sphere hypotheses
+
+_VIEW_ROTATIONS: dict = {}
+
+
+def view_sphere_rotations(n_views: int, n_roll: int) -> np.ndarray:
+    """(n_views * n_roll, 3, 3) rotations R_c_t: camera boresights from a Fibonacci sphere of
+    `n_views` directions around the target, each with `n_roll` rotations about the boresight
+    (deterministic, cached)."""
+    key = (int(n_views), int(n_roll))
+    hit = _VIEW_ROTATIONS.get(key)
+    if hit is not None:
+        return hit
+    k = np.arange(n_views) + 0.5
+    z = 1.0 - 2.0 * k / n_views
+    phi = np.pi * (1.0 + np.sqrt(5.0)) * k
+    r = np.sqrt(1.0 - z * z)
+    d = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])  # target -> camera, target frame
+    out = []
+    for dv in d:
+        zc = -dv
+        a = np.array([1.0, 0.0, 0.0]) if abs(zc[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        xc = np.cross(a, zc)
+        xc /= np.linalg.norm(xc)
+        yc = np.cross(zc, xc)
+        for g in np.arange(n_roll) * (2.0 * np.pi / n_roll):
+            cg, sg = np.cos(g), np.sin(g)
+            out.append(np.stack([cg * xc + sg * yc, -sg * xc + cg * yc, zc]))
+    rot = np.array(out)
+    _VIEW_ROTATIONS[key] = rot
+    return rot
+
+
+def _view_sphere_poses(model: Wireframe, camera: Camera, segments: Segments, params: InitParams):
+    """Coarse poses from the view sphere: each rotation is placed so that the model's projected
+    bounding box fits the detected segments' box, at `view_depth_factors` of that depth (the
+    target may be partly unlit: its image box is then too small)."""
+    ep = segments.endpoints
+    if len(ep) < 2:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+    pts = np.vstack([ep[:, :2], ep[:, 2:]])
+    u_lo, v_lo = pts.min(axis=0)
+    u_hi, v_hi = pts.max(axis=0)
+    du, dv = max(u_hi - u_lo, 4.0), max(v_hi - v_lo, 4.0)
+    uc, vc = 0.5 * (u_lo + u_hi), 0.5 * (v_lo + v_hi)
+    R = view_sphere_rotations(params.view_sphere[0], params.view_sphere[1])
+    V = np.asarray(model.vertices, float)
+    Vr = np.einsum("hij,pj->hpi", R, V)  # (H, P, 3)
+    lo, hi = Vr.min(axis=1), Vr.max(axis=1)
+    K = camera.K
+    z_u = K[0, 0] * (hi[:, 0] - lo[:, 0]) / du
+    z_v = K[1, 1] * (hi[:, 1] - lo[:, 1]) / dv
+    z0 = np.minimum(z_u, z_v) + 0.5 * (hi[:, 2] - lo[:, 2])
+    mx, my = 0.5 * (lo[:, 0] + hi[:, 0]), 0.5 * (lo[:, 1] + hi[:, 1])
+    Rs, ts = [], []
+    for f in params.view_depth_factors:
+        z = z0 * f
+        t = np.column_stack(
+            [(uc - K[0, 2]) / K[0, 0] * z - mx, (vc - K[1, 2]) / K[1, 1] * z - my, z]
+        )
+        Rs.append(R)
+        ts.append(t)
+    return np.concatenate(Rs), np.concatenate(ts)
+
+
+def _local_chamfer_search(ms, imd, centroid, R, t, step_deg: float, levels: int):
+    """Coarse-to-fine descent of the oriented chamfer cost around one pose: at each level the
+    best of 27 rotations (+-step about each camera axis, about the model centroid) x 3 depths x
+    9 image-plane shifts, then the step halves."""
+    grid = np.array(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij")).reshape(3, -1).T
+    shifts = np.array(np.meshgrid([-1, 0, 1], [-1, 0, 1], indexing="ij")).reshape(2, -1).T
+    step = np.deg2rad(step_deg)
+    for _ in range(levels):
+        c = R @ centroid + t
+        dR = np.array([_rot_exp(g * step) for g in grid])  # (27, 3, 3)
+        Rc = dR @ R  # (27, 3, 3)
+        size = float(np.linalg.norm(c)) * step  # metres per step at the target
+        cands_R, cands_t = [], []
+        for fz in (1.0 - 0.5 * step, 1.0, 1.0 + 0.5 * step):
+            for sh in shifts:
+                cc = c * fz + np.array([sh[0] * 0.3 * size, sh[1] * 0.3 * size, 0.0])
+                cands_R.append(Rc)
+                cands_t.append(cc[None, :] - Rc @ centroid)
+        Ra = np.concatenate(cands_R)
+        ta = np.concatenate(cands_t)
+        cost = _cheap_scores(ms, imd, Ra, ta)
+        k = int(np.argmin(cost))
+        R, t = Ra[k], ta[k]
+        step *= 0.5
+    return R, t, float(cost[k])
+
+
+# ---------------------------------------------------------------------------------------------
 # refinement
 
 
@@ -884,13 +1040,34 @@ def _pose_distance(R1, t1, R2, t2):
 # public entry point
 
 
+def _dim_target_present(img: np.ndarray, params: InitParams) -> bool:
+    """A dim (back-lit, far, short exposure) target in an otherwise dark frame: enough pixels
+    stand `dim_sigma` noise sigmas (MAD of the frame) above the median, in a compact region
+    (the global intensity spread of such a frame is tiny, yet the target is there)."""
+    sub = img[::2, ::2]
+    med = float(np.median(sub))
+    sig = max(1.4826 * float(np.median(np.abs(sub - med))), 0.5)
+    bright = img > med + params.dim_sigma * sig
+    n = int(np.count_nonzero(bright))
+    scale2 = img.size / (752.0 * 580.0)
+    if n < params.dim_min_pixels * scale2:
+        return False
+    vv, uu = np.nonzero(bright)
+    box = (np.percentile(uu, 95) - np.percentile(uu, 5) + 1) * (
+        np.percentile(vv, 95) - np.percentile(vv, 5) + 1
+    )
+    return bool(box < 0.25 * img.size)
+
+
 def _check_image(img: np.ndarray, segments: Segments, params: InitParams):
     st = segments.stats
     if st["saturated_fraction"] > params.saturated_fraction:
         raise NoPoseFound(
             f"saturated image: {100 * st['saturated_fraction']:.0f}% of the pixels at >= 250"
         )
-    if st["intensity_std"] < params.blank_std or st["gradient_max"] < 4.0:
+    if st["gradient_max"] < 4.0 or (
+        st["intensity_std"] < params.blank_std and not _dim_target_present(img, params)
+    ):
         raise NoPoseFound(
             f"blank image: intensity std {st['intensity_std']:.2f}, max gradient "
             f"{st['gradient_max']:.1f} (no target visible)"
@@ -1055,15 +1232,162 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
                     extra.append(score_pose(model, camera, imd, Rr, tr, params, cand.kind + "+sym"))
         cands = sorted(cands + extra, key=lambda c: (-c.score, c.reprojection_error_px))
     t_ref = time.perf_counter()
+    if params.n_verify > 0 and cands:
+        smooth = segments.debug["smooth"]
+        ev = build_evidence(
+            smooth, camera.K, imd.crop, scale, params.verify, max_scale=params.verify_max_scale
+        )
+        cands = _verify_candidates(model, camera, imd, ev, cands, feats, params)
+        if params.n_view_refine > 0 and (not cands or cands[0].score < params.view_fallback_below):
+            # the feature groups gave no credible pose: search the view sphere as well
+            view = _view_sphere_candidates(model, camera, segments, imd, ms, feats, params)
+            if view:
+                cands = _verify_candidates(model, camera, imd, ev, view, feats, params, cands)
+        if cands and scale > params.verify_max_scale:
+            # fine level: polish the winner on the full-resolution edges (pose, covariance)
+            ev_full = build_evidence(smooth, camera.K, imd.crop, scale, params.verify)
+            cands[0] = _polish(model, camera, imd, ev, ev_full, cands[0], params)
+    t_ver = time.perf_counter()
     timings = {
         "image_processing": t_img - t_start,
         "hypotheses": t_hyp - t_img,
         "refinement": t_ref - t_hyp,
+        "verification": t_ver - t_ref,
     }
     kinds = [blocks[b][0] for b in kind_of]
     return _Search(
         segments, groups, imd, R, t, kinds, cheap, top, comb, chosen, cands, tried, timings
     )
+
+
+def _axis_rotation(axis: int, angle: float) -> np.ndarray:
+    w = np.zeros(3)
+    w[axis] = angle
+    return _rot_exp(w)
+
+
+def _dense_candidate(model, camera, imd, ev, R, t, params: InitParams, kind: str, source: str):
+    """Dense robust refinement + whole-image verification + the segment scores of one pose."""
+    fit = refine_dense(model, camera, ev, R, t, params.verify)
+    Rr, tr = fit.R, fit.t
+    zlo = params.range_m[0] * (1.0 - params.range_slack)
+    zhi = params.range_m[1] * (1.0 + params.range_slack)
+    if not (np.all(np.isfinite(Rr)) and np.all(np.isfinite(tr)) and zlo <= tr[2] <= zhi):
+        return None
+    v, parts = verification_score(model, camera, ev, Rr, tr, params.verify)
+    c = score_pose(model, camera, imd, Rr, tr, params, kind)
+    final = _final_score(v, c, params)
+    return replace(
+        c, verification=v, verification_parts=parts, dense_rms_px=fit.rms_px,
+        covariance=fit.covariance, source=source, score=final,
+    )  # fmt: skip
+
+
+def _final_score(v: float, c: PoseCandidate, params: InitParams) -> float:
+    """Ranking score: the whole-image verification V times the (texture-aware) coverage of the
+    detected segments raised to `coverage_exponent` (V alone rewards a pose that puts model
+    edges on any real edge; the coverage term asks that the target's edges be explained)."""
+    cov = max(float(c.coverage), 0.0)
+    return float(v * cov**params.coverage_exponent)
+
+
+def _view_sphere_candidates(model, camera, segments, imd, ms, feats, params: InitParams):
+    """Refined candidates from the coarse view-sphere search (oriented chamfer ranking, then a
+    coarse-to-fine local chamfer descent and the segment refinement)."""
+    scale = imd.scale
+    zlo = params.range_m[0] * (1.0 - params.range_slack)
+    zhi = params.range_m[1] * (1.0 + params.range_slack)
+    view_poses: list = []
+    Rv, tv = _view_sphere_poses(model, camera, segments, params)
+    okv = (tv[:, 2] > zlo) & (tv[:, 2] < zhi)
+    Rv, tv = Rv[okv], tv[okv]
+    if len(Rv) == 0:
+        return []
+    cost_v = _cheap_scores(ms, imd, Rv, tv)
+    pre_v = np.argsort(cost_v)[: max(params.n_prescreen // 4, 1)]
+    cl = _coverage_lite(ms, imd, Rv[pre_v], tv[pre_v], params.inlier_px * scale * 1.5)
+    f1v = _f_beta(1.0 - cost_v[pre_v], cl, imd.beta)
+    for k in pre_v[np.argsort(-f1v)]:
+        if all(_pose_distance(Rv[k], tv[k], Rq, tq)[0] > np.deg2rad(20.0) for Rq, tq in view_poses):
+            view_poses.append((Rv[k], tv[k]))
+        if len(view_poses) >= params.n_view_refine:
+            break
+    out = []
+    for Rq, tq in view_poses:
+        Rq, tq, _ = _local_chamfer_search(ms, imd, feats.centroid_m, Rq, tq, 6.0, 3)
+        Rr, tr, _ = _refine(model, camera, imd, Rq.copy(), tq.copy(), params)
+        if np.all(np.isfinite(Rr)) and np.all(np.isfinite(tr)) and zlo <= tr[2] <= zhi:
+            c = score_pose(model, camera, imd, Rr, tr, params, "view")
+            out.append(replace(c, source="view"))
+    return out
+
+
+def _polish(model, camera, imd, ev_coarse, ev_full, c: PoseCandidate, params: InitParams):
+    """Final dense fit of one candidate at full resolution (small search ranges); its
+    verification stays measured on the coarse level (comparable across image sizes)."""
+    fine = replace(params.verify, search_px=params.polish_search_px)
+    fit = refine_dense(model, camera, ev_full, c.R_c_t, c.t_c, fine)
+    if not (np.all(np.isfinite(fit.R)) and np.all(np.isfinite(fit.t)) and fit.n_matched >= 8):
+        return c
+    v, parts = verification_score(model, camera, ev_coarse, fit.R, fit.t, params.verify)
+    if v < c.verification - 0.05:  # the fine fit slid off: keep the coarse pose
+        return c
+    sc = score_pose(model, camera, imd, fit.R, fit.t, params, c.kind)
+    return replace(
+        sc, verification=v, verification_parts=parts, dense_rms_px=fit.rms_px,
+        covariance=fit.covariance, source=c.source, score=_final_score(v, sc, params),
+    )  # fmt: skip
+
+
+def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams, done=()):
+    """Re-rank refined candidates by the whole-image verification after a dense robust fit;
+    add multi-start perturbations and symmetric alternatives of the best few. `done`: already
+    verified candidates to merge with (not re-fitted)."""
+    out: list[PoseCandidate] = list(done)
+
+    def known(R, t, tol_deg=3.0, tol_t=0.02):
+        return any(
+            (lambda d: d[0] < np.deg2rad(tol_deg) and d[1] < tol_t)(
+                _pose_distance(R, t, c.R_c_t, c.t_c)
+            )
+            for c in out
+        )
+
+    def add(R, t, kind, source):
+        if known(R, t):
+            return
+        c = _dense_candidate(model, camera, imd, ev, R, t, params, kind, source)
+        if c is not None and not known(c.R_c_t, c.t_c):
+            out.append(c)
+
+    for c in cands[: params.n_verify]:
+        add(c.R_c_t, c.t_c, c.kind, c.source or "groups")
+    out.sort(key=lambda c: -c.score)
+    # multi-start: the basin of the edge fit is ~10 deg; rotate the best few about the camera
+    # axes and refit (recovers hypotheses that PnP put 10-25 deg off)
+    ang = np.deg2rad(params.perturb_deg)
+    seen = {id(c) for c in done}
+    for c in [c for c in out if id(c) not in seen][: params.n_perturb]:
+        R0, t0 = c.R_c_t, c.t_c
+        centre = R0 @ feats.centroid_m + t0
+        for axis in range(3):
+            for sgn in (-1.0, 1.0):
+                Rp = _axis_rotation(axis, sgn * ang) @ R0
+                add(Rp, centre - Rp @ feats.centroid_m, c.kind, "perturbed")
+    out.sort(key=lambda c: -c.score)
+    # symmetric alternatives of the best few (model symmetries, weak-perspective mirror)
+    if feats.symmetries:
+        c_t = feats.symmetry_centre_m
+        for c in [c for c in out if id(c) not in seen][: params.n_alternatives]:
+            Rb, tb = c.R_c_t, c.t_c
+            centre = Rb @ c_t + tb
+            vv = centre / np.linalg.norm(centre)
+            F = np.eye(3) - 2.0 * np.outer(vv, vv)
+            for A, proper in feats.symmetries:
+                Ra = Rb @ A if proper else F @ Rb @ A
+                add(Ra, centre - Ra @ c_t, c.kind, "symmetric")
+    out.sort(key=lambda c: (-c.score, c.reprojection_error_px))
+    return out
 
 
 def initialize_pose(
@@ -1092,26 +1416,39 @@ def initialize_pose(
             f"{params.range_m} m)"
         )
     best = cands[0]
-    runner = None
-    for c in cands[1:]:
-        a, dt = _pose_distance(best.R_c_t, best.t_c, c.R_c_t, c.t_c)
-        if a > np.deg2rad(5.0) or dt > 0.05:
-            runner = c
-            break
+    alts = _distinct_alternatives(cands, params.n_alternatives_out)
+    runner = alts[0] if alts else None
     if best.outside_fraction > params.max_outside_fraction:
         raise NoPoseFound(
             f"target mostly outside the frame: {100 * best.outside_fraction:.0f}% of the model "
             "vertices project outside the image"
         )
+    verified = np.isfinite(best.verification)
+    conf = confidence(best, runner, params) if verified else float("nan")
     problems = []
-    if not best.reprojection_error_px <= params.max_reprojection_error_px * scale:
-        problems.append(f"reprojection error {best.reprojection_error_px:.2f} px")
-    if best.inlier_fraction < params.min_inlier_fraction:
-        problems.append(f"model edge inlier fraction {best.inlier_fraction:.2f}")
-    if best.coverage < params.min_coverage:
-        problems.append(f"image edge coverage {best.coverage:.2f}")
-    if best.fit_score < params.min_score:
-        problems.append(f"edge fit score {best.fit_score:.2f}")
+    if verified:
+        if best.score < params.min_score_final:
+            problems.append(
+                f"whole-image score {best.score:.2f} (verification {best.verification:.2f}, "
+                f"coverage {best.coverage:.2f}) below {params.min_score_final:.2f}"
+            )
+        if conf < params.min_confidence:
+            alt = (
+                f"; an alternative {alternative_dict(runner, best)['rotation_from_answer_deg']:.0f}"
+                f" deg away scores {runner.score:.2f}"
+                if runner is not None
+                else ""
+            )
+            problems.append(f"confidence {conf:.2f} below {params.min_confidence:.2f}{alt}")
+    else:  # the segment-only checks (verification switched off)
+        if not best.reprojection_error_px <= params.max_reprojection_error_px * scale:
+            problems.append(f"reprojection error {best.reprojection_error_px:.2f} px")
+        if best.inlier_fraction < params.min_inlier_fraction:
+            problems.append(f"model edge inlier fraction {best.inlier_fraction:.2f}")
+        if best.coverage < params.min_coverage:
+            problems.append(f"image edge coverage {best.coverage:.2f}")
+        if best.fit_score < params.min_score:
+            problems.append(f"edge fit score {best.fit_score:.2f}")
     if problems:
         raise NoPoseFound(
             "best hypothesis is not trustworthy: "
@@ -1132,4 +1469,38 @@ def initialize_pose(
         coverage=best.coverage,
         segments=sr.segments,
         group_counts=sr.groups.counts(),
+        confidence=conf,
+        verification=best.verification,
+        dense_rms_px=best.dense_rms_px,
+        covariance=best.covariance,
+        alternatives=tuple(alts),
     )
+
+
+def _distinct_alternatives(cands, n: int) -> list:
+    """The best candidates that differ from the winner and from each other (> 5 deg or > 5 %
+    of the range), best first."""
+    out: list = []
+    best = cands[0]
+    for c in cands[1:]:
+        if all(
+            (lambda d: d[0] > np.deg2rad(5.0) or d[1] > 0.05)(
+                _pose_distance(c.R_c_t, c.t_c, o.R_c_t, o.t_c)
+            )
+            for o in [best, *out]
+        ):
+            out.append(c)
+        if len(out) >= n:
+            break
+    return out
+
+
+def confidence(best: PoseCandidate, runner: PoseCandidate | None, params: InitParams) -> float:
+    """Confidence (0..1) of the winner: a logistic function of its whole-image score and of its
+    margin over the best distinct alternative (`InitParams.confidence_coefficients`: bias,
+    score and margin-ratio weights; fitted on rendered images, see docs/pose_init.md)."""
+    b0, b1, b2 = params.confidence_coefficients
+    s2 = runner.score if runner is not None else 0.0
+    ratio = (best.score - s2) / max(best.score, 1e-9)
+    z = b0 + b1 * best.score + b2 * ratio
+    return float(1.0 / (1.0 + np.exp(-z)))

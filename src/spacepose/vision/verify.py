@@ -1,0 +1,433 @@
+"""Whole-image verification and robust dense-edge refinement of pose hypotheses.
+
+The feature-group search (`pose_init`) scores a hypothesis against the *line segments* it
+detected; on real photographs half of the body is in shadow, cables, blankets and screws make
+segments the wireframe lacks, and the Earth fills the rest, so that score is a poor judge. This
+module looks at the image itself:
+
+- `EdgeEvidence` (once per image): Canny edge pixels of the smoothed, rectified image around
+  the target (thresholds from the crop's own gradient statistics, not tuned per image), their
+  gradient orientation, and one distance transform per orientation bin (each edge pixel is
+  written into its own bin and the two neighbours, i.e. +-1.5 bins of tolerance). This is the
+  oriented chamfer / directional distance transform of Liu et al. ("Fast directional chamfer
+  matching", CVPR 2010) and of the edge-template matchers surveyed in docs/pose_init.md.
+- `verification_score`: for the visible model edges (hidden-line removal) of a pose, each
+  sample's evidence is the truncated quadratic match e(d) = max(0, 1 - (d / tau)^2) of its
+  oriented distance d, *minus* the better of the same match at two points offset by
+  +-`offset_factor * tau` along the edge normal. A model edge lying on a real, isolated
+  image edge scores ~1; one on nothing scores 0 (a model edge in shadow costs its weight but
+  never more: robust to missing edges); one lying in clutter (clouds, MLI wrinkles, where
+  edges of every orientation are everywhere) scores ~0 because the offset points match as
+  well: accidental alignment with clutter is not evidence. Extra image edges that the model
+  lacks (cables, bolts) cost nothing. The score is the length-weighted mean over the visible
+  samples (0..1), with the silhouette (outline) samples weighted `silhouette_weight` times:
+  the outline is seen against the background even where a face is unlit.
+- `refine_dense`: a robust Gauss-Newton / Levenberg-Marquardt fit of the pose to *all* edge
+  pixels near the projected model (ViSP's moving-edges idea: for each visible sample, search
+  along the projected normal for the nearest edge pixel of compatible orientation), Tukey
+  biweight on the point-to-tangent residuals with a MAD scale, shrinking search ranges. It
+  returns the pose, the fit RMS and the 6x6 covariance of the last step.
+
+Pose perturbation of the refinement: R <- exp([w]x) R, t <- t + dt (camera axes). The
+covariance is reported in the filter's convention (docs/conventions.md): state
+[position error in camera axes (m), attitude error as a body-frame (right) rotation vector
+(rad)], i.e. R_true = R_est exp([a]x) with a = R^T w.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..camera import Camera
+from ..models import Wireframe, visible_segments
+
+__all__ = [
+    "DenseFit",
+    "EdgeEvidence",
+    "VerifyParams",
+    "build_evidence",
+    "refine_dense",
+    "verification_score",
+]
+
+
+@dataclass(frozen=True)
+class VerifyParams:
+    """Parameters of the verification and dense refinement (pixel values at the 752x580
+    reference diagonal; they scale with the image diagonal).
+
+    bins: orientation bins of the distance transforms; tau_px: match tolerance; offset_factor:
+    the clutter probes sit at +-offset_factor * tau along the normal; spacing_px: model sample
+    spacing; silhouette_weight: weight of outline samples; canny_high_fraction: Canny high
+    threshold as a fraction of the 99th percentile of the gradient in the crop (low = half of
+    it), floored at `canny_noise_factor` times the median gradient (the noise floor);
+    search_px: successive normal search ranges of the dense refinement; iterations: Gauss-Newton
+    steps per range; tukey_c: Tukey constant in MAD-sigmas; min_sigma_px: floor of the robust
+    scale; correlation_px: residual correlation length along an edge (the covariance is inflated
+    by correlation_px / spacing_px, as neighbouring samples are not independent).
+    """
+
+    bins: int = 8
+    tau_px: float = 2.0
+    offset_factor: float = 3.0
+    spacing_px: float = 2.0
+    silhouette_weight: float = 1.5
+    canny_high_fraction: float = 0.25
+    canny_noise_factor: float = 4.0
+    search_px: tuple[float, ...] = (10.0, 6.0, 3.0)
+    iterations: int = 4
+    tukey_c: float = 4.685
+    min_sigma_px: float = 0.5
+    correlation_px: float = 6.0
+
+
+@dataclass
+class EdgeEvidence:
+    """Dense edge evidence of one (rectified, ideal-pinhole) image, in a crop around the ROI."""
+
+    K: np.ndarray
+    crop: tuple[int, int, int, int]  # u0, v0, u1, v1 (full-image pixels)
+    edges: np.ndarray  # (h, w) bool Canny edge pixels (crop)
+    ebin: np.ndarray  # (h, w) int orientation bin of each pixel's edge direction
+    dt: np.ndarray  # (B, h, w) float32 oriented distance transforms
+    bins: int
+    scale: float
+    width: int
+    height: int
+
+    def tau(self, params: VerifyParams) -> float:
+        return params.tau_px * self.scale
+
+
+def _bin_of(dx, dy, bins: int):
+    ang = np.mod(np.arctan2(dy, dx), np.pi)
+    return np.floor(ang / (np.pi / bins)).astype(np.int64) % bins
+
+
+def build_evidence(
+    smooth: np.ndarray,
+    K: np.ndarray,
+    crop: tuple[int, int, int, int],
+    scale: float,
+    params: VerifyParams = VerifyParams(),
+    valid: np.ndarray | None = None,
+    max_scale: float | None = None,
+) -> EdgeEvidence:
+    """Edge evidence of the smoothed image `smooth` (uint8 (H, W), ideal pixels) in `crop`.
+
+    max_scale: when the image is larger than `max_scale` times the reference diagonal, the crop
+    is resampled down to it (the coarse level of a coarse-to-fine search); the evidence's `K`
+    then maps camera rays straight to pixels of the resampled crop (its `crop` origin is 0, 0).
+    """
+    H, W = smooth.shape
+    u0, v0, u1, v1 = (int(c) for c in crop)
+    sub = np.ascontiguousarray(smooth[v0:v1, u0:u1])
+    K = np.array(K, float)
+    if max_scale is not None and scale > max_scale and sub.size:
+        f = max_scale / scale
+        nw, nh = max(1, int(round(sub.shape[1] * f))), max(1, int(round(sub.shape[0] * f)))
+        fx, fy = nw / sub.shape[1], nh / sub.shape[0]
+        sub = cv2.resize(sub, (nw, nh), interpolation=cv2.INTER_AREA)
+        if valid is not None:
+            valid = cv2.resize(valid[v0:v1, u0:u1].astype(np.uint8), (nw, nh)) > 0
+        A = np.array(
+            [[fx, 0.0, 0.5 * fx - 0.5 - fx * u0], [0.0, fy, 0.5 * fy - 0.5 - fy * v0], [0, 0, 1.0]]
+        )
+        K = A @ K
+        u0, v0, u1, v1 = 0, 0, nw, nh
+        W, H = nw, nh
+        scale = max_scale
+    gx = cv2.Sobel(sub, cv2.CV_16S, 1, 0, ksize=3)
+    gy = cv2.Sobel(sub, cv2.CV_16S, 0, 1, ksize=3)
+    mag = np.hypot(gx.astype(np.float32), gy.astype(np.float32))
+    if valid is not None:
+        mag[~valid[v0:v1, u0:u1]] = 0.0
+    if mag.size == 0 or float(mag.max()) <= 0:
+        e = np.zeros(sub.shape, bool)
+    else:
+        p99 = float(np.percentile(mag, 99.0))
+        floor = params.canny_noise_factor * float(np.median(mag))
+        hi = max(params.canny_high_fraction * p99, floor, 8.0)
+        e = cv2.Canny(gx, gy, 0.5 * hi, hi, L2gradient=True) > 0
+        if valid is not None:
+            e &= valid[v0:v1, u0:u1]
+    B = params.bins
+    # edge direction is perpendicular to the gradient
+    eb = _bin_of(-gy.astype(np.float32), gx.astype(np.float32), B)
+    h, w = sub.shape
+    dt = np.empty((B, h, w), np.float32)
+    for b in range(B):
+        near = e & ((eb == b) | (eb == (b + 1) % B) | (eb == (b - 1) % B))
+        canv = np.where(near, 0, 255).astype(np.uint8)
+        dt[b] = cv2.distanceTransform(canv, cv2.DIST_L2, 3)
+    return EdgeEvidence(K, (u0, v0, u1, v1), e, eb, dt, B, scale, W, H)
+
+
+def _project(K, Xc):
+    z = np.maximum(Xc[..., 2], 1e-9)
+    u = K[0, 0] * Xc[..., 0] / z + K[0, 1] * Xc[..., 1] / z + K[0, 2]
+    v = K[1, 1] * Xc[..., 1] / z + K[1, 2]
+    return np.stack([u, v], axis=-1)
+
+
+def _proj_jacobian(K, Xc):
+    x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
+    iz = 1.0 / z
+    J = np.zeros((len(Xc), 2, 3))
+    J[:, 0, 0] = K[0, 0] * iz
+    J[:, 0, 1] = K[0, 1] * iz
+    J[:, 0, 2] = -(K[0, 0] * x + K[0, 1] * y) * iz * iz
+    J[:, 1, 1] = K[1, 1] * iz
+    J[:, 1, 2] = -K[1, 1] * y * iz * iz
+    return J
+
+
+@dataclass(frozen=True)
+class _Samples:
+    X: np.ndarray  # (P, 3) target frame
+    D: np.ndarray  # (P, 3) edge directions, target frame
+    w: np.ndarray  # (P,) weights
+    outline: np.ndarray  # (P,) bool silhouette samples
+
+
+def _samples(model: Wireframe, camera: Camera, R, t, spacing_px, silhouette_weight, K=None):
+    """Visible model edge samples (every `spacing_px` in the image) of pose (R, t)."""
+    vis = visible_segments(model, R, t, camera)
+    if len(vis) == 0:
+        z = np.zeros((0, 3))
+        return _Samples(z, z, np.zeros(0), np.zeros(0, bool))
+    q1, q2 = vis.p1_c, vis.p2_c
+    rad = np.asarray(model.edge_radius, float)[vis.edge_index]
+    adj = np.asarray(model.edge_faces)[vis.edge_index]
+    # an edge with one front and one back face (or a single face) is on the outline
+    cam_t = -R.T @ t
+    fn, fd = np.asarray(model.face_normals), np.asarray(model.face_offsets)
+    front = cam_t @ fn.T > fd
+    valid = adj >= 0
+    nfront = (front[np.where(valid, adj, 0)] & valid).sum(axis=1)
+    outline = ((nfront == 1) & (valid.sum(axis=1) >= 1)) | (rad > 0)
+    thick = rad > 0
+    if thick.any():  # thin parts: their two silhouette lines
+        axis = q2[thick] - q1[thick]
+        mid = 0.5 * (q1[thick] + q2[thick])
+        o = np.cross(axis, mid)
+        o /= np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-12)
+        half = rad[thick] * camera.fx / np.maximum(mid[:, 2], 1e-9)
+        off = o * np.where(half >= 1.5, rad[thick], 0.0)[:, None]
+        q1 = np.vstack([q1[~thick], q1[thick] + off, q1[thick] - off])
+        q2 = np.vstack([q2[~thick], q2[thick] + off, q2[thick] - off])
+        outline = np.concatenate([outline[~thick], outline[thick], outline[thick]])
+    p1 = (q1 - t) @ R
+    p2 = (q2 - t) @ R
+    Kp = camera.K if K is None else K
+    lpx = np.linalg.norm(_project(Kp, q2) - _project(Kp, q1), axis=1)
+    k = np.clip(np.ceil(lpx / spacing_px).astype(int), 2, 200)
+    e = np.repeat(np.arange(len(q1)), k)
+    start = np.concatenate([[0], np.cumsum(k)[:-1]])
+    s = (np.arange(e.size) - start[e] + 0.5) / k[e]
+    X = p1[e] + s[:, None] * (p2 - p1)[e]
+    d = p2 - p1
+    D = (d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None])[e]
+    w = (lpx / k)[e] * np.where(outline[e], silhouette_weight, 1.0)
+    return _Samples(X, D, w, outline[e])
+
+
+def _image_geometry(K, R, t, S: _Samples):
+    Xc = S.X @ R.T + t
+    uv = _project(K, Xc)
+    uv2 = _project(K, Xc + 1e-3 * (S.D @ R.T))
+    tg = uv2 - uv
+    tg /= np.maximum(np.linalg.norm(tg, axis=1), 1e-12)[:, None]
+    nrm = np.column_stack([-tg[:, 1], tg[:, 0]])
+    return Xc, uv, tg, nrm
+
+
+def _dt_at(ev: EdgeEvidence, uv, b, cap):
+    u = np.rint(uv[:, 0]).astype(np.int64) - ev.crop[0]
+    v = np.rint(uv[:, 1]).astype(np.int64) - ev.crop[1]
+    h, w = ev.edges.shape
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = np.full(len(uv), cap, np.float32)
+    out[inside] = ev.dt[b[inside], v[inside], u[inside]]
+    return np.minimum(out, cap)
+
+
+def verification_score(
+    model: Wireframe,
+    camera: Camera,
+    ev: EdgeEvidence,
+    R,
+    t,
+    params: VerifyParams = VerifyParams(),
+    samples: _Samples | None = None,
+) -> tuple[float, dict]:
+    """Whole-image score (0..1) of pose (R, t) and its parts (see the module docstring):
+    {"evidence": the score, "matched": fraction of the visible length within tau,
+    "clutter": mean match at the offset probes, "outline": score of the outline alone}."""
+    s = ev.scale
+    S = samples or _samples(
+        model, camera, R, t, params.spacing_px * s, params.silhouette_weight, ev.K
+    )
+    if len(S.X) < 4:
+        return 0.0, {"evidence": 0.0, "matched": 0.0, "clutter": 0.0, "outline": 0.0}
+    Xc, uv, tg, nrm = _image_geometry(ev.K, R, t, S)
+    if np.any(Xc[:, 2] <= 1e-3):
+        return 0.0, {"evidence": 0.0, "matched": 0.0, "clutter": 0.0, "outline": 0.0}
+    tau = ev.tau(params)
+    b = _bin_of(tg[:, 0], tg[:, 1], ev.bins)
+    cap = 3.0 * tau
+
+    def match(p):
+        d = _dt_at(ev, p, b, cap)
+        return np.maximum(0.0, 1.0 - (d / tau) ** 2), d
+
+    m0, d0 = match(uv)
+    off = params.offset_factor * tau
+    mp, _ = match(uv + off * nrm)
+    mm, _ = match(uv - off * nrm)
+    clutter = np.minimum(mp, mm)
+    evid = np.maximum(0.0, m0 - clutter)
+    w = S.w
+    W = max(float(w.sum()), 1e-12)
+    score = float((w * evid).sum() / W)
+    o = S.outline
+    wo = float(w[o].sum())
+    parts = {
+        "evidence": score,
+        "matched": float((w * (d0 < tau)).sum() / W),
+        "clutter": float((w * clutter).sum() / W),
+        "outline": float((w[o] * evid[o]).sum() / wo) if wo > 0 else 0.0,
+    }
+    return score, parts
+
+
+@dataclass(frozen=True)
+class DenseFit:
+    """Result of `refine_dense`: pose, fit quality and covariance.
+
+    rms_px: robust (inlier) RMS of the point-to-tangent residuals; n_matched: samples matched
+    in the last pass; matched_fraction: their share of the visible samples; covariance: 6x6 in
+    [position camera axes (m), body-frame attitude error (rad)] (None if singular).
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    rms_px: float
+    n_matched: int
+    matched_fraction: float
+    covariance: np.ndarray | None
+
+
+def _nearest_edge_along_normal(ev: EdgeEvidence, uv, nrm, tg, rng_px):
+    """Signed offset (P,) along the normal of the nearest compatible edge pixel within rng_px
+    (nan where none)."""
+    n_steps = int(np.ceil(rng_px))
+    ks = np.arange(-n_steps, n_steps + 1, dtype=np.float64)
+    order = np.argsort(np.abs(ks), kind="stable")
+    ks = ks[order]
+    P = len(uv)
+    pts = uv[:, None, :] + ks[None, :, None] * nrm[:, None, :]  # (P, S, 2)
+    u = np.rint(pts[..., 0]).astype(np.int64) - ev.crop[0]
+    v = np.rint(pts[..., 1]).astype(np.int64) - ev.crop[1]
+    h, w = ev.edges.shape
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    uc, vc = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
+    e = ev.edges[vc, uc] & inside
+    b = _bin_of(tg[:, 0], tg[:, 1], ev.bins)[:, None]
+    pb = ev.ebin[vc, uc]
+    db = np.abs(pb - b) % ev.bins
+    db = np.minimum(db, ev.bins - db)
+    ok = e & (db <= 1)
+    has = ok.any(axis=1)
+    first = np.argmax(ok, axis=1)
+    off = np.full(P, np.nan)
+    off[has] = ks[first[has]]
+    # sub-pixel: the exact distance of the hit pixel centre along the normal
+    hit = pts[np.arange(P), first] if P else np.zeros((0, 2))
+    if P:
+        cu = np.rint(hit[:, 0])
+        cv_ = np.rint(hit[:, 1])
+        exact = (cu - uv[:, 0]) * nrm[:, 0] + (cv_ - uv[:, 1]) * nrm[:, 1]
+        off[has] = exact[has]
+    return off
+
+
+def refine_dense(
+    model: Wireframe,
+    camera: Camera,
+    ev: EdgeEvidence,
+    R,
+    t,
+    params: VerifyParams = VerifyParams(),
+) -> DenseFit:
+    """Robust LM fit of pose (R, t) to the edge pixels near the projected visible model edges."""
+    s = ev.scale
+    K = ev.K
+    R = np.array(R, float)
+    t = np.array(t, float)
+    rms, n_m, frac, cov = np.inf, 0, 0.0, None
+    for rng_px in params.search_px:
+        S = _samples(model, camera, R, t, params.spacing_px * s, 1.0, K)
+        if len(S.X) < 8:
+            break
+        Xc, uv, tg, nrm = _image_geometry(K, R, t, S)
+        if np.any(Xc[:, 2] <= 1e-3):
+            break
+        off = _nearest_edge_along_normal(ev, uv, nrm, tg, rng_px * s)
+        m = np.isfinite(off)
+        if m.sum() < 8:
+            break
+        target = uv[m] + off[m, None] * nrm[m]
+        Xm, nm, wm = S.X[m], nrm[m], S.w[m] / max(float(S.w[m].mean()), 1e-12)
+        lam = 1e-3
+        for _ in range(params.iterations):
+            RX = Xm @ R.T
+            Xcm = RX + t
+            if np.any(Xcm[:, 2] <= 1e-3):
+                break
+            r = np.sum(nm * (_project(K, Xcm) - target), axis=1)
+            sig = max(1.4826 * float(np.median(np.abs(r))), params.min_sigma_px * s)
+            c = params.tukey_c * sig
+            a = np.abs(r) / c
+            wt = wm * np.where(a < 1.0, (1.0 - a * a) ** 2, 0.0)
+            Jp = _proj_jacobian(K, Xcm)
+            nJ = np.einsum("pi,pij->pj", nm, Jp)
+            J = np.hstack([np.cross(RX, nJ), nJ])
+            A = J.T @ (J * wt[:, None])
+            g = J.T @ (wt * r)
+            Ad = A + lam * np.diag(np.diag(A) + 1e-9)
+            try:
+                delta = -np.linalg.solve(Ad, g)
+            except np.linalg.LinAlgError:
+                break
+            Rn = cv2.Rodrigues(delta[:3].reshape(3, 1))[0] @ R
+            tn = t + delta[3:]
+            R, t = Rn, tn
+            inl = wt > 0
+            n_m = int(inl.sum())
+            rms = float(np.sqrt(np.average(r[inl] ** 2))) if n_m else np.inf
+            frac = n_m / max(len(S.X), 1)
+            if np.linalg.norm(delta[:3]) < 1e-7 and np.linalg.norm(delta[3:]) < 1e-7 * t[2]:
+                break
+        # covariance of the last pass: sigma^2 (J^T W J)^-1, inflated for correlated samples
+        try:
+            sig2 = max(rms, params.min_sigma_px * s) ** 2
+            infl = max(1.0, params.correlation_px / params.spacing_px)
+            P_wt = np.linalg.inv(A) * sig2 * infl
+            cov = _to_filter_convention(P_wt, R)
+        except (np.linalg.LinAlgError, UnboundLocalError):
+            cov = None
+    return DenseFit(R, t, rms, n_m, frac, cov)
+
+
+def _to_filter_convention(P_wt: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """[w (camera-frame left rotation), dt] -> [dt (camera axes), a (body-frame right rotation,
+    a = R^T w)]."""
+    T = np.zeros((6, 6))
+    T[:3, 3:] = np.eye(3)
+    T[3:, :3] = R.T
+    P = T @ P_wt @ T.T
+    return 0.5 * (P + P.T)
