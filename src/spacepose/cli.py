@@ -350,8 +350,9 @@ def init_cmd(
     typer.echo(
         text
         if out is None
-        else f"pose: {out} (reprojection error "
-        f"{est.reprojection_error_px:.2f} px, {est.runtime_s:.2f} s)"
+        else f"pose: {out} (confidence {est.confidence:.2f}, reprojection error "
+        f"{est.reprojection_error_px:.2f} px, {len(est.alternatives)} alternatives, "
+        f"{est.runtime_s:.2f} s)"
     )
 
 
@@ -376,8 +377,11 @@ def init_eval_cmd(
     for key in ("all", "without_earth", "with_earth"):
         b = res.summary.get(key)
         if b and b["n_labelled"]:
+            prec = "-" if b["precision"] is None else f"{100 * b['precision']:.0f} %"
+            speed = "-" if b["mean_speed_score"] is None else f"{b['mean_speed_score']:.4f}"
             typer.echo(
-                f"{key}: success {b['n_success']}/{b['n_labelled']}, median runtime "
+                f"{key}: success {b['n_success']}/{b['n_labelled']}, answered {b['n_found']}, "
+                f"precision {prec}, mean SPEED+ score {speed}, median runtime "
                 f"{b['median_runtime_s']:.2f} s"
             )
     typer.echo(f"results: {res.csv_path}\nreport: {res.markdown_path}")

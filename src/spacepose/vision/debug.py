@@ -18,8 +18,9 @@ _GROUP_COLOURS = [(0, 200, 255), (255, 0, 200), (0, 255, 120), (255, 200, 0), (1
 
 
 def pose_file_dict(est) -> dict:
-    """The pose JSON of `spacepose init`: q_c_t, t_c_m, reprojection_error_px, hypotheses,
-    runtime_s, the timing split and the refined candidates (best first, with the runner-up)."""
+    """The pose JSON of `spacepose init`: q_c_t, t_c_m, confidence, the 6x6 covariance (with its
+    convention), the ranked distinct alternatives (symmetric flips flagged), reprojection error,
+    hypotheses, runtime_s, the timing split and all refined candidates (best first)."""
     d = est.to_dict()
     d["hypotheses"] = int(est.hypotheses_tried)
     d["candidates"] = [
@@ -28,11 +29,13 @@ def pose_file_dict(est) -> dict:
             "t_c_m": [float(x) for x in c.t_c],
             "reprojection_error_px": float(c.reprojection_error_px),
             "score": float(c.score),
+            "verification_score": float(c.verification),
             "kind": c.kind,
+            "source": c.source,
         }
         for c in est.candidates
     ]
-    d["runner_up"] = d["candidates"][1] if len(d["candidates"]) > 1 else None
+    d["runner_up"] = d["alternatives"][0] if d.get("alternatives") else None
     return d
 
 

@@ -65,7 +65,14 @@ from .groups import (
     model_features,
     orderings,
 )
-from .verify import VerifyParams, build_evidence, refine_dense, verification_score
+from .verify import (
+    VerifyParams,
+    build_evidence,
+    project_ideal,
+    projection_jacobian,
+    refine_dense,
+    verification_score,
+)
 
 __all__ = [
     "ImageSizeError",
@@ -157,23 +164,24 @@ class InitParams:
     n_alternatives: int = 2
     max_border_contact: float = 0.5
     verify: VerifyParams = VerifyParams()
-    n_verify: int = 16
-    n_perturb: int = 3
+    n_verify: int = 8
+    n_perturb: int = 2
+    perturb_below: float = 0.55
     perturb_deg: float = 15.0
     coverage_exponent: float = 1.0
     min_verification: float = 0.3
     verify_max_scale: float = 1.0
     polish_search_px: tuple[float, ...] = (3.0, 2.0)
-    view_sphere: tuple[int, int] = (240, 24)
+    view_sphere: tuple[int, int] = (160, 18)
     view_depth_factors: tuple[float, ...] = (0.95, 1.2)
-    n_view_refine: int = 4
+    n_view_refine: int = 3
     view_fallback_below: float = 0.35
-    n_alternatives_out: int = 5
+    n_alternatives_out: int = 8
     dim_sigma: float = 8.0
     dim_min_pixels: float = 40.0
     min_score_final: float = 0.2
-    min_confidence: float = 0.5
-    confidence_coefficients: tuple[float, float, float] = (-6.0, 10.0, 8.0)
+    min_confidence: float = 0.7
+    confidence_coefficients: tuple[float, float, float] = (-4.6, 5.4, 15.7)
 
     def __post_init__(self):
         lo, hi = self.range_m
@@ -456,13 +464,6 @@ def _beta(segments: Segments, params: InitParams) -> float:
     return float(params.coverage_beta)
 
 
-def _project(K: np.ndarray, Xc: np.ndarray) -> np.ndarray:
-    z = np.maximum(Xc[..., 2], 1e-9)
-    u = K[0, 0] * Xc[..., 0] / z + K[0, 1] * Xc[..., 1] / z + K[0, 2]
-    v = K[1, 1] * Xc[..., 1] / z + K[1, 2]
-    return np.stack([u, v], axis=-1)
-
-
 def _dt_lookup(img: _ImageData, uv: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Truncated oriented chamfer distances at pixels uv (..., 2) with orientation bins b (...)."""
     u = np.rint(uv[..., 0]).astype(np.int64) - img.crop[0]
@@ -502,9 +503,9 @@ def _cheap_scores(ms: _ModelSamples, img: _ImageData, R: np.ndarray, t: np.ndarr
             off = _silhouette_offsets(E1, E2, ms.radius, img.K[0, 0])  # (h, E, 3)
             et = ms.edge[thick]
             Xc[:, thick] += ms.sign[thick][None, :, None] * off[:, et]
-        uv = _project(img.K, Xc)
-        e1 = _project(img.K, E1)
-        e2 = _project(img.K, E2)
+        uv = project_ideal(img.K, Xc)
+        e1 = project_ideal(img.K, E1)
+        e2 = project_ideal(img.K, E2)
         de = e2 - e1
         eb = _angle_bin(de[..., 0], de[..., 1], img.bins)  # (h, E)
         b = np.take_along_axis(eb, np.broadcast_to(ms.edge, (len(Rc), len(ms.edge))), axis=1)
@@ -532,8 +533,8 @@ def _coverage_lite(ms: _ModelSamples, img: _ImageData, R, t, tol: float, chunk: 
         Rc, tc = R[a : a + chunk], t[a : a + chunk]
         vis = _edge_visible(ms, Rc, tc)  # (h, E)
         RT = np.swapaxes(Rc, 1, 2)
-        e1 = _project(img.K, np.matmul(ms.e1[None], RT) + tc[:, None, :])  # (h, E, 2)
-        e2 = _project(img.K, np.matmul(ms.e2[None], RT) + tc[:, None, :])
+        e1 = project_ideal(img.K, np.matmul(ms.e1[None], RT) + tc[:, None, :])  # (h, E, 2)
+        e2 = project_ideal(img.K, np.matmul(ms.e2[None], RT) + tc[:, None, :])
         d = e2 - e1
         L2 = np.maximum((d**2).sum(-1), 1e-12)  # (h, E)
         rel = pts[None, :, None, :] - e1[:, None, :, :]  # (h, M, E, 2)
@@ -587,7 +588,7 @@ def _interior_mask(model, K, R, t, img: _ImageData, erode_px: float):
     Vc = np.asarray(model.vertices) @ R.T + t
     if np.any(Vc[:, 2] <= 1e-3):
         return mask.astype(bool), fct
-    uv = (_project(K, Vc) - np.array([img.crop[0], img.crop[1]])) * fct
+    uv = (project_ideal(K, Vc) - np.array([img.crop[0], img.crop[1]])) * fct
     for f in model.faces:  # one by one: fillPoly of several polygons is even-odd
         cv2.fillPoly(mask, [np.rint(uv[f]).astype(np.int32)], 1)
     k = int(2 * round(erode_px * fct) + 1)
@@ -606,7 +607,7 @@ def _region_inhomogeneity(model, img: _ImageData, R, t, band_px: float) -> float
     Vc = np.asarray(model.vertices) @ R.T + t
     if np.any(Vc[:, 2] <= 1e-3):
         return 1.0
-    uv = _project(img.K, Vc) - np.array([img.crop[0], img.crop[1]])
+    uv = project_ideal(img.K, Vc) - np.array([img.crop[0], img.crop[1]])
     lab = np.zeros(img.gray.shape, np.int32)
     nrm = np.asarray(model.face_normals) @ R.T
     cen = np.array([Vc[f].mean(axis=0) for f in model.faces])
@@ -687,7 +688,7 @@ def _culled_projected_edges(ms: _ModelSamples, K, R, t):
         off = _silhouette_offsets(E1[thick], E2[thick], rad[thick], K[0, 0])
         E1 = np.vstack([E1[~thick], E1[thick] + off, E1[thick] - off])
         E2 = np.vstack([E2[~thick], E2[thick] + off, E2[thick] - off])
-    return _project(K, E1), _project(K, E2)
+    return project_ideal(K, E1), project_ideal(K, E2)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -875,7 +876,7 @@ def _visible_samples(model, R, t, camera, spacing_px, antenna_weight: float = 1.
         cw = np.concatenate([np.ones(len(thick) - nt), np.full(2 * nt, antenna_weight)])
     p1 = (q1 - t) @ R  # back to the target frame: R^T (x - t)
     p2 = (q2 - t) @ R
-    lpx = np.linalg.norm(_project(camera.K, q2) - _project(camera.K, q1), axis=1)
+    lpx = np.linalg.norm(project_ideal(camera.K, q2) - project_ideal(camera.K, q1), axis=1)
     k = np.clip(np.ceil(lpx / spacing_px).astype(int), 2, 80)
     e = np.repeat(np.arange(len(q1)), k)
     start = np.concatenate([[0], np.cumsum(k)[:-1]])
@@ -899,19 +900,6 @@ def _associate(uv, pdir, img: _ImageData, gate):
     return np.where(dmin < gate, j, -1), dmin
 
 
-def _proj_jacobian(K, Xc):
-    """d(u,v)/d(Xc): (P, 2, 3) for the ideal pinhole."""
-    x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
-    iz = 1.0 / z
-    J = np.zeros((len(Xc), 2, 3))
-    J[:, 0, 0] = K[0, 0] * iz
-    J[:, 0, 1] = K[0, 1] * iz
-    J[:, 0, 2] = -(K[0, 0] * x + K[0, 1] * y) * iz * iz
-    J[:, 1, 1] = K[1, 1] * iz
-    J[:, 1, 2] = -K[1, 1] * y * iz * iz
-    return J
-
-
 def _refine(model, camera, img: _ImageData, R, t, params: InitParams):
     """Gauss-Newton / LM on point-to-line distances with re-association (shrinking gates)."""
     s = img.scale
@@ -928,8 +916,8 @@ def _refine(model, camera, img: _ImageData, R, t, params: InitParams):
         Xc = X @ R.T + t
         if np.any(Xc[:, 2] <= 1e-3):
             break
-        uv = _project(K, Xc)
-        uv2 = _project(K, Xc + 1e-3 * (dirs @ R.T))
+        uv = project_ideal(K, Xc)
+        uv2 = project_ideal(K, Xc + 1e-3 * (dirs @ R.T))
         pdir = uv2 - uv
         pdir /= np.maximum(np.linalg.norm(pdir, axis=1), 1e-12)[:, None]
         j, _ = _associate(uv, pdir, img, gate)
@@ -945,12 +933,12 @@ def _refine(model, camera, img: _ImageData, R, t, params: InitParams):
             Xc = RX + t
             if np.any(Xc[:, 2] <= 1e-3):
                 break
-            uv = _project(K, Xc)
+            uv = project_ideal(K, Xc)
             r = np.sum(nrm * (uv - a), axis=1)
             ar = np.abs(r)
             wh = wm * np.where(ar <= huber, 1.0, huber / np.maximum(ar, 1e-12))
             wh = np.where(ar < 2.0 * gate, wh, 0.0)
-            Jp = _proj_jacobian(K, Xc)  # (P,2,3)
+            Jp = projection_jacobian(K, Xc)  # (P,2,3)
             nJ = np.einsum("pi,pij->pj", nrm, Jp)  # (P,3) d r / d Xc
             # d Xc / d omega = -[RX]x  ->  d r / d omega = (RX x nJ)
             Jw = np.cross(RX, nJ)
@@ -980,8 +968,8 @@ def score_pose(
     if len(X) == 0 or np.any(X @ R.T[:, 2] + t[2] <= 1e-3):
         return PoseCandidate(q, t.copy(), np.inf, 0.0, 0.0, 0.0, kind, cheap, 1.0)
     Xc = X @ R.T + t
-    uv = _project(img.K, Xc)
-    uv2 = _project(img.K, Xc + 1e-3 * (dirs @ R.T))
+    uv = project_ideal(img.K, Xc)
+    uv2 = project_ideal(img.K, Xc + 1e-3 * (dirs @ R.T))
     pdir = uv2 - uv
     pdir /= np.maximum(np.linalg.norm(pdir, axis=1), 1e-12)[:, None]
     b = _angle_bin(pdir[:, 0], pdir[:, 1], img.bins)
@@ -996,8 +984,8 @@ def score_pose(
     else:
         rpe = np.inf
     # coverage: detected segments explained by the visible model segments
-    p1 = _project(img.K, vis[0])
-    p2 = _project(img.K, vis[1])
+    p1 = project_ideal(img.K, vis[0])
+    p2 = project_ideal(img.K, vis[1])
     tol_cov = params.inlier_px * s * 1.2
     interior = _interior_mask(model, img.K, R, t, img, 2.0 * tol_cov)
     cov = _coverage(img, p1, p2, tol_cov, interior, params.outside_penalty)
@@ -1008,7 +996,7 @@ def score_pose(
         region = _region_inhomogeneity(model, img, R, t, 4.0 * s)
         score = float(fit * (1.0 - params.region_weight * region))
     # fraction of the model outside the frame (all edges, not only visible ones)
-    allp = _project(img.K, np.asarray(model.vertices) @ R.T + t)
+    allp = project_ideal(img.K, np.asarray(model.vertices) @ R.T + t)
     outside = float(
         np.mean(
             (allp[:, 0] < 0)
@@ -1152,7 +1140,7 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
     zlo = params.range_m[0] * (1.0 - params.range_slack)
     zhi = params.range_m[1] * (1.0 + params.range_slack)
     ok = (t[:, 2] > zlo) & (t[:, 2] < zhi)
-    c_uv = _project(camera.K, np.einsum("hij,j->hi", R, feats.centroid_m) + t)
+    c_uv = project_ideal(camera.K, np.einsum("hij,j->hi", R, feats.centroid_m) + t)
     u0, v0, u1, v1 = segments.roi
     mu, mv = 0.15 * (u1 - u0), 0.15 * (v1 - v0)
     ok &= (c_uv[:, 0] > u0 - mu) & (c_uv[:, 0] < u1 + mu)
@@ -1314,7 +1302,7 @@ def _view_sphere_candidates(model, camera, segments, imd, ms, feats, params: Ini
             break
     out = []
     for Rq, tq in view_poses:
-        Rq, tq, _ = _local_chamfer_search(ms, imd, feats.centroid_m, Rq, tq, 6.0, 3)
+        Rq, tq, _ = _local_chamfer_search(ms, imd, feats.centroid_m, Rq, tq, 6.0, 2)
         Rr, tr, _ = _refine(model, camera, imd, Rq.copy(), tq.copy(), params)
         if np.all(np.isfinite(Rr)) and np.all(np.isfinite(tr)) and zlo <= tr[2] <= zhi:
             c = score_pose(model, camera, imd, Rr, tr, params, "view")
@@ -1367,10 +1355,15 @@ def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams,
     # axes and refit (recovers hypotheses that PnP put 10-25 deg off)
     ang = np.deg2rad(params.perturb_deg)
     seen = {id(c) for c in done}
-    for c in [c for c in out if id(c) not in seen][: params.n_perturb]:
+    fresh = [c for c in out if id(c) not in seen]
+    if not out or out[0].score >= params.perturb_below:
+        fresh_perturb = []  # a credible winner: no multi-start needed
+    else:
+        fresh_perturb = fresh[: params.n_perturb]
+    for c in fresh_perturb:
         R0, t0 = c.R_c_t, c.t_c
         centre = R0 @ feats.centroid_m + t0
-        for axis in range(3):
+        for axis in range(2):  # out-of-plane: where PnP on few points errs
             for sgn in (-1.0, 1.0):
                 Rp = _axis_rotation(axis, sgn * ang) @ R0
                 add(Rp, centre - Rp @ feats.centroid_m, c.kind, "perturbed")
@@ -1424,7 +1417,8 @@ def initialize_pose(
             "vertices project outside the image"
         )
     verified = np.isfinite(best.verification)
-    conf = confidence(best, runner, params) if verified else float("nan")
+    rival = _rival(best, alts)
+    conf = confidence(best, rival, params) if verified else float("nan")
     problems = []
     if verified:
         if best.score < params.min_score_final:
@@ -1434,9 +1428,9 @@ def initialize_pose(
             )
         if conf < params.min_confidence:
             alt = (
-                f"; an alternative {alternative_dict(runner, best)['rotation_from_answer_deg']:.0f}"
-                f" deg away scores {runner.score:.2f}"
-                if runner is not None
+                f"; an alternative {alternative_dict(rival, best)['rotation_from_answer_deg']:.0f}"
+                f" deg away scores {rival.score:.2f}"
+                if rival is not None
                 else ""
             )
             problems.append(f"confidence {conf:.2f} below {params.min_confidence:.2f}{alt}")
@@ -1493,6 +1487,16 @@ def _distinct_alternatives(cands, n: int) -> list:
         if len(out) >= n:
             break
     return out
+
+
+def _rival(best: PoseCandidate, alts) -> PoseCandidate | None:
+    """The best alternative that is a different answer (> 15 deg or > 10 % of the range away;
+    closer ones are the same answer within the success tolerance)."""
+    for c in alts:
+        a, dt = _pose_distance(best.R_c_t, best.t_c, c.R_c_t, c.t_c)
+        if a > np.deg2rad(15.0) or dt > 0.1:
+            return c
+    return None
 
 
 def confidence(best: PoseCandidate, runner: PoseCandidate | None, params: InitParams) -> float:

@@ -16,9 +16,10 @@ module looks at the image itself:
   oriented distance d, *minus* the better of the same match at two points offset by
   +-`offset_factor * tau` along the edge normal. A model edge lying on a real, isolated
   image edge scores ~1; one on nothing scores 0 (a model edge in shadow costs its weight but
-  never more: robust to missing edges); one lying in clutter (clouds, MLI wrinkles, where
-  edges of every orientation are everywhere) scores ~0 because the offset points match as
-  well: accidental alignment with clutter is not evidence. Extra image edges that the model
+  never more: robust to missing edges); one lying in dense clutter (clouds, MLI wrinkles, where
+  edges of every orientation are everywhere) scores little because the offset points match as
+  well: accidental alignment with clutter is discounted (in random strokes covering 13 % of
+  the pixels the score of a pose is 0.6 of its matched fraction, see the tests). Extra image edges that the model
   lacks (cables, bolts) cost nothing. The score is the length-weighted mean over the visible
   samples (0..1), with the silhouette (outline) samples weighted `silhouette_weight` times:
   the outline is seen against the background even where a face is unlit.
@@ -77,7 +78,7 @@ class VerifyParams:
     silhouette_weight: float = 1.5
     canny_high_fraction: float = 0.25
     canny_noise_factor: float = 4.0
-    search_px: tuple[float, ...] = (10.0, 6.0, 3.0)
+    search_px: tuple[float, ...] = (10.0, 4.0)
     iterations: int = 4
     tukey_c: float = 4.685
     min_sigma_px: float = 0.5
@@ -166,14 +167,14 @@ def build_evidence(
     return EdgeEvidence(K, (u0, v0, u1, v1), e, eb, dt, B, scale, W, H)
 
 
-def _project(K, Xc):
+def project_ideal(K, Xc):
     z = np.maximum(Xc[..., 2], 1e-9)
     u = K[0, 0] * Xc[..., 0] / z + K[0, 1] * Xc[..., 1] / z + K[0, 2]
     v = K[1, 1] * Xc[..., 1] / z + K[1, 2]
     return np.stack([u, v], axis=-1)
 
 
-def _proj_jacobian(K, Xc):
+def projection_jacobian(K, Xc):
     x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
     iz = 1.0 / z
     J = np.zeros((len(Xc), 2, 3))
@@ -223,7 +224,7 @@ def _samples(model: Wireframe, camera: Camera, R, t, spacing_px, silhouette_weig
     p1 = (q1 - t) @ R
     p2 = (q2 - t) @ R
     Kp = camera.K if K is None else K
-    lpx = np.linalg.norm(_project(Kp, q2) - _project(Kp, q1), axis=1)
+    lpx = np.linalg.norm(project_ideal(Kp, q2) - project_ideal(Kp, q1), axis=1)
     k = np.clip(np.ceil(lpx / spacing_px).astype(int), 2, 200)
     e = np.repeat(np.arange(len(q1)), k)
     start = np.concatenate([[0], np.cumsum(k)[:-1]])
@@ -237,8 +238,8 @@ def _samples(model: Wireframe, camera: Camera, R, t, spacing_px, silhouette_weig
 
 def _image_geometry(K, R, t, S: _Samples):
     Xc = S.X @ R.T + t
-    uv = _project(K, Xc)
-    uv2 = _project(K, Xc + 1e-3 * (S.D @ R.T))
+    uv = project_ideal(K, Xc)
+    uv2 = project_ideal(K, Xc + 1e-3 * (S.D @ R.T))
     tg = uv2 - uv
     tg /= np.maximum(np.linalg.norm(tg, axis=1), 1e-12)[:, None]
     nrm = np.column_stack([-tg[:, 1], tg[:, 0]])
@@ -388,12 +389,12 @@ def refine_dense(
             Xcm = RX + t
             if np.any(Xcm[:, 2] <= 1e-3):
                 break
-            r = np.sum(nm * (_project(K, Xcm) - target), axis=1)
+            r = np.sum(nm * (project_ideal(K, Xcm) - target), axis=1)
             sig = max(1.4826 * float(np.median(np.abs(r))), params.min_sigma_px * s)
             c = params.tukey_c * sig
             a = np.abs(r) / c
             wt = wm * np.where(a < 1.0, (1.0 - a * a) ** 2, 0.0)
-            Jp = _proj_jacobian(K, Xcm)
+            Jp = projection_jacobian(K, Xcm)
             nJ = np.einsum("pi,pij->pj", nm, Jp)
             J = np.hstack([np.cross(RX, nJ), nJ])
             A = J.T @ (J * wt[:, None])

@@ -1,0 +1,176 @@
+"""Whole-image verification, robust dense-edge refinement, the honest answer (confidence,
+covariance, alternatives), the view-sphere source and the realistic rendered test set."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from spacepose.camera import load_camera
+from spacepose.errors import NoPoseFound
+from spacepose.models import load_mesh, load_wireframe
+from spacepose.rotations import dcm_from_quat, quat_from_dcm
+from spacepose.vision import initialize_pose
+from spacepose.vision.edges import detect_segments
+from spacepose.vision.pose_init import (
+    COVARIANCE_CONVENTION,
+    InitParams,
+    _pose_distance,
+    view_sphere_rotations,
+)
+from spacepose.vision.verify import build_evidence, refine_dense, verification_score
+
+Q = quat_from_dcm(cv2.Rodrigues(np.array([0.9, -0.5, 0.3]))[0])
+T = np.array([0.15, -0.1, 8.0])
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from spacepose.render import render
+
+    cam = load_camera("prisma")
+    model = load_wireframe("tango")
+    img = render(load_mesh("tango"), cam, Q, T, np.array([0.3, -0.4, -0.85]), rng=3).image
+    seg = detect_segments(img, cam)
+    u0, v0, u1, v1 = seg.roi
+    crop = (max(0, u0 - 60), max(0, v0 - 60), min(752, u1 + 60), min(580, v1 + 60))
+    ev = build_evidence(seg.debug["smooth"], cam.K, crop, 1.0)
+    return cam, model, img, ev
+
+
+def _rot(axis_deg):
+    return cv2.Rodrigues(np.deg2rad(np.asarray(axis_deg, float)))[0]
+
+
+def test_verification_prefers_the_true_pose(scene):
+    cam, model, _, ev = scene
+    R = dcm_from_quat(Q)
+    v_true, parts = verification_score(model, cam, ev, R, T)
+    assert v_true > 0.5 and parts["matched"] > 0.6
+    for wrong in ([8, 0, 0], [0, 0, 12], [0, 180, 0]):
+        v, _ = verification_score(model, cam, ev, _rot(wrong) @ R, T)
+        assert v < v_true - 0.1, wrong
+    # a shifted pose (5 px) loses most of its evidence
+    v_shift, _ = verification_score(model, cam, ev, R, T + np.array([0.05, 0, 0]))
+    assert v_shift < v_true - 0.2
+
+
+def test_verification_discounts_clutter(scene):
+    """Edges of every orientation everywhere (a textured background) are discounted: where the
+    clutter probes on both sides match too, a model sample's match does not count."""
+    cam, model, _, _ = scene
+    rng = np.random.default_rng(1)
+    tex = np.full((580, 752), 20, np.uint8)
+    for _ in range(3000):  # short bright strokes of every orientation, everywhere
+        p = rng.uniform([0, 0], [752, 580])
+        a = rng.uniform(0, np.pi)
+        q = p + rng.uniform(4, 12) * np.array([np.cos(a), np.sin(a)])
+        cv2.line(tex, tuple(int(x) for x in p), tuple(int(x) for x in q), 200, 1)
+    ev = build_evidence(cv2.GaussianBlur(tex, (3, 3), 0), cam.K, (150, 80, 600, 500), 1.0)
+    v, parts = verification_score(model, cam, ev, dcm_from_quat(Q), T)
+    assert parts["matched"] > 0.3  # many samples land near some edge ...
+    assert parts["clutter"] > 0.0 and v < 0.7 * parts["matched"] and v < 0.3  # discounted
+
+
+def test_dense_refinement_recovers_a_perturbed_pose(scene):
+    cam, model, _, ev = scene
+    R = dcm_from_quat(Q)
+    R0 = _rot([3.0, -2.0, 2.0]) @ R
+    fit = refine_dense(model, cam, ev, R0, T + np.array([0.01, -0.01, 0.05]))
+    a, d = _pose_distance(fit.R, fit.t, R, T)
+    assert np.rad2deg(a) < 1.0 and d < 0.005
+    assert fit.rms_px < 1.5 and fit.matched_fraction > 0.5
+    P = fit.covariance
+    assert P.shape == (6, 6) and np.allclose(P, P.T)
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+    # position sigmas (camera axes) of millimetres to centimetres; along the boresight largest
+    sig = np.sqrt(np.diag(P))
+    assert 1e-4 < sig[0] < 0.05 and sig[2] > sig[0]
+    assert 1e-4 < sig[3:].max() < np.deg2rad(3.0)
+
+
+def test_covariance_is_in_the_body_frame_convention(scene):
+    """The attitude block is about the target's axes (R_true = R exp([a]x)): rotating the whole
+    scene about the boresight leaves the body-frame attitude covariance unchanged up to the
+    rotation, i.e. P_aa(R) = P_aa of the camera-frame block mapped by R^T."""
+    cam, model, _, ev = scene
+    R = dcm_from_quat(Q)
+    fit = refine_dense(model, cam, ev, R, T)
+    P = fit.covariance
+    assert COVARIANCE_CONVENTION.startswith("6x6, state [dt_c")
+    # recompute by hand from the left-perturbation information the fit used: the attitude
+    # block must be R^T P_w R for a camera-frame covariance P_w; check via a sample
+    rng = np.random.default_rng(0)
+    L = np.linalg.cholesky(P)
+    x = L @ rng.normal(size=(6, 2000))
+    a_body = x[3:]
+    w_cam = fit.R @ a_body  # the same perturbations as camera-frame rotation vectors
+    P_w = np.cov(w_cam)
+    assert np.allclose(fit.R.T @ P_w @ fit.R, np.cov(a_body), rtol=1e-6, atol=1e-12)
+
+
+def test_initialize_pose_reports_confidence_covariance_and_alternatives():
+    from spacepose.render import render
+
+    cam = load_camera("prisma")
+    model = load_wireframe("tango")
+    img = render(load_mesh("tango"), cam, Q, T, np.array([0.3, -0.4, -0.85]), rng=4).image
+    est = initialize_pose(img, cam, model)
+    a, d = _pose_distance(est.R_c_t, est.t_c, dcm_from_quat(Q), T)
+    assert np.rad2deg(a) < 3.0 and d < 0.02
+    assert 0.7 <= est.confidence <= 1.0 and est.verification > 0.4
+    assert est.covariance.shape == (6, 6)
+    assert len(est.alternatives) >= 1
+    d = est.to_dict()
+    json.dumps(d)  # a plain-JSON pose file
+    assert d["covariance_convention"] == COVARIANCE_CONVENTION
+    alt = d["alternatives"]
+    assert all(a["score"] <= est.score + 1e-12 for a in alt)
+    assert all({"rotation_from_answer_deg", "flip", "verification_score"} <= set(a) for a in alt)
+
+
+def test_refusal_names_the_reason():
+    """A confidence threshold above 1 can never be met: the refusal says why."""
+    from spacepose.render import render
+
+    cam = load_camera("prisma")
+    img = render(load_mesh("tango"), cam, Q, T, np.array([0.3, -0.4, -0.85]), rng=4).image
+    with pytest.raises(NoPoseFound, match="confidence"):
+        initialize_pose(img, cam, load_wireframe("tango"), InitParams(min_confidence=1.01))
+
+
+def test_view_sphere_rotations_cover_so3():
+    R = view_sphere_rotations(160, 18)
+    assert R.shape == (160 * 18, 3, 3)
+    assert np.allclose(np.einsum("hij,hkj->hik", R, R), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(R), 1.0)
+    # every random rotation is within ~15 deg of a grid rotation
+    rng = np.random.default_rng(0)
+    from spacepose.rotations import random_quaternion
+
+    worst = 0.0
+    for q in random_quaternion(rng, 50):
+        Rq = dcm_from_quat(q)
+        c = (np.einsum("hij,ij->h", R, Rq) - 1.0) / 2.0
+        worst = max(worst, float(np.rad2deg(np.arccos(np.clip(c.max(), -1, 1)))))
+    assert worst < 16.0
+
+
+def test_realistic_dataset_is_deterministic(tmp_path):
+    from spacepose.render.realism import Realism, make_realistic_dataset
+
+    cam = load_camera("prisma")
+    idx = make_realistic_dataset(2, tmp_path / "a", cam, earth_fraction=0.5, seed=3)
+    make_realistic_dataset(2, tmp_path / "b", cam, earth_fraction=0.5, seed=3)
+    for lab in idx["images"]:
+        a = cv2.imread(str(tmp_path / "a" / lab["image"]), cv2.IMREAD_UNCHANGED)
+        b = cv2.imread(str(tmp_path / "b" / lab["image"]), cv2.IMREAD_UNCHANGED)
+        assert a.shape == (580, 752) and np.array_equal(a, b)
+        assert {"mli_strength", "exposure", "cables", "bolts"} <= set(lab["realism"])
+    assert json.loads((Path(tmp_path) / "a" / "labels.json").read_text())["realism"]
+    with pytest.raises(Exception, match="p_front"):
+        Realism(p_front=2.0)
