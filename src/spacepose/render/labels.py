@@ -191,6 +191,20 @@ def sample_pose_in_view(
     return None
 
 
+def draw_pose_in_view(mesh, camera: Camera, ranges_m, rng, margin_px: float = 8.0):
+    """(q_c_t, t_c) of `sample_pose_in_view` at a range uniform in `ranges_m`, redrawn (up to
+    200 times) until the whole target fits in the image; InputError if it never does."""
+    lo, hi = ranges_m
+    for _ in range(200):
+        pose = sample_pose_in_view(mesh, camera, rng.uniform(lo, hi), rng, margin_px)
+        if pose is not None:
+            return pose
+    raise InputError(
+        f"the target does not fit in the {camera.width}x{camera.height} image at ranges "
+        f"{tuple(ranges_m)} m; increase the ranges"
+    )
+
+
 def random_sun(rng: np.random.Generator, p_front: float = 0.8) -> np.ndarray:
     """Uniform random Sun direction; with probability p_front it is flipped to the camera's side
     (sun_c z < 0), so that the side of the target that faces the camera is mostly lit."""
@@ -307,17 +321,7 @@ def make_dataset(
     rng = np.random.default_rng(seed)
     labels = []
     for i in range(int(n)):
-        pose = None
-        for _ in range(200):
-            pose = sample_pose_in_view(mesh, camera, rng.uniform(lo, hi), rng, margin_px)
-            if pose is not None:
-                break
-        if pose is None:
-            raise InputError(
-                f"the target does not fit in the {camera.width}x{camera.height} image at ranges "
-                f"{ranges_m} m; increase the ranges"
-            )
-        q, t = pose
+        q, t = draw_pose_in_view(mesh, camera, (lo, hi), rng, margin_px)
         sun = random_sun(rng)
         earth = None
         if rng.random() < earth_fraction:

@@ -38,10 +38,10 @@ from . import RenderSettings, render
 from .labels import (
     SPEED_CONVENTION,
     _load_mesh,
+    draw_pose_in_view,
     earth_behind,
     make_label,
     random_sun,
-    sample_pose_in_view,
 )
 from .scene import SensorModel
 from .sensor import apply_sensor
@@ -202,14 +202,7 @@ def make_realistic_dataset(
     rng = np.random.default_rng(seed)
     labels = []
     for i in range(int(n)):
-        pose = None
-        for _ in range(200):
-            pose = sample_pose_in_view(mesh, camera, rng.uniform(lo, hi), rng, margin_px)
-            if pose is not None:
-                break
-        if pose is None:
-            raise InputError(f"the target does not fit in the image at ranges {ranges_m} m")
-        q, t = pose
+        q, t = draw_pose_in_view(mesh, camera, (lo, hi), rng, margin_px)
         sun = random_sun(rng, p_front=realism.p_front)
         earth = earth_behind(t, sun, rng) if rng.random() < earth_fraction else None
         frame_rng = np.random.default_rng([seed, i])

@@ -13,16 +13,16 @@ module looks at the image itself:
   matching", CVPR 2010) and of the edge-template matchers surveyed in docs/pose_init.md.
 - `verification_score`: for the visible model edges (hidden-line removal) of a pose, each
   sample's evidence is the truncated quadratic match e(d) = max(0, 1 - (d / tau)^2) of its
-  oriented distance d, *minus* the better of the same match at two points offset by
-  +-`offset_factor * tau` along the edge normal. A model edge lying on a real, isolated
-  image edge scores ~1; one on nothing scores 0 (a model edge in shadow costs its weight but
-  never more: robust to missing edges); one lying in dense clutter (clouds, MLI wrinkles, where
-  edges of every orientation are everywhere) scores little because the offset points match as
+  oriented distance d, *minus* the smaller of the same matches at two points offset by
+  +-`offset_factor * tau` along the edge normal (clutter on both sides). A model edge lying on
+  a real, isolated image edge scores ~1; one on nothing scores 0 (a model edge in shadow costs
+  its weight but never more: robust to missing edges); one lying in dense clutter (clouds, MLI
+  wrinkles, edges of every orientation everywhere) scores less because the probes match as
   well: accidental alignment with clutter is discounted (in random strokes covering 13 % of
-  the pixels the score of a pose is 0.6 of its matched fraction, see the tests). Extra image edges that the model
-  lacks (cables, bolts) cost nothing. The score is the length-weighted mean over the visible
-  samples (0..1), with the silhouette (outline) samples weighted `silhouette_weight` times:
-  the outline is seen against the background even where a face is unlit.
+  the pixels a pose scores 0.6 of its matched fraction, see the tests). Extra image edges
+  that the model lacks (cables, bolts) cost nothing. The score is the length-weighted mean
+  over the visible samples (0..1), with the silhouette (outline) samples weighted
+  `silhouette_weight` times: the outline is seen against the background where a face is unlit.
 - `refine_dense`: a robust Gauss-Newton / Levenberg-Marquardt fit of the pose to *all* edge
   pixels near the projected model (ViSP's moving-edges idea: for each visible sample, search
   along the projected normal for the nearest edge pixel of compatible orientation), Tukey
