@@ -174,7 +174,7 @@ class InitParams:
     polish_search_px: tuple[float, ...] = (3.0, 2.0)
     view_sphere: tuple[int, int] = (160, 18)
     view_depth_factors: tuple[float, ...] = (0.95, 1.2)
-    n_view_refine: int = 3
+    n_view_refine: int = 0  # view-sphere fallback off by default: see docs/pose_init.md
     view_fallback_below: float = 0.35
     n_alternatives_out: int = 8
     dim_sigma: float = 8.0
@@ -1228,7 +1228,7 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
         cands = _verify_candidates(model, camera, imd, ev, cands, feats, params)
         if params.n_view_refine > 0 and (not cands or cands[0].score < params.view_fallback_below):
             # the feature groups gave no credible pose: search the view sphere as well
-            view = _view_sphere_candidates(model, camera, segments, imd, ms, feats, params)
+            view = _view_sphere_candidates(model, camera, segments, imd, ev, ms, feats, params)
             if view:
                 cands = _verify_candidates(model, camera, imd, ev, view, feats, params, cands)
         if cands and scale > params.verify_max_scale:
@@ -1279,19 +1279,34 @@ def _final_score(v: float, c: PoseCandidate, params: InitParams) -> float:
     return float(v * cov**params.coverage_exponent)
 
 
-def _view_sphere_candidates(model, camera, segments, imd, ms, feats, params: InitParams):
-    """Refined candidates from the coarse view-sphere search (oriented chamfer ranking, then a
-    coarse-to-fine local chamfer descent and the segment refinement)."""
+@dataclass(frozen=True)
+class _DenseChamfer:
+    """The dense oriented distance transforms of an `EdgeEvidence` in the shape `_cheap_scores`
+    reads (K, crop, dt, bins, tau)."""
+
+    K: np.ndarray
+    crop: tuple
+    dt: np.ndarray
+    bins: int
+    tau: float
+
+
+def _view_sphere_candidates(model, camera, segments, imd, ev, ms, feats, params: InitParams):
+    """Candidates from the coarse view-sphere search: oriented chamfer ranking on the dense
+    edges (Canny, `verify.EdgeEvidence`, not only the detected segments) plus the segment
+    coverage, then a coarse-to-fine local chamfer descent; the dense refinement follows in
+    `_verify_candidates`."""
     scale = imd.scale
     zlo = params.range_m[0] * (1.0 - params.range_slack)
     zhi = params.range_m[1] * (1.0 + params.range_slack)
+    dense = _DenseChamfer(ev.K, ev.crop, ev.dt, ev.bins, params.tau_px * ev.scale)
     view_poses: list = []
     Rv, tv = _view_sphere_poses(model, camera, segments, params)
     okv = (tv[:, 2] > zlo) & (tv[:, 2] < zhi)
     Rv, tv = Rv[okv], tv[okv]
     if len(Rv) == 0:
         return []
-    cost_v = _cheap_scores(ms, imd, Rv, tv)
+    cost_v = _cheap_scores(ms, dense, Rv, tv)
     pre_v = np.argsort(cost_v)[: max(params.n_prescreen // 4, 1)]
     cl = _coverage_lite(ms, imd, Rv[pre_v], tv[pre_v], params.inlier_px * scale * 1.5)
     f1v = _f_beta(1.0 - cost_v[pre_v], cl, imd.beta)
@@ -1302,10 +1317,9 @@ def _view_sphere_candidates(model, camera, segments, imd, ms, feats, params: Ini
             break
     out = []
     for Rq, tq in view_poses:
-        Rq, tq, _ = _local_chamfer_search(ms, imd, feats.centroid_m, Rq, tq, 6.0, 2)
-        Rr, tr, _ = _refine(model, camera, imd, Rq.copy(), tq.copy(), params)
-        if np.all(np.isfinite(Rr)) and np.all(np.isfinite(tr)) and zlo <= tr[2] <= zhi:
-            c = score_pose(model, camera, imd, Rr, tr, params, "view")
+        Rq, tq, _ = _local_chamfer_search(ms, dense, feats.centroid_m, Rq, tq, 6.0, 2)
+        if np.all(np.isfinite(Rq)) and np.all(np.isfinite(tq)) and zlo <= tq[2] <= zhi:
+            c = score_pose(model, camera, imd, Rq, tq, params, "view")
             out.append(replace(c, source="view"))
     return out
 
