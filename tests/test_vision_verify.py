@@ -174,3 +174,17 @@ def test_realistic_dataset_is_deterministic(tmp_path):
     assert json.loads((Path(tmp_path) / "a" / "labels.json").read_text())["realism"]
     with pytest.raises(Exception, match="p_front"):
         Realism(p_front=2.0)
+
+
+def test_view_sphere_fallback_adds_candidates():
+    """With the fallback forced on, view-sphere candidates enter the verified pool and the
+    answer stays right (the verification ranks them with the others)."""
+    from spacepose.render import render
+
+    cam = load_camera("prisma")
+    img = render(load_mesh("tango"), cam, Q, T, np.array([0.3, -0.4, -0.85]), rng=4).image
+    params = InitParams(n_view_refine=2, view_fallback_below=2.0)
+    est = initialize_pose(img, cam, load_wireframe("tango"), params)
+    assert any(c.source == "view" for c in est.candidates)
+    a, d = _pose_distance(est.R_c_t, est.t_c, dcm_from_quat(Q), T)
+    assert np.rad2deg(a) < 3.0 and d < 0.02
