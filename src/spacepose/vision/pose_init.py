@@ -1233,7 +1233,9 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
                 cands = _verify_candidates(model, camera, imd, ev, view, feats, params, cands)
         if cands and scale > params.verify_max_scale:
             # fine level: polish the winner on the full-resolution edges (pose, covariance)
-            ev_full = build_evidence(smooth, camera.K, imd.crop, scale, params.verify)
+            ev_full = build_evidence(
+                smooth, camera.K, imd.crop, scale, params.verify, with_dt=False
+            )
             cands[0] = _polish(model, camera, imd, ev, ev_full, cands[0], params)
     t_ver = time.perf_counter()
     timings = {

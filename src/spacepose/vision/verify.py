@@ -116,12 +116,15 @@ def build_evidence(
     params: VerifyParams = VerifyParams(),
     valid: np.ndarray | None = None,
     max_scale: float | None = None,
+    with_dt: bool = True,
 ) -> EdgeEvidence:
     """Edge evidence of the smoothed image `smooth` (uint8 (H, W), ideal pixels) in `crop`.
 
     max_scale: when the image is larger than `max_scale` times the reference diagonal, the crop
     is resampled down to it (the coarse level of a coarse-to-fine search); the evidence's `K`
     then maps camera rays straight to pixels of the resampled crop (its `crop` origin is 0, 0).
+    with_dt: False skips the distance transforms (enough for `refine_dense`, not for
+    `verification_score`).
     """
     H, W = smooth.shape
     u0, v0, u1, v1 = (int(c) for c in crop)
@@ -159,6 +162,9 @@ def build_evidence(
     # edge direction is perpendicular to the gradient
     eb = _bin_of(-gy.astype(np.float32), gx.astype(np.float32), B)
     h, w = sub.shape
+    if not with_dt:
+        return EdgeEvidence(K, (u0, v0, u1, v1), e, eb, np.zeros((B, 0, 0), np.float32), B,
+                            scale, W, H)  # fmt: skip
     dt = np.empty((B, h, w), np.float32)
     for b in range(B):
         near = e & ((eb == b) | (eb == (b + 1) % B) | (eb == (b - 1) % B))
