@@ -30,9 +30,16 @@ distortion):
    are also re-tried under the model's approximate symmetries and the weak-perspective mirror
    flip. Each candidate is scored (`score_pose`): F1 of the visible-model-edge inlier fraction
    and the coverage, RMS reprojection error. The highest score wins.
-6. NoPoseFound when the image is blank, saturated or noise, the target runs out of the frame,
-   there are too few segments/groups, no candidate survives, or the winner fails the trust
-   thresholds (reprojection error, inlier fraction, coverage, F1).
+6. Whole-image verification (`verify`, docs/pose_init.md): the best refined candidates are
+   fitted by a robust (Tukey) LM to all Canny edge pixels near the projected model and scored
+   on the whole image (oriented dense-edge evidence minus clutter probes) times the segment
+   coverage; multi-starts and symmetric alternatives are verified too. The winner carries a
+   confidence (score and margin over the best different answer), the 6x6 covariance of the
+   dense fit and the ranked alternatives (flips flagged).
+7. NoPoseFound when the image is blank, saturated or noise, the target runs out of the frame,
+   there are too few segments/groups, no candidate survives, or the winner is not credible
+   (score, verification or confidence below the thresholds; with `n_verify = 0` the paper's
+   thresholds on reprojection error, inlier fraction, coverage, F1).
 """
 
 from __future__ import annotations
@@ -124,6 +131,22 @@ class InitParams:
         segments near each pose's projection do.
     n_alternatives: the best refined candidates whose symmetric alternatives (model symmetries,
         weak-perspective mirror flips) are refined and scored too.
+
+    Whole-image verification (`verify`, docs/pose_init.md):
+    verify: VerifyParams of the dense edge evidence and the robust dense fit.
+    n_verify: refined candidates fitted densely and verified (0 = the paper's segment score).
+    n_perturb / perturb_deg / perturb_below: multi-start of the best few by +-perturb_deg about
+        the two out-of-plane camera axes, only when the best score is below perturb_below.
+    coverage_exponent: ranking score = verification * coverage ** coverage_exponent.
+    verify_max_scale: larger images are verified on a crop resampled to this scale (coarse
+        level); polish_search_px: search ranges of the winner's full-resolution polish.
+    view_sphere (boresights, rolls) / view_depth_factors / n_view_refine / view_fallback_below:
+        the view-sphere fallback (n_view_refine = 0: off).
+    n_alternatives_out: distinct alternatives reported with the answer.
+    dim_sigma / dim_min_pixels: a dim target (that many pixels dim_sigma noise sigmas above the
+        median, compactly) makes a low-contrast frame not "blank".
+    min_score_final / min_verification / min_confidence: the answer is refused below any of
+        them; confidence_coefficients: (b0, b1, b2) of `confidence`.
     """
 
     edges: EdgeParams = EdgeParams()
@@ -179,7 +202,7 @@ class InitParams:
     n_alternatives_out: int = 8
     dim_sigma: float = 8.0
     dim_min_pixels: float = 40.0
-    min_score_final: float = 0.2
+    min_score_final: float = 0.3
     min_confidence: float = 0.7
     confidence_coefficients: tuple[float, float, float] = (-4.6, 5.4, 15.7)
 
@@ -1441,6 +1464,11 @@ def initialize_pose(
             problems.append(
                 f"whole-image score {best.score:.2f} (verification {best.verification:.2f}, "
                 f"coverage {best.coverage:.2f}) below {params.min_score_final:.2f}"
+            )
+        if best.verification < params.min_verification:
+            problems.append(
+                f"whole-image verification {best.verification:.2f} below "
+                f"{params.min_verification:.2f} (the model's edges are not in the image)"
             )
         if conf < params.min_confidence:
             alt = (
