@@ -441,7 +441,8 @@ CSV_FIELDS = (
     "E_R1_deg", "E_R2_deg", "E_R3_deg", "rotation_error_deg", "translation_error_m",
     "speed_score", "speed_score_t", "speed_score_q", "confidence", "reprojection_error_px",
     "score", "hypotheses_tried", "runtime_s",
-    "t_image_processing_s", "t_hypotheses_s", "t_refinement_s", "q_est", "t_est_m", "q_true",
+    "t_image_processing_s", "t_hypotheses_s", "t_refinement_s", "t_verification_s", "q_est",
+    "t_est_m", "q_true",
     "t_true_m", "reason",
 )  # fmt: skip
 
@@ -471,7 +472,8 @@ def write_csv(path, results) -> None:
                     num(r.reprojection_error_px), num(r.score),
                     "" if r.hypotheses_tried is None else r.hypotheses_tried, f"{r.runtime_s:.4f}",
                     num(r.timings.get("image_processing")), num(r.timings.get("hypotheses")),
-                    num(r.timings.get("refinement")), arr(r.q_est), arr(r.t_est), arr(r.q_true),
+                    num(r.timings.get("refinement")), num(r.timings.get("verification")),
+                    arr(r.q_est), arr(r.t_est), arr(r.q_true),
                     arr(r.t_true), r.reason,
                 ]
             )  # fmt: skip

@@ -68,7 +68,11 @@ class VerifyParams:
     search_px: successive normal search ranges of the dense refinement; iterations: Gauss-Newton
     steps per range; tukey_c: Tukey constant in MAD-sigmas; min_sigma_px: floor of the robust
     scale; correlation_px: residual correlation length along an edge (the covariance is inflated
-    by correlation_px / spacing_px, as neighbouring samples are not independent).
+    by correlation_px / spacing_px, as neighbouring samples are not independent);
+    model_error_inflation: a further factor for what the residuals do not show (wireframe vs.
+    real shape, edge biases of shading and blur): with 1 the NEES of the 6-D pose error on 18
+    correct answers of the development renders was 35 on average (median 10.5, 6 expected);
+    4 makes the covariance a safe initial covariance for the filter.
     """
 
     bins: int = 8
@@ -83,6 +87,7 @@ class VerifyParams:
     tukey_c: float = 4.685
     min_sigma_px: float = 0.5
     correlation_px: float = 6.0
+    model_error_inflation: float = 4.0
 
 
 @dataclass
@@ -423,6 +428,7 @@ def refine_dense(
         try:
             sig2 = max(rms, params.min_sigma_px * s) ** 2
             infl = max(1.0, params.correlation_px / params.spacing_px)
+            infl *= params.model_error_inflation
             P_wt = np.linalg.inv(A) * sig2 * infl
             cov = _to_filter_convention(P_wt, R)
         except (np.linalg.LinAlgError, UnboundLocalError):
