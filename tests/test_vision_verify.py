@@ -188,3 +188,41 @@ def test_view_sphere_fallback_adds_candidates():
     assert any(c.source == "view" for c in est.candidates)
     a, d = _pose_distance(est.R_c_t, est.t_c, dcm_from_quat(Q), T)
     assert np.rad2deg(a) < 3.0 and d < 0.02
+
+
+LIGHTBOX = next(
+    (
+        p
+        for p in (
+            Path("/work/shared/data/speedplus-lightbox"),
+            Path(__file__).resolve().parents[2] / "shared" / "data" / "speedplus-lightbox",
+        )
+        if (p / "labels.json").is_file()
+    ),
+    None,
+)
+
+
+@pytest.mark.shared
+@pytest.mark.slow
+def test_lightbox_photographs_report(record_property):
+    """The three SPEED+ lightbox photographs (real camera, Tango mock-up): report, do not tune.
+    Every answer carries a confidence, a 6x6 covariance and alternatives; a refusal a reason."""
+    if LIGHTBOX is None:
+        pytest.skip("../shared/data/speedplus-lightbox is absent")
+    from spacepose.vision.evaluate import pose_from_speed, speed_score
+
+    cam = load_camera(LIGHTBOX / "camera.json")
+    model = load_wireframe("tango-speed")
+    labels = json.loads((LIGHTBOX / "labels.json").read_text())["images"]
+    for name, lab in labels.items():
+        q, t = pose_from_speed(lab["q_vbs2tango_true"], lab["r_Vo2To_vbs_true"])
+        try:
+            est = initialize_pose(LIGHTBOX / name, cam, model)
+        except NoPoseFound as exc:
+            assert str(exc)
+            record_property(name, f"NoPoseFound: {exc}")
+            continue
+        assert est.covariance.shape == (6, 6) and 0.0 <= est.confidence <= 1.0
+        s = speed_score(est.q_c_t, est.t_c, q, t)
+        record_property(name, f"SPEED+ {s[2]:.4f} confidence {est.confidence:.2f}")
