@@ -99,11 +99,11 @@ MUTATIONS = (
         (
             (
                 "vision/evaluate.py",
-                "et / max(rng, 1e-12) + ang",
-                "et / max(rng, 1e-12) + np.rad2deg(ang)",
+                "    e_q = 2.0 * float(np.arccos(min(abs(float(q1 @ q2)), 1.0)))",
+                "    e_q = np.rad2deg(2.0 * float(np.arccos(min(abs(float(q1 @ q2)), 1.0))))",
             ),
         ),
-        ("tests/test_speed_score.py",),
+        ("tests/test_speed_score.py", "tests/test_vision_speed_score.py"),
         "issue 15",
     ),
     Mutation(
