@@ -41,11 +41,20 @@ def _epochs(t_s: np.ndarray, interval_s: float) -> np.ndarray:
     return np.asarray(out, int)
 
 
-def evidence_status(run, interval_s: float, outages, window_s: float, notes=()) -> dict:
-    """{"status", "status_reasons", "evidence": {...}} for a FilterRun."""
+def evidence_status(
+    run, interval_s: float, outages, window_s: float, notes=(), expected_gaps=()
+) -> dict:
+    """{"status", "status_reasons", "evidence": {...}} for a FilterRun. `expected_gaps`:
+    intervals [(t0, t1, why), ...] where no measurement can exist by physics (the target in the
+    Earth's shadow of an image-loop run): counted like requested outages, with their reason."""
     t = np.asarray(run.t_s, float)
     ep = _epochs(t, interval_s)
     in_out = np.array([any(a <= t[k] <= b for a, b in outages) for k in ep], bool)
+    in_gap = np.array([any(a <= t[k] <= b for a, b, _ in expected_gaps) for k in ep], bool)
+    if in_gap.any():
+        in_out = in_out | in_gap
+        kinds = sorted({why for *_, why in expected_gaps})
+        notes = [*notes, f"{', '.join(kinds)} gaps (no image possible) count as outages"]
     used_ep = run.used[ep] > 0 if len(ep) else np.zeros(0, bool)
     win = t[ep] >= t[-1] - window_s if len(ep) else np.zeros(0, bool)
     avail, avail_win = ~in_out, ~in_out & win
@@ -72,7 +81,11 @@ def evidence_status(run, interval_s: float, outages, window_s: float, notes=()) 
         )
     if not failed and win.any():
         if not avail_win.any() and avail.any():
-            warn.append("requested outages cover the whole steady-state window")
+            warn.append(
+                "requested outages"
+                + (" and physical gaps" if in_gap.any() else "")
+                + " cover the whole steady-state window: the filter coasted there"
+            )
         elif avail_win.any() and not used_ep[avail_win].any():
             failed.append(f"no line measurement was used in the steady-state window{why}")
     status = "failed" if failed else "warning" if warn else "ok"

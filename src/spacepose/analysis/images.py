@@ -1013,8 +1013,12 @@ def _run_images(
     window, notes = steady_state_window(
         settings.steady_state_window_s, float(tr.t_s[-1] - tr.t_s[0])
     )
+    gaps = [(a, b, "eclipse") for a, b in summary["gaps"]["eclipse_s"]]
+    gaps += [(a, b, "Sun in view") for a, b in summary["gaps"]["sun_in_fov_s"]]
     summary = {
-        **evidence_status(run, settings.interval_s, settings.outages_s, window, notes),
+        **evidence_status(
+            run, settings.interval_s, settings.outages_s, window, notes, expected_gaps=gaps
+        ),
         **summary,
     }
     result = ImageRunResult(scenario, truth, run, summary, record, sim)

@@ -165,8 +165,10 @@ def plot_inertia(out: Path, name: str, run, inertia: dict, outages=()) -> str | 
     ax.legend(fontsize=8, loc="upper right")
     ax.grid(alpha=0.3)
     ax = axes[1]
-    ax.semilogy(t, run.noise_scale[:, 0], label="translational")
-    ax.semilogy(t, run.noise_scale[:, 1], label="rotational")
+    ax.plot(t, run.noise_scale[:, 0], label="translational")
+    ax.plot(t, run.noise_scale[:, 1], label="rotational")
+    if np.nanmax(run.noise_scale) / max(np.nanmin(run.noise_scale), 1e-300) > 10:
+        ax.set_yscale("log")
     ax.set_ylabel("process-noise scale")
     ax.set_xlabel("time [s]")
     ax.legend(fontsize=8)

@@ -87,7 +87,7 @@ class FilterConfig:
         second-moment ratios and the principal axes, `navigation.inertia`); the prior is given
         to `initialize_state(inertia_prior=...)`. The state then has 17 error components.
     inertia_walk: random-walk density of the 5 inertia states (1/sqrt(s)): keeps them
-        adaptable (default 1e-4: 0.6 % of a ratio per hour, which also keeps their covariance
+        adaptable (default 3e-4: 1.8 % of a ratio per hour, which also keeps their covariance
         from collapsing on a weakly excited tumble).
     adaptive_noise: scale the translational and rotational process noise by factors estimated
         on line from the innovations (`navigation.adaptive`, recursive maximum likelihood),
@@ -115,7 +115,7 @@ class FilterConfig:
     attitude_dynamics: str = "constant_rate"
     inertia_kg_m2: tuple | None = None
     estimate_inertia: bool = False
-    inertia_walk: float = 1e-4
+    inertia_walk: float = 3e-4
     adaptive_noise: bool = False
     adapt_time_s: float = 300.0
     adapt_min: float = 1.0

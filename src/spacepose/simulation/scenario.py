@@ -308,7 +308,7 @@ class FilterConfig:
     estimate_inertia: bool = True
     inertia_ratio_sigma: float = 0.3
     inertia_axes_sigma_deg: float = 10.0
-    inertia_walk: float = 1e-4
+    inertia_walk: float = 3e-4
     adaptive_noise: bool = True
     adapt_time_s: float = 300.0
 
