@@ -24,7 +24,7 @@ from spacepose.navigation.inertia import (
     params_from_inertia,
     principal_moments,
 )
-from spacepose.navigation.mekf import _sequential_pass
+from spacepose.navigation.mekf import _sequential_pass, update_lines
 from spacepose.orbits import KeplerianElements
 from spacepose.simulation.attitude import gravity_gradient_torque
 
@@ -354,3 +354,48 @@ def test_pure_spin_leaves_the_ratios_at_their_prior():
     np.testing.assert_allclose(run.inertia_ratios[-1], run.inertia_ratios[0], rtol=1e-6)
     np.testing.assert_allclose(run.inertia_ratio_sigma[-1], run.inertia_ratio_sigma[0], rtol=1e-3)
     assert np.all(np.isfinite(run.e_r)) and np.rad2deg(np.abs(run.e_r[-100:])).max() < 2.0
+
+
+def test_consider_states_keep_value_and_covariance_while_euler_is_off():
+    """With the Euler model off (a principal-axis spin), an update leaves the inertia states and
+    their covariance block unchanged even when they are correlated with the attitude (learnt
+    during an earlier tumble): Schmidt-Kalman consider states."""
+    from dataclasses import replace
+
+    from spacepose.camera import load_camera
+    from spacepose.lines import line_normals_from_pixels
+    from spacepose.models import load_wireframe, visible_segments
+
+    geom = ServicerGeometry(
+        chief=CHIEF, R_c_rtn=np.array([[0.0, 0, -1], [1.0, 0, 0], [0, -1.0, 0]])
+    )
+    q_c_t = rot.quat_normalize(np.array([0.8, 0.3, -0.4, 0.3]))
+    t_c = np.array([0.1, -0.2, 8.0])
+    st = initialize_state(
+        0.0, q_c_t, t_c, geom, inertia_prior=InertiaPrior(tuple(map(tuple, J_GENERAL)))
+    )
+    P = st.P.copy()
+    C = 0.08 * np.sqrt(np.outer(np.diag(P)[6:12], np.diag(P)[12:]))  # attitude/rate-inertia
+    P[6:12, 12:], P[12:, 6:12] = C, C.T
+    np.linalg.cholesky(P)  # still a covariance (no positive-definiteness repair below)
+    st = replace(st, P=P, euler_active=False)
+    model, cam = load_wireframe("tango"), load_camera("prisma")
+    R = rot.dcm_from_quat(rot.quat_multiply(rot.quat_from_rotvec(np.deg2rad([2, -1, 1])), q_c_t))
+    vis = visible_segments(model, R, t_c, cam, min_length_px=20.0)
+    seg = model.segments()[vis.edge_index[:4]]
+    meas = line_normals_from_pixels(vis.uv1[:4], vis.uv2[:4], cam, 1.0, seg[:, 0], seg[:, 1])
+    new, stats = update_lines(
+        st, geom, meas, FilterConfig(attitude_dynamics="euler", estimate_inertia=True)
+    )
+    assert stats.used > 0 and not np.allclose(new.q_s_t, st.q_s_t)  # the attitude did move
+    np.testing.assert_array_equal(new.inertia_l, st.inertia_l)
+    np.testing.assert_array_equal(new.q_t_p, st.q_t_p)
+    np.testing.assert_allclose(new.P[12:, 12:], st.P[12:, 12:], rtol=1e-12, atol=0)
+    # with the Euler model on, the same update does move them
+    on, _ = update_lines(
+        replace(st, euler_active=True),
+        geom,
+        meas,
+        FilterConfig(attitude_dynamics="euler", estimate_inertia=True),
+    )
+    assert not np.allclose(on.inertia_l, st.inertia_l)
