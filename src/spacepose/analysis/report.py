@@ -203,6 +203,14 @@ def inertia_section(s: dict) -> list[str]:
             + ", ".join(f"{x:.2f}" for x in inertia["axes_error_deg"])
             + " deg |",
             "",
+            (
+                f"- The Euler model (and the inertia updates) ran for "
+                f"{100 * inertia['euler_active_fraction']:.0f} % of the run; the rest of the "
+                "time the tumble did not excite the inertia (constant inertial rate, inertia "
+                "held as consider states)."
+                if inertia.get("euler_active_fraction") is not None
+                else ""
+            ),
             "- Both ratios within 5 % of the truth for good "
             + (f"after {ttc:.0f} s." if ttc is not None else "at no time of the run.")
             + " A spin about a principal axis leaves them unobservable: they then stay at the "

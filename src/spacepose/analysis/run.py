@@ -119,6 +119,7 @@ class FilterRun:
     inertia_ratio_sigma: np.ndarray = None
     inertia_axes_sigma: np.ndarray = None
     noise_scale: np.ndarray = None
+    euler_active: np.ndarray = None  # (N,) bool: the Euler model (and inertia updates) ran
     final_state: FilterState = None
 
     def summary(self, window_s: float = 1000.0) -> dict:
@@ -248,6 +249,9 @@ def inertia_summary(run: FilterRun, inertia_true, prior: InertiaPrior | None) ->
         "axes_sigma_prior_deg": np.rad2deg(run.inertia_axes_sigma[0]).tolist(),
         "ratio_sigma_prior": run.inertia_ratio_sigma[0].tolist(),
         "time_to_5pct_s": t_conv,
+        "euler_active_fraction": (
+            None if run.euler_active is None else float(np.mean(run.euler_active))
+        ),
         "tensor_estimate_normalised": (st.inertia / np.trace(st.inertia)).tolist(),
         "tensor_truth_normalised": (J_true / np.trace(J_true)).tolist(),
     }
@@ -294,6 +298,7 @@ def _run_filter(
         ks=np.full((n, 2), np.nan),
         ka=np.full((n, 3), np.nan),
         lam=np.ones((n, 2)),
+        ea=np.zeros(n, bool),
     )
     used = np.zeros(n, int)
     rejected = np.zeros(n, int)
@@ -344,6 +349,7 @@ def _run_filter(
             out["kr"][k], out["ks"][k], out["ka"][k] = inertia_sigmas(state)
         if state.adapt is not None:
             out["lam"][k] = state.adapt.scale
+        out["ea"][k] = state.euler_active
         geom_prev = geom
         if progress is not None and (k % 200 == 0 or k == n - 1):
             progress((k + 1) / n)
@@ -364,6 +370,7 @@ def _run_filter(
         inertia_ratio_sigma=out["ks"],
         inertia_axes_sigma=out["ka"],
         noise_scale=out["lam"],
+        euler_active=out["ea"],
         final_state=state,
     )
     run.rejected_by_reason = by_reason
