@@ -1,0 +1,26 @@
+"""Run status: a physical gap (the target in the Earth's shadow of an image-loop run) is not an
+empty-evidence failure, but it is said."""
+
+import types
+
+import numpy as np
+
+from spacepose.analysis.evidence import evidence_status
+
+
+def _run():
+    t = np.arange(0.0, 3000.0)
+    used = np.zeros(3000, int)
+    used[1:1500] = 4  # lines while lit, none in the last 1500 s (eclipse)
+    return types.SimpleNamespace(t_s=t, used=used, skipped={"eclipse": 1500})
+
+
+def test_eclipse_over_the_steady_state_window_is_a_warning_that_says_so():
+    s = evidence_status(_run(), 1.0, (), 1000.0, (), expected_gaps=[(1500.0, 2999.0, "eclipse")])
+    assert s["status"] == "warning"
+    assert any("eclipse" in r for r in s["status_reasons"])
+    assert any("coasted" in r for r in s["status_reasons"])
+
+
+def test_the_same_gap_unexplained_is_a_failure():
+    assert evidence_status(_run(), 1.0, (), 1000.0)["status"] == "failed"
