@@ -421,7 +421,8 @@ def run_job(job: Job) -> dict:
                 "within_3sigma": s["within_3sigma"],
                 "measurements": s["measurements"],
                 "mean_nis": s["mean_nis"],
-                "converged": bool(finite and rms < CONVERGED_RMS_M),
+                "converged": bool(finite and rms < CONVERGED_RMS_M and not s["track"]["lost"]),
+                "track": s["track"],
                 "inertia": _inertia_record(run, sc, settings),
                 "nees": {
                     "posterior_diag_6d": _nees_stats(run.t_s, post, t_end, window),

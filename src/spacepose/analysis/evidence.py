@@ -88,5 +88,10 @@ def evidence_status(
             )
         elif avail_win.any() and not used_ep[avail_win].any():
             failed.append(f"no line measurement was used in the steady-state window{why}")
+    if getattr(run, "track_lost_at_s", None) is not None:
+        failed.append(
+            f"track lost at t = {run.track_lost_at_s:g} s ({run.track_lost_reason}): the estimate "
+            "after it is not tracking (estimate.csv `tracking` = 0)"
+        )
     status = "failed" if failed else "warning" if warn else "ok"
     return {"status": status, "status_reasons": failed + warn, "evidence": ev}

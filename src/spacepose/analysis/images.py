@@ -995,8 +995,15 @@ def _run_images(
     tracker.counts["init_failures"] = tracker0.counts["init_failures"]
     tracker.since_init_try = 0  # the first confirmation after `confirm_every` frames
     t0 = time.perf_counter()
-    run = run_filter(
-        tr, model, camera, settings, source=tracker, progress=prog("filter"), state0=state0
+    run = run_filter(  # the tracker has its own lost / re-initialise logic: no monitor
+        tr,
+        model,
+        camera,
+        settings,
+        source=tracker,
+        progress=prog("filter"),
+        state0=state0,
+        monitor=False,
     )
     timings["filter_loop"] = time.perf_counter() - t0
     timings.update({f"loop_{k}": v for k, v in run.timings_s.items()})

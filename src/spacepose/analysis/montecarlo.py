@@ -445,6 +445,15 @@ def _write_montecarlo_report(out: Path, records: list[dict], scenario) -> MonteC
         "n_converged": len(conv),
         "converged_fraction": len(conv) / len(records),
         "diverged_runs": [r["run_id"] for r in records if not r.get("converged")],
+        # of those, the ones whose filter said so (divergence monitor) and the silent ones
+        "lost_runs": [r["run_id"] for r in records if (r.get("track") or {}).get("lost")],
+        "silent_divergences": [
+            r["run_id"]
+            for r in records
+            if not r.get("converged")
+            and r["status"] == "ok"
+            and not (r.get("track") or {}).get("lost")
+        ],
         "converged_threshold_m": CONVERGED_RMS_M,
         "steady_state_window_s": window,
         "duration_s": records[0]["duration_s"],
@@ -484,7 +493,9 @@ def _write_montecarlo_report(out: Path, records: list[dict], scenario) -> MonteC
             if summary["diverged_runs"]
             else ""
         )
-        + f" ({len(records) - len(ok)} stopped by a numerical error).",
+        + f" ({len(records) - len(ok)} stopped by a numerical error; "
+        + f"{len(summary['lost_runs'])} declared the track lost themselves; "
+        + f"{len(summary['silent_divergences'])} diverged silently).",
         "",
     ]
     ra = summary["rms_3d_all_runs"]

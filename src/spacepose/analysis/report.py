@@ -129,6 +129,7 @@ INERTIA_COLUMNS = [
     "sigma_inertia_axes_z_deg",
     "noise_scale_translational",
     "noise_scale_rotational",
+    "tracking",
 ]
 
 
@@ -143,6 +144,7 @@ def _inertia_columns(run) -> list[np.ndarray]:
         get(run.inertia_ratio_sigma, 2),
         np.rad2deg(get(run.inertia_axes_sigma, 3)),
         np.ones((n, 2)) if run.noise_scale is None else run.noise_scale,
+        np.ones(n) if getattr(run, "tracking", None) is None else run.tracking.astype(float),
     ]
 
 

@@ -30,6 +30,7 @@ from ..navigation import (
 )
 from ..navigation.inertia import InertiaPrior, moment_ratios
 from ..navigation.mekf import REJECT_REASONS, relative_rate
+from ..navigation.monitor import TrackMonitor, monitor_update
 from ..orbits import KeplerianElements
 from ..rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
 from ..simulation.measurements import simulate_lines
@@ -121,6 +122,9 @@ class FilterRun:
     noise_scale: np.ndarray = None
     euler_active: np.ndarray = None  # (N,) bool: the Euler model (and inertia updates) ran
     final_state: FilterState = None
+    tracking: np.ndarray = None  # (N,) bool: False from the time the monitor declared it lost
+    track_lost_at_s: float | None = None
+    track_lost_reason: str | None = None
 
     def summary(self, window_s: float = 1000.0) -> dict:
         e_r_deg = np.rad2deg(self.e_r)
@@ -139,6 +143,12 @@ class FilterRun:
         }
         nis = np.asarray(self.nis)
         s["mean_nis"] = float(nis.mean()) if len(nis) else float("nan")
+        s["track"] = {
+            "lost": self.track_lost_at_s is not None,
+            "lost_at_s": self.track_lost_at_s,
+            "reason": self.track_lost_reason,
+            "tracking_fraction": None if self.tracking is None else float(self.tracking.mean()),
+        }
         return s
 
     rejected_by_reason: dict = field(default_factory=lambda: dict.fromkeys(REJECT_REASONS, 0))
@@ -282,8 +292,10 @@ def _run_filter(
     source: MeasurementSource | None = None,
     progress: Callable[[float], None] | None = None,
     state0: FilterState | None = None,
+    monitor: bool = True,
 ) -> FilterRun:
     source = source or simulated_source(truth, model, camera, settings)
+    watch = monitor
     n = len(truth.t_s)
     cfg = settings.filter
     state = state0 or initial_state(truth, settings)
@@ -305,6 +317,8 @@ def _run_filter(
     skipped: dict = {}
     by_reason = dict.fromkeys(REJECT_REASONS, 0)
     nis: list = []
+    monitor = TrackMonitor()
+    tracking = np.ones(n, bool)
     t_meas = t_filter = 0.0
     next_update = truth.t_s[0] + settings.interval_s
     eps = 1e-9
@@ -340,6 +354,10 @@ def _run_filter(
                     for r, c in stats.rejected.items():
                         by_reason[r] += c
                     nis.extend(stats.nis)
+                    if watch:
+                        monitor_update(
+                            monitor, truth.t_s[k], stats.used, stats.n_rejected, stats.nis
+                        )
                 t_filter += time.perf_counter() - t1
         q, t = predicted_pose(state, geom)
         sp, sa = pose_sigma_camera(state, geom)
@@ -350,6 +368,7 @@ def _run_filter(
         if state.adapt is not None:
             out["lam"][k] = state.adapt.scale
         out["ea"][k] = state.euler_active
+        tracking[k] = not monitor.lost
         geom_prev = geom
         if progress is not None and (k % 200 == 0 or k == n - 1):
             progress((k + 1) / n)
@@ -372,6 +391,9 @@ def _run_filter(
         noise_scale=out["lam"],
         euler_active=out["ea"],
         final_state=state,
+        tracking=tracking,
+        track_lost_at_s=monitor.lost_at_s,
+        track_lost_reason=monitor.reason,
     )
     run.rejected_by_reason = by_reason
     run.e_t, run.e_r = pose_errors(truth.q_c_t, truth.t_c, run.q_c_t, run.t_c)

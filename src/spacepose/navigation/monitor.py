@@ -1,0 +1,76 @@
+"""Divergence monitor: the filter says "track lost" instead of reporting a wrong estimate.
+
+A diverged filter (e.g. the paper's 1 m/s a-priori velocity error at 3.75 m range for an
+unlucky noise seed) predicts the target metres away: its model lines come out tiny or along the
+line of sight, or its innovations fail the gates, so it rejects nearly every line it is given
+and coasts on. Measured on roe3 (`interval_s = 2`, seed 7): 168 m off after 60 s, 105 of the
+116 lines of the last 60 epochs rejected; a healthy run rejects 0-1 of 240. Over a full sliding
+window of update epochs (no verdict before it is full: the acquisition transient, when the
+damped IEKF absorbs large a-priori errors, may reject lines) the monitor declares the track
+lost when
+
+- more than `max_rejected_fraction` of at least `min_lines` lines were rejected, or
+- the mean NIS per scalar of at least `min_scalars` accepted scalars exceeds `max_mean_nis`
+  (accepted innovations far larger than the filter's own prediction of them).
+
+Pure state + function (`TrackMonitor`, `monitor_update`): the run loop marks every later sample
+as not tracking; what to do then (re-initialise from an image, stop) is the caller's choice.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+__all__ = ["MonitorConfig", "TrackMonitor", "monitor_update"]
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    window_epochs: int = 60
+    min_lines: int = 20
+    max_rejected_fraction: float = 0.5
+    min_scalars: int = 60
+    max_mean_nis: float = 5.0
+
+
+@dataclass
+class TrackMonitor:
+    """Window of (lines used, lines rejected, sum of NIS, scalars) per update epoch."""
+
+    config: MonitorConfig = field(default_factory=MonitorConfig)
+    window: deque = field(default_factory=deque)
+    lost_at_s: float | None = None
+    reason: str | None = None
+
+    @property
+    def lost(self) -> bool:
+        return self.lost_at_s is not None
+
+
+def monitor_update(mon: TrackMonitor, t: float, used: int, rejected: int, nis) -> TrackMonitor:
+    """Add one update epoch (its used and rejected line counts and per-scalar NIS values) and
+    decide; once lost, the monitor stays lost (returns the same object, updated)."""
+    if mon.lost:
+        return mon
+    c = mon.config
+    mon.window.append((int(used), int(rejected), float(sum(nis)), len(nis)))
+    while len(mon.window) > c.window_epochs:
+        mon.window.popleft()
+    if len(mon.window) < c.window_epochs:
+        return mon  # no verdict on a partial window (the convergence transient)
+    u = sum(w[0] for w in mon.window)
+    r = sum(w[1] for w in mon.window)
+    s = sum(w[2] for w in mon.window)
+    m = sum(w[3] for w in mon.window)
+    if u + r >= c.min_lines and r > c.max_rejected_fraction * (u + r):
+        mon.lost_at_s, mon.reason = (
+            float(t),
+            (f"{r} of the last {u + r} lines rejected (> {c.max_rejected_fraction:.0%})"),
+        )
+    elif m >= c.min_scalars and s / m > c.max_mean_nis:
+        mon.lost_at_s, mon.reason = (
+            float(t),
+            (f"mean NIS per scalar {s / m:.1f} over the last {m} scalars (> {c.max_mean_nis:g})"),
+        )
+    return mon
