@@ -330,14 +330,13 @@ def _nees_stats(t, values, t_end, window_s) -> dict:
 
 def _inertia_record(run, sc, settings) -> dict | None:
     """The run's inertia estimate against the truth (and the NEES of the two ratios)."""
+    from ..navigation.inertia import moment_ratios
     from .run import inertia_summary
 
     inertia = inertia_summary(run, sc.target.spacecraft.inertia, settings.inertia_prior)
     if inertia is None:
         return None
     st = run.final_state
-    from ..navigation.inertia import moment_ratios
-
     _, D = moment_ratios(st.inertia_l)
     C = D @ st.P[12:14, 12:14] @ D.T
     e = np.asarray(inertia["ratios_estimate"]) - inertia["ratios_truth_about_estimated_axes"]

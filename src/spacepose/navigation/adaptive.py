@@ -86,9 +86,9 @@ def adapt_after_update(adapt: AdaptiveNoise, records, t: float, config, use_scor
             d = s * lam / S
             g += 0.5 * min(nu * nu / S - 1.0, _MAX_SCORE) * d
             info += 0.5 * np.outer(d, d)
-        hu = s
+        # A dP A^T = dP - K u^T - u K^T + (h.u) K K^T with A = I - K h^T (a rank-2 update)
         dP -= np.einsum("i,sj->sij", K, u) + np.einsum("si,j->sij", u, K)
-        dP += hu[:, None, None] * np.outer(K, K)[None]
+        dP += s[:, None, None] * np.outer(K, K)[None]
     dP = 0.5 * (dP + np.swapaxes(dP, 1, 2))
     if not use_score or not records:
         return AdaptiveNoise(adapt.log_scale, adapt.info, dP, adapt.t)

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..errors import InputError, as_array
 from ..rotations import dcm_from_quat, quat_from_dcm, quat_from_rotvec, quat_multiply, skew
+from ..validation import check_inertia_tensor
 
 N_INERTIA = 5
 
@@ -80,18 +81,11 @@ def params_from_inertia(inertia) -> tuple[np.ndarray, np.ndarray]:
     J = np.asarray(inertia, dtype=float)
     if J.shape == (3,):
         J = np.diag(J)
-    J = as_array(J, (3, 3), "inertia")
-    if not np.allclose(J, J.T, rtol=1e-9, atol=1e-12 * np.abs(J).max()):
-        raise InputError("inertia must be symmetric")
+    J = check_inertia_tensor(as_array(J, (3, 3), "inertia"), "inertia")
     w, V = np.linalg.eigh(0.5 * (J + J.T))
-    if w[0] <= 0:
-        raise InputError(f"inertia must be positive definite, got eigenvalues {w.tolist()}")
     s = 0.5 * w.sum() - w  # second moments (s1, s2, s3)
     if np.any(s <= 1e-9 * w.max()):
-        raise InputError(
-            "inertia violates the triangle inequality (or is a flat plate or a line): principal "
-            f"moments {w.tolist()}"
-        )
+        raise InputError(f"inertia is a flat plate or a line (principal moments {w.tolist()})")
     if np.linalg.det(V) < 0:
         V[:, 2] = -V[:, 2]
     # J_p = (s2 + s3, s1 + s3, s1 + s2): principal axis k carries moment w_k

@@ -322,7 +322,6 @@ def initialize_state(
     sigma_omega_c=np.deg2rad([0.6] * 3),
     rate_model: str = "inertial",
     inertia_prior: InertiaPrior | None = None,
-    adaptive: bool = False,
 ) -> FilterState:
     """Filter state and covariance from a pose (q_c_t, t_c) plus velocity guesses.
 
@@ -331,8 +330,8 @@ def initialize_state(
     1-sigma per camera axis. ROE = M^-1 [rho; rho_dot] and P_roe = M^-1 P_rtn M^-T (exact
     first-order inverse, not the near-circular closed form). With rate_model "inertial" the
     state's rate is omega_rel + R_t_s omega_s (the servicer's rate from `geom`).
-    `inertia_prior` adds the 5 inertia states with their prior; `adaptive` the adaptive-noise
-    state (both needed by the corresponding FilterConfig options).
+    `inertia_prior` adds the 5 inertia states with their prior (needed by
+    FilterConfig.estimate_inertia; the adaptive-noise state is created by `predict`).
     """
     if rate_model not in RATE_MODELS:
         raise InputError(f"rate_model must be one of {RATE_MODELS}, got {rate_model!r}")
@@ -391,7 +390,6 @@ def initialize_state(
         rate_model=rate_model,
         inertia_l=l,
         q_t_p=q_t_p,
-        adapt=new_adaptive_noise(len(P), t) if adaptive else None,
     )
 
 
