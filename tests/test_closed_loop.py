@@ -65,11 +65,22 @@ def test_plain_ekf_diverges_from_papers_velocity_error_but_iterated_update_conve
     truth = simulate_truth(sc)
     model = load_wireframe("tango")
     cam = sc.camera.load()
-    st = settings_from_scenario(sc)
+    initiated = settings_from_scenario(sc)
+    # the paper's start: the MEKF from the a-priori state, no track initiation, no re-acquisition
+    st = replace(initiated, initiation=None, reacquire=False)
     ekf = run_filter(truth, model, cam, replace(st, filter=replace(st.filter, iterations=1)))
     iekf = run_filter(truth, model, cam, st)
     assert np.linalg.norm(ekf.e_t[-1]) > 1.0
     assert np.linalg.norm(iekf.e_t[-60:], axis=1).max() < 0.05
+    # track initiation (navigation.initiation) absorbs the velocity error before the MEKF runs:
+    # even the single-pass EKF converges, and its samples before the first track say so
+    ekf_init = run_filter(
+        truth, model, cam, replace(initiated, filter=replace(st.filter, iterations=1))
+    )
+    assert np.linalg.norm(ekf_init.e_t[-60:], axis=1).max() < 0.05
+    n_init = initiated.initiation.n_fixes * int(round(st.interval_s / sc.step_s))
+    assert not ekf_init.tracking[:n_init].any() and ekf_init.tracking[n_init + 1 :].all()
+    assert ekf_init.track_summary()["first_track_s"] == pytest.approx(n_init * sc.step_s)
     # a smaller velocity error (0.1 m/s) lets the paper's single-pass EKF converge too
     slow = replace(
         st,

@@ -138,6 +138,12 @@ def _stand_in_state(truth, k, pos_err=(0.01, -0.01, 0.03), att_err_deg=1.5, sig_
 _STATE_OPTIONS = settings_from_scenario(load_scenario("roe3")).state_options()
 
 
+def _image_loop_settings(sc):
+    """The image tracker is the source and runs its own (re-)initialisation, as `run_images`
+    does: no batch initiation and no simulated re-acquisition in the filter loop."""
+    return replace(settings_from_scenario(sc), initiation=None, reacquire=False)
+
+
 # ---------------------------------------------------------------------------------------------
 def test_association_recovers_model_edges_with_earth_clutter(cam, model, mesh):
     res = render(mesh, cam, Q_C_T, T_C, SUN_C, earth=_background_earth(SUN_C), rng=3)
@@ -212,7 +218,7 @@ def test_frame_check_and_gap_intervals():
 
 def test_reinitialization_in_place_continues_run_filter(roe3_window, model, cam):
     sc, truth = roe3_window
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     new_t = {}
 
     def source(k, geom, state):  # no measurements; re-initialise at step 5
@@ -233,7 +239,7 @@ def test_reinitialization_in_place_continues_run_filter(roe3_window, model, cam)
 def test_blank_saturated_eclipse_and_sun_frames_are_skipped(roe3_window, model, cam, mesh):
     sc, truth = roe3_window
     tr = slice_truth(truth, 80)
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     renderer = TruthRenderer(tr, mesh, cam, earth=False)
 
     def frames(k):  # the frame provider cycles through the failure cases
@@ -265,7 +271,7 @@ def test_closed_loop_with_images_converges_and_coasts_an_outage(roe3_window, mod
     STAND-IN initialisation (truth + 3 cm / 1.5 deg) and must converge from images only."""
     sc, truth = roe3_window
     sc = with_overrides(sc, {"outages.intervals_s": [[400.0, 420.0]], "measurements.interval_s": 2})
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     rec = FrameRecorder()
     factory = image_source_factory(earth=False, record=rec, mode="tracking")
     source = factory(truth, model, cam, settings)
@@ -307,7 +313,7 @@ def test_lost_track_is_reinitialized_with_a_stand_in_initializer(roe3_window, mo
     small errors), so the test checks the track logic, not the initialiser."""
     sc, truth = roe3_window
     tr = slice_truth(truth, 60)
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     renderer = TruthRenderer(tr, mesh, cam, earth=False)
     last = {}
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from spacepose.navigation.monitor import MonitorConfig, TrackMonitor, monitor_update
@@ -46,7 +47,8 @@ def test_a_diverging_run_is_declared_lost_and_marked(roe3):
     from spacepose.analysis.run import run_scenario
     from spacepose.simulation import with_overrides
 
-    r = run_scenario(with_overrides(roe3, {"measurements.interval_s": 2.0}), seed=7)
+    paper_start = {"filter.initiation_fixes": 0, "filter.reacquire": False}
+    r = run_scenario(with_overrides(roe3, {"measurements.interval_s": 2.0, **paper_start}), seed=7)
     tr = r.summary["track"]
     assert tr["lost"] and 100.0 <= tr["lost_at_s"] <= 200.0
     assert r.summary["status"] == "failed"
@@ -56,8 +58,51 @@ def test_a_diverging_run_is_declared_lost_and_marked(roe3):
     assert r.summary["position_error_m"]["rms_3d"] > 1.0  # it really diverged
 
 
+def test_a_lost_track_is_reacquired_and_converges(roe3):
+    """The same divergent start with re-acquisition on: the loss is reported with its time, a
+    new (simulated) pose initialization restarts the track initiation, the run converges, the
+    samples between loss and new track are marked, and a steady-state window after the new
+    track makes it a warning (a window over the loss would make it a failure)."""
+    from spacepose.analysis.evidence import evidence_status
+    from spacepose.analysis.run import run_filter, settings_from_scenario
+    from spacepose.models import load_wireframe
+    from spacepose.simulation import with_overrides
+    from spacepose.simulation.truth import simulate_truth
+
+    sc = with_overrides(roe3, {"measurements.interval_s": 2.0, "filter.initiation_fixes": 0})
+    truth = simulate_truth(sc)
+    run = run_filter(
+        truth, load_wireframe("tango"), sc.camera.load(), settings_from_scenario(sc, 7)
+    )
+    tr = run.summary(100.0)["track"]
+    assert tr["lost"] and tr["losses"] == 1 and tr["reacquisitions"] == 1
+    assert tr["final_mode"] == "track" and tr["window_tracking_fraction"] == 1.0
+    gap = (run.t_s >= tr["lost_at_s"]) & ~run.tracking
+    assert gap.any() and run.tracking[run.t_s > tr["lost_at_s"] + 60].all()
+    assert np.linalg.norm(run.e_t[-100:], axis=1).max() < 0.05
+    ev = evidence_status(run, 2.0, (), 100.0)
+    assert ev["status"] == "warning" and any("re-acquired" in x for x in ev["status_reasons"])
+    assert evidence_status(run, 2.0, (), 300.0)["status"] == "failed"
+
+
+def test_track_initiation_prevents_the_divergence(roe3):
+    """With track initiation (the default) the same seed converges without a loss; only the
+    initiation's samples are marked as not tracking."""
+    from spacepose.analysis.run import run_scenario
+    from spacepose.simulation import with_overrides
+
+    r = run_scenario(with_overrides(roe3, {"measurements.interval_s": 2.0}), seed=7)
+    tr = r.summary["track"]
+    assert not tr["lost"] and tr["first_track_s"] == pytest.approx(10.0)
+    assert not r.run.tracking[r.run.t_s - r.run.t_s[0] < 10.0].any()
+    assert r.run.tracking[r.run.t_s - r.run.t_s[0] >= 10.0].all()
+    assert tr["time_to_converge_s"] is not None and tr["time_to_converge_s"] < 60.0
+
+
 def test_a_converging_run_is_not_lost(roe3):
     from spacepose.analysis.run import run_scenario
 
     r = run_scenario(roe3)
-    assert not r.summary["track"]["lost"] and r.run.tracking.all()
+    first = r.summary["track"]["first_track_s"]
+    assert not r.summary["track"]["lost"] and first is not None
+    assert r.run.tracking[r.run.t_s - r.run.t_s[0] >= first].all()

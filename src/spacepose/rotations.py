@@ -185,6 +185,20 @@ def rotvec_from_quat(q) -> np.ndarray:
     return k * v
 
 
+def right_jacobian_inv(phi) -> np.ndarray:
+    """Inverse right Jacobian of SO(3) at the rotation vector phi (3,): log(exp(phi) exp(d)) =
+    phi + J_r^-1(phi) d + O(d^2) (Sola, Deray & Atchuthan 2018, Eq. 144):
+    J_r^-1 = I + [phi x]/2 + (1/theta^2 - (1 + cos theta)/(2 theta sin theta)) [phi x]^2."""
+    phi = np.asarray(phi, dtype=float)
+    th = float(np.linalg.norm(phi))
+    S = skew(phi)
+    if th < 1e-6:
+        c = 1.0 / 12.0 + th**2 / 720.0
+    else:
+        c = 1.0 / th**2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th))
+    return np.eye(3) + 0.5 * S + c * (S @ S)
+
+
 def rotation_angle(q) -> np.ndarray:
     """Rotation angle in [0, pi] of q (rad)."""
     q = np.asarray(q, dtype=float)

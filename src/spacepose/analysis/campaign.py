@@ -247,43 +247,28 @@ def _assets(scenario):
     return _ASSET_CACHE[key]
 
 
+def track_outcome(rec: dict) -> str:
+    """What a run's record says of it: "converged" (steady-state 3D rms position below
+    CONVERGED_RMS_M, tracking over the whole steady-state window; a track lost and re-acquired
+    before the window counts), "lost" (not converged, and the filter said so: it was not
+    tracking for part of the window), "crashed" (the filter broke down numerically and the run
+    says so with the error), or "silent" (not converged while claiming to track throughout the
+    window: the failure a user cannot see, which must never happen)."""
+    if rec.get("converged"):
+        return "converged"
+    if rec.get("status") != "ok":
+        return "crashed"
+    frac = (rec.get("track") or {}).get("window_tracking_fraction")
+    return "silent" if frac is None or frac >= 1.0 else "lost"
+
+
 def drawn_initial_state(truth, errors: dict, settings):
     """Filter state at t0: truth plus the signed `errors` (camera axes), with the 1-sigma of
     `settings.initial` (the scenario's magnitudes, floored) - i.e. an error drawn from the
     filter's own initial covariance when `errors` is Gaussian with those sigmas."""
-    from ..navigation import initialize_state
-    from ..rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
-    from .run import geometry_at
+    from .run import prior_state
 
-    ini = settings.initial
-    geom = geometry_at(truth, 0)
-    e_pos = np.asarray(errors["position_m"], float)
-    e_att = np.deg2rad(np.asarray(errors["attitude_deg"], float))
-    e_vel = np.asarray(errors["velocity_m_s"], float)
-    e_w = np.deg2rad(np.asarray(errors["omega_deg_s"], float))
-    R_c_t = dcm_from_quat(truth.q_c_t[0])
-    fl = ini.sigma_floor
-
-    def sig(v, f):
-        return np.maximum(np.abs(np.asarray(v, float)), f)
-
-    kw = {}
-    if getattr(settings.filter, "rate_model", None) is not None:
-        kw["rate_model"] = settings.filter.rate_model
-    return initialize_state(
-        truth.t_s[0],
-        quat_multiply(quat_from_rotvec(e_att), truth.q_c_t[0]),
-        truth.t_c[0] + e_pos,
-        geom,
-        v_c=geom.R_c_rtn @ truth.rho_dot_rtn[0] + e_vel,
-        omega_c=R_c_t @ truth.omega_t[0] + e_w,
-        sigma_pos_c=sig(ini.position_m, fl[0]),
-        sigma_att_c=np.deg2rad(sig(ini.attitude_deg, fl[1])),
-        sigma_vel_c=sig(ini.velocity_m_s, fl[2]),
-        sigma_omega_c=np.deg2rad(sig(ini.omega_deg_s, fl[3])),
-        **kw,
-        **settings.state_options(),
-    )
+    return prior_state(truth, 0, settings, errors)
 
 
 class _PriorNees:
@@ -420,7 +405,11 @@ def run_job(job: Job) -> dict:
                 "within_3sigma": s["within_3sigma"],
                 "measurements": s["measurements"],
                 "mean_nis": s["mean_nis"],
-                "converged": bool(finite and rms < CONVERGED_RMS_M and not s["track"]["lost"]),
+                "converged": bool(
+                    finite
+                    and rms < CONVERGED_RMS_M
+                    and s["track"]["window_tracking_fraction"] == 1.0
+                ),
                 "track": s["track"],
                 "inertia": _inertia_record(run, sc, settings),
                 "nees": {

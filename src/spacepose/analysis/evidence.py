@@ -31,6 +31,20 @@ def steady_state_window(window_s: float, duration_s: float) -> tuple[float, list
     ]
 
 
+def window_tracking_fraction(run, window_s: float) -> float | None:
+    """Fraction of the steady-state window's samples, from the first track on, where the
+    filter was tracking (0 when it never tracked in the window; None when unknown). The
+    initiation before the first track does not count against a run shorter than the window."""
+    tracking = getattr(run, "tracking", None)
+    if tracking is None:
+        return None
+    t = np.asarray(run.t_s, float)
+    started = [e[0] for e in (getattr(run, "track_events", None) or []) if e[1] == "track"]
+    t_first = started[0] if started else (t[0] if tracking.all() else np.inf)
+    m = (t >= t[-1] - window_s) & (t >= t_first)
+    return float(tracking[m].mean()) if m.any() else 0.0
+
+
 def _epochs(t_s: np.ndarray, interval_s: float) -> np.ndarray:
     """Indices of the measurement epochs (as the filter loop: every interval after t0)."""
     out, nxt = [], t_s[0] + interval_s
@@ -88,10 +102,18 @@ def evidence_status(
             )
         elif avail_win.any() and not used_ep[avail_win].any():
             failed.append(f"no line measurement was used in the steady-state window{why}")
-    if getattr(run, "track_lost_at_s", None) is not None:
+    frac = window_tracking_fraction(run, window_s)
+    lost_at = getattr(run, "track_lost_at_s", None)
+    lost_why = f"; track lost at t = {lost_at:g} s ({run.track_lost_reason})" if lost_at else ""
+    if frac is not None and frac < 1.0 and avail.any():  # (no epoch at all: said above)
         failed.append(
-            f"track lost at t = {run.track_lost_at_s:g} s ({run.track_lost_reason}): the estimate "
-            "after it is not tracking (estimate.csv `tracking` = 0)"
+            f"the filter was not tracking for {100 * (1 - frac):.0f} % of the steady-state "
+            f"window (estimate.csv `tracking` = 0 there){lost_why}"
+        )
+    elif lost_at is not None:
+        warn.append(
+            f"track lost at t = {lost_at:g} s ({run.track_lost_reason}) and re-acquired before "
+            "the steady-state window (estimate.csv `tracking` = 0 between)"
         )
     status = "failed" if failed else "warning" if warn else "ok"
     return {"status": status, "status_reasons": failed + warn, "evidence": ev}

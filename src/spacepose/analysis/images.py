@@ -946,7 +946,11 @@ def _run_images(
     if truth is None:
         truth = simulate_truth(scenario, progress=prog("truth"))
     timings["truth"] = time.perf_counter() - t_start
-    settings = settings_from_scenario(scenario, seed, model)
+    # the image tracker runs its own acquisition and re-initialisation (no batch initiation in
+    # the filter loop, no simulated re-acquisition)
+    settings = replace(
+        settings_from_scenario(scenario, seed, model), initiation=None, reacquire=False
+    )
     out = None if out_dir is None else Path(out_dir)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io_atomic import staged_files
-from .campaign import CONVERGED_RMS_M, Job, _plain, load_series, run_campaign
+from .campaign import CONVERGED_RMS_M, Job, _plain, load_series, run_campaign, track_outcome
 
 DRAW_KEY = 0x5EED
 AXES = ("c1", "c2", "c3")
@@ -195,6 +195,21 @@ def consistency(out_dir, records: list[dict], window_s: float) -> dict:
         }
         res["series"][name] = (t, anees)
     return res
+
+
+def _ttc_stats(records) -> dict:
+    """Median, 95th percentile and max of the time to converge (s) over the converged runs
+    (`analysis.run.converge_time`)."""
+    v = [(r.get("track") or {}).get("time_to_converge_s") for r in records if r.get("converged")]
+    v = np.array([x for x in v if x is not None], float)
+    if not v.size:
+        return {"n": 0, "median": None, "p95": None, "max": None}
+    return {
+        "n": int(v.size),
+        "median": float(np.median(v)),
+        "p95": float(np.percentile(v, 95)),
+        "max": float(v.max()),
+    }
 
 
 def _agg(records, key) -> dict:
@@ -447,13 +462,9 @@ def _write_montecarlo_report(out: Path, records: list[dict], scenario) -> MonteC
         "diverged_runs": [r["run_id"] for r in records if not r.get("converged")],
         # of those, the ones whose filter said so (divergence monitor) and the silent ones
         "lost_runs": [r["run_id"] for r in records if (r.get("track") or {}).get("lost")],
-        "silent_divergences": [
-            r["run_id"]
-            for r in records
-            if not r.get("converged")
-            and r["status"] == "ok"
-            and not (r.get("track") or {}).get("lost")
-        ],
+        "not_tracking_at_end": [r["run_id"] for r in records if track_outcome(r) == "lost"],
+        "silent_divergences": [r["run_id"] for r in records if track_outcome(r) == "silent"],
+        "time_to_converge_s": _ttc_stats(records),
         "converged_threshold_m": CONVERGED_RMS_M,
         "steady_state_window_s": window,
         "duration_s": records[0]["duration_s"],
@@ -494,10 +505,20 @@ def _write_montecarlo_report(out: Path, records: list[dict], scenario) -> MonteC
             else ""
         )
         + f" ({len(records) - len(ok)} stopped by a numerical error; "
-        + f"{len(summary['lost_runs'])} declared the track lost themselves; "
-        + f"{len(summary['silent_divergences'])} diverged silently).",
+        + f"{len(summary['not_tracking_at_end'])} not tracking in the steady-state window, "
+        + "which they said; "
+        + f"{len(summary['silent_divergences'])} diverged silently). "
+        + f"{len(summary['lost_runs'])} runs declared a track lost at some time "
+        + "(re-acquired or not).",
         "",
     ]
+    ttc = summary["time_to_converge_s"]
+    if ttc["n"]:
+        md += [
+            f"- Time to converge (errors below 0.1 m and 2 deg for good, converged runs): median "
+            f"{ttc['median']:.0f} s, 95th pct {ttc['p95']:.0f} s, max {ttc['max']:.0f} s.",
+            "",
+        ]
     ra = summary["rms_3d_all_runs"]
     md += [
         f"- 3D rms over ALL runs: position median {ra['position_m']['median']:.4f} m, 95th pct "

@@ -19,16 +19,23 @@ from .errors import PAPER_TABLE4, paper_rms_3d  # noqa: E402
 AXES = ("c1", "c2", "c3")
 
 
-def write_csv(path: Path, header: list[str], columns: list[np.ndarray]) -> None:
-    """Write equal-length columns (each (N,) or (N,k)) under `header` (k names per column)."""
+def write_csv(
+    path: Path, header: list[str], columns: list[np.ndarray], text: dict | None = None
+) -> None:
+    """Write equal-length columns (each (N,) or (N,k)) under `header` (k names per column),
+    then the text columns `text` ({name: (N,) strings}) after them."""
     cols = [np.asarray(c, float).reshape(len(columns[0]), -1) for c in columns]
     data = np.hstack(cols)
     if data.shape[1] != len(header):
         raise ValueError(f"{path.name}: {len(header)} names for {data.shape[1]} columns")
+    cells = np.char.mod("%.10g", data)
+    if text:
+        cells = np.hstack([cells, np.column_stack([np.asarray(v, str) for v in text.values()])])
+        header = [*header, *text]
     with io.StringIO(newline="") as f:
         w = csv.writer(f)
         w.writerow(header)
-        w.writerows(np.char.mod("%.10g", data).tolist())
+        w.writerows(cells.tolist())
         write_text_atomic(path, f.getvalue())
 
 
@@ -110,6 +117,7 @@ def write_time_series(out: Path, truth, run) -> None:
             run.rejected,
             *_inertia_columns(run),
         ],
+        text={"mode": _modes(run)},
     )
     write_csv(
         out / "errors.csv",
@@ -146,6 +154,17 @@ def _inertia_columns(run) -> list[np.ndarray]:
         np.ones((n, 2)) if run.noise_scale is None else run.noise_scale,
         np.ones(n) if getattr(run, "tracking", None) is None else run.tracking.astype(float),
     ]
+
+
+def _modes(run) -> np.ndarray:
+    """(N,) what the filter was doing at each sample (initiate / track / lost)."""
+    mode = getattr(run, "mode", None)
+    if mode is not None:
+        return np.asarray(mode, str)
+    tracking = getattr(run, "tracking", None)
+    if tracking is None:
+        return np.full(len(run.t_s), "track")
+    return np.where(tracking, "track", "lost")
 
 
 def plot_inertia(out: Path, name: str, run, inertia: dict, outages=()) -> str | None:

@@ -29,7 +29,8 @@ from ..navigation import (
     update_lines,
 )
 from ..navigation.inertia import InertiaPrior, moment_ratios
-from ..navigation.mekf import REJECT_REASONS, relative_rate
+from ..navigation.initiation import InitiationConfig, LineFix, initiate
+from ..navigation.mekf import REJECT_REASONS, carry_inertia, relative_rate
 from ..navigation.monitor import TrackMonitor, monitor_update
 from ..orbits import KeplerianElements
 from ..rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
@@ -42,10 +43,12 @@ from ..validation import (
     check_seed,
 )
 from .errors import fraction_within, pose_errors, steady_state_stats
-from .evidence import evidence_status, steady_state_window
+from .evidence import evidence_status, steady_state_window, window_tracking_fraction
 
 # A measurement source returns the associated lines at step k (or None and a reason to skip).
 MeasurementSource = Callable[[int, ServicerGeometry, FilterState], tuple]
+# An acquisition gives the a-priori state at step k (pose initialization) after a lost track.
+Acquisition = Callable[[int], FilterState]
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,10 @@ class RunSettings:
     outages_s: tuple = ()
     steady_state_window_s: float = 1000.0
     inertia_prior: InertiaPrior | None = None
+    # track initiation (navigation.initiation): None starts the MEKF from the a-priori state
+    # as the paper does; reacquire: after a lost track, a new (simulated) pose initialization
+    initiation: InitiationConfig | None = field(default_factory=InitiationConfig)
+    reacquire: bool = True
 
     def state_options(self) -> dict:
         """Keyword arguments of `initialize_state` that this run's filter needs (the inertia
@@ -122,8 +129,10 @@ class FilterRun:
     noise_scale: np.ndarray = None
     euler_active: np.ndarray = None  # (N,) bool: the Euler model (and inertia updates) ran
     final_state: FilterState = None
-    tracking: np.ndarray = None  # (N,) bool: False from the time the monitor declared it lost
-    track_lost_at_s: float | None = None
+    tracking: np.ndarray = None  # (N,) bool: the MEKF was tracking (not initiating, not lost)
+    mode: np.ndarray = None  # (N,) str: "initiate", "track" or "lost"
+    track_events: list = field(default_factory=list)  # (t, kind, detail)
+    track_lost_at_s: float | None = None  # the first loss
     track_lost_reason: str | None = None
 
     def summary(self, window_s: float = 1000.0) -> dict:
@@ -143,15 +152,55 @@ class FilterRun:
         }
         nis = np.asarray(self.nis)
         s["mean_nis"] = float(nis.mean()) if len(nis) else float("nan")
-        s["track"] = {
+        s["track"] = self.track_summary()
+        s["track"]["window_tracking_fraction"] = window_tracking_fraction(self, window_s)
+        return s
+
+    def track_summary(self) -> dict:
+        """The track's life: lost at all (the first loss, its reason), the number of losses and
+        re-acquisitions, when the first track started, the fraction of samples tracking, the
+        final mode, the events, and the time to converge (`converge_time`)."""
+        ev = list(self.track_events or [])
+        started = [e[0] for e in ev if e[1] == "track"]
+        mode = self.mode
+        return {
             "lost": self.track_lost_at_s is not None,
             "lost_at_s": self.track_lost_at_s,
             "reason": self.track_lost_reason,
+            "losses": sum(e[1] == "lost" for e in ev),
+            "reacquisitions": sum(e[1] == "reacquired" for e in ev),
+            "initiation_failures": sum(e[1] == "initiation_failed" for e in ev),
+            "first_track_s": (started[0] - float(self.t_s[0])) if started else None,
             "tracking_fraction": None if self.tracking is None else float(self.tracking.mean()),
+            "final_mode": None if mode is None else str(mode[-1]),
+            "time_to_converge_s": converge_time(self.t_s, self.e_t, self.e_r),
+            "events": [[float(t), kind, detail] for t, kind, detail in ev][:50],
         }
-        return s
 
     rejected_by_reason: dict = field(default_factory=lambda: dict.fromkeys(REJECT_REASONS, 0))
+
+
+#: a run has converged from the time its errors stay below these (the a-priori 1-sigma of Table 3
+#: in position; 2 deg in attitude)
+CONVERGE_POSITION_M = 0.1
+CONVERGE_ATTITUDE_DEG = 2.0
+
+
+def converge_time(t_s, e_t, e_r, pos_m=CONVERGE_POSITION_M, att_deg=CONVERGE_ATTITUDE_DEG):
+    """Time (s from the start) after which the 3D position error stays below `pos_m` and every
+    attitude error axis below `att_deg` to the end of the run; None if they do not at the end
+    (or the errors are unknown)."""
+    if e_t is None or e_r is None or len(t_s) == 0:
+        return None
+    with np.errstate(invalid="ignore"):
+        bad = ~(
+            (np.linalg.norm(e_t, axis=1) < pos_m) & (np.rad2deg(np.abs(e_r)).max(axis=1) < att_deg)
+        )
+    if bad[-1]:
+        return None
+    idx = np.flatnonzero(bad)
+    k = 0 if idx.size == 0 else idx[-1] + 1
+    return float(t_s[k] - t_s[0])
 
 
 def geometry_at(truth, k: int) -> ServicerGeometry:
@@ -186,27 +235,37 @@ def simulated_source(truth, model, camera: Camera, settings: RunSettings) -> Mea
 
 def initial_state(truth, settings: RunSettings) -> FilterState:
     """Truth at t0 perturbed by the a-priori errors (Table 3), with matching 1-sigma."""
+    return prior_state(truth, 0, settings)
+
+
+def prior_state(truth, k: int, settings: RunSettings, errors: dict | None = None) -> FilterState:
+    """A-priori state at step k: the truth plus the signed `errors` (camera axes; keys
+    position_m, attitude_deg, velocity_m_s, omega_deg_s; default the magnitudes of
+    `settings.initial`, the paper's Table 3 errors) with the 1-sigma of `settings.initial`
+    (floored). What pose initialization hands the navigation filter, simulated."""
     ini = settings.initial
-    geom = geometry_at(truth, 0)
-    err_att = np.deg2rad(ini.attitude_deg)
-    q_c_t = quat_multiply(quat_from_rotvec(err_att), truth.q_c_t[0])
-    t_c = truth.t_c[0] + np.asarray(ini.position_m, float)
-    R_c_rtn = geom.R_c_rtn
-    v_true_c = R_c_rtn @ truth.rho_dot_rtn[0]
-    R_c_t = dcm_from_quat(truth.q_c_t[0])
-    omega_true_c = R_c_t @ truth.omega_t[0]
+    if errors is None:
+        errors = dict(
+            position_m=ini.position_m,
+            attitude_deg=ini.attitude_deg,
+            velocity_m_s=ini.velocity_m_s,
+            omega_deg_s=ini.omega_deg_s,
+        )
+    geom = geometry_at(truth, k)
+    e_att = np.deg2rad(np.asarray(errors["attitude_deg"], float))
+    R_c_t = dcm_from_quat(truth.q_c_t[k])
     floor = ini.sigma_floor
 
     def sig(v, f):
         return np.maximum(np.abs(np.asarray(v, float)), f)
 
     return initialize_state(
-        truth.t_s[0],
-        q_c_t,
-        t_c,
+        truth.t_s[k],
+        quat_multiply(quat_from_rotvec(e_att), truth.q_c_t[k]),
+        truth.t_c[k] + np.asarray(errors["position_m"], float),
         geom,
-        v_c=v_true_c + np.asarray(ini.velocity_m_s, float),
-        omega_c=omega_true_c + np.deg2rad(ini.omega_deg_s),
+        v_c=geom.R_c_rtn @ truth.rho_dot_rtn[k] + np.asarray(errors["velocity_m_s"], float),
+        omega_c=R_c_t @ truth.omega_t[k] + np.deg2rad(np.asarray(errors["omega_deg_s"], float)),
         sigma_pos_c=sig(ini.position_m, floor[0]),
         sigma_att_c=np.deg2rad(sig(ini.attitude_deg, floor[1])),
         sigma_vel_c=sig(ini.velocity_m_s, floor[2]),
@@ -214,6 +273,29 @@ def initial_state(truth, settings: RunSettings) -> FilterState:
         rate_model=settings.filter.rate_model,
         **settings.state_options(),
     )
+
+
+def simulated_acquisition(truth, settings: RunSettings) -> Acquisition:
+    """Pose initialization after a lost track, simulated: the a-priori state at step k with
+    errors drawn from N(0, sigma^2), sigma = `settings.initial` (Table 3), from the generator
+    default_rng([seed, k, 0xAC0]) (reproducible)."""
+    ini = settings.initial
+    fl = ini.sigma_floor
+
+    def acquire(k: int) -> FilterState:
+        rng = np.random.default_rng([settings.seed or 0, int(k), 0xAC0])
+        errors = {
+            key: rng.normal(0.0, np.maximum(np.abs(np.asarray(v, float)), f))
+            for key, v, f in (
+                ("position_m", ini.position_m, fl[0]),
+                ("attitude_deg", ini.attitude_deg, fl[1]),
+                ("velocity_m_s", ini.velocity_m_s, fl[2]),
+                ("omega_deg_s", ini.omega_deg_s, fl[3]),
+            )
+        }
+        return prior_state(truth, k, settings, errors)
+
+    return acquire
 
 
 def inertia_sigmas(state: FilterState):
@@ -293,12 +375,15 @@ def _run_filter(
     progress: Callable[[float], None] | None = None,
     state0: FilterState | None = None,
     monitor: bool = True,
+    acquire: Acquisition | None = None,
 ) -> FilterRun:
     source = source or simulated_source(truth, model, camera, settings)
+    acquire = acquire or simulated_acquisition(truth, settings)
     watch = monitor
     n = len(truth.t_s)
     cfg = settings.filter
     state = state0 or initial_state(truth, settings)
+    track = _TrackStart(settings, state)
     out = dict(
         q=np.zeros((n, 4)),
         t=np.zeros((n, 3)),
@@ -318,7 +403,7 @@ def _run_filter(
     by_reason = dict.fromkeys(REJECT_REASONS, 0)
     nis: list = []
     monitor = TrackMonitor()
-    tracking = np.ones(n, bool)
+    mode = np.empty(n, dtype=object)
     t_meas = t_filter = 0.0
     next_update = truth.t_s[0] + settings.interval_s
     eps = 1e-9
@@ -332,6 +417,10 @@ def _run_filter(
             except InputError as exc:  # the filter's own state: divergence, not bad input
                 raise FilterDiverged(f"filter diverged at t = {truth.t_s[k]:g} s: {exc}") from exc
             t_filter += time.perf_counter() - t0
+        if track.mode == "lost" and settings.reacquire:
+            state = carry_inertia(acquire(k), state)  # a new pose initialization
+            track.restart(state, truth.t_s[k])
+            monitor = TrackMonitor()
         if k > 0 and truth.t_s[k] >= next_update - eps:
             next_update += settings.interval_s
             if in_outage(truth.t_s[k], settings.outages_s):
@@ -343,7 +432,11 @@ def _run_filter(
                 t_meas += t1 - t0
                 if meas is None:
                     skipped[reason] = skipped.get(reason, 0) + 1
-                else:
+                elif track.mode == "initiate":
+                    started = track.add(LineFix(float(truth.t_s[k]), meas, geom), cfg)
+                    if started is not None:
+                        state = carry_inertia(started, state)
+                elif track.mode == "track":
                     try:
                         state, stats = update_lines(state, geom, meas, cfg, UpdateStats())
                     except InputError as exc:
@@ -358,6 +451,8 @@ def _run_filter(
                         monitor_update(
                             monitor, truth.t_s[k], stats.used, stats.n_rejected, stats.nis
                         )
+                        if monitor.lost:
+                            track.lose(monitor.lost_at_s, monitor.reason)
                 t_filter += time.perf_counter() - t1
         q, t = predicted_pose(state, geom)
         sp, sa = pose_sigma_camera(state, geom)
@@ -368,7 +463,7 @@ def _run_filter(
         if state.adapt is not None:
             out["lam"][k] = state.adapt.scale
         out["ea"][k] = state.euler_active
-        tracking[k] = not monitor.lost
+        mode[k] = track.mode
         geom_prev = geom
         if progress is not None and (k % 200 == 0 or k == n - 1):
             progress((k + 1) / n)
@@ -391,13 +486,61 @@ def _run_filter(
         noise_scale=out["lam"],
         euler_active=out["ea"],
         final_state=state,
-        tracking=tracking,
-        track_lost_at_s=monitor.lost_at_s,
-        track_lost_reason=monitor.reason,
+        tracking=mode == "track",
+        mode=mode.astype(str),
+        track_events=track.events,
+        track_lost_at_s=track.first_lost_at_s,
+        track_lost_reason=track.first_lost_reason,
     )
     run.rejected_by_reason = by_reason
     run.e_t, run.e_r = pose_errors(truth.q_c_t, truth.t_c, run.q_c_t, run.t_c)
     return run
+
+
+class _TrackStart:
+    """The simulated loop's track life cycle: "initiate" (collect line fixes, then the batch fit
+    of `navigation.initiation`), "track" (the MEKF updates) and "lost" (the divergence monitor's
+    verdict; a new pose initialization restarts the initiation when the run re-acquires).
+    Every change is an event (t, kind, detail)."""
+
+    def __init__(self, settings: RunSettings, prior: FilterState):
+        self.config = settings.initiation
+        self.inertia_prior = settings.inertia_prior
+        self.events: list = []
+        self.first_lost_at_s = self.first_lost_reason = None
+        self.failures = 0
+        self.restart(prior, prior.t, initial=True)
+
+    def restart(self, prior: FilterState, t: float, initial: bool = False) -> None:
+        self.prior, self.fixes, self.failures = prior, [], 0
+        self.mode = "track" if self.config is None else "initiate"
+        if not initial:
+            self.events.append((float(t), "reacquired", "new pose initialization"))
+        if self.config is None:
+            self.events.append((float(t), "track", "from the a-priori state (no initiation)"))
+
+    def add(self, fix: LineFix, cfg: FilterConfig) -> FilterState | None:
+        """Add an epoch's lines; once `n_fixes` are in, fit. Returns the started state or None."""
+        self.fixes.append(fix)
+        if len(self.fixes) < self.config.n_fixes:
+            return None
+        res = initiate(self.fixes, cfg, self.prior, self.inertia_prior, self.config)
+        if res.ok:
+            self.mode = "track"
+            self.events.append((fix.t, "track", f"initiated from {len(self.fixes)} epochs"))
+            return res.state
+        self.failures += 1
+        self.events.append((fix.t, "initiation_failed", res.reason))
+        self.fixes.pop(0)  # slide the window: an inconsistent epoch leaves it
+        if self.failures >= 3 * self.config.n_fixes:
+            self.lose(fix.t, "track initiation failed repeatedly")
+        return None
+
+    def lose(self, t: float, reason: str) -> None:
+        self.mode = "lost"
+        self.events.append((float(t), "lost", reason))
+        if self.first_lost_at_s is None:
+            self.first_lost_at_s, self.first_lost_reason = float(t), reason
 
 
 # ---------------------------------------------------------------------------------------------
@@ -460,6 +603,8 @@ def settings_from_scenario(scenario, seed: int | None = None, model=None) -> Run
         ),
         outages_s=tuple(tuple(map(float, iv)) for iv in scenario.outages.intervals_s),
         inertia_prior=inertia_prior(scenario, model),
+        initiation=InitiationConfig(n_fixes=f.initiation_fixes) if f.initiation_fixes else None,
+        reacquire=f.reacquire,
     )
 
 

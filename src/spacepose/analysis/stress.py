@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io_atomic import staged_files
-from .campaign import CONVERGED_RMS_M, Job, run_campaign
+from .campaign import CONVERGED_RMS_M, Job, run_campaign, track_outcome
 
 KINDS = ("noise", "interval", "init-error")
 
@@ -70,6 +70,7 @@ RUN_COLUMNS = (
     + [f"er_mean_{a}_deg" for a in AXES]
     + [f"er_std_{a}_deg" for a in AXES]
     + ["er_rms_3d_deg", "nees_post_diag_ss", "nees_prior_full_ss", "runtime_s"]
+    + ["outcome", "losses", "time_to_converge_s"]
 )
 LEVEL_COLUMNS = (
     ["kind", "series", "level", "n_runs", "n_converged"]
@@ -81,6 +82,7 @@ LEVEL_COLUMNS = (
     + [f"er_std_{a}_deg" for a in AXES]
     + [f"er_mean_sd_{a}_deg" for a in AXES]
     + ["er_rms_3d_median_deg", "er_rms_3d_max_deg"]
+    + ["n_lost", "n_crashed", "n_silent", "time_to_converge_median_s"]
 )
 
 
@@ -217,6 +219,9 @@ def _run_row(rec) -> list:
         _nan((nees.get("posterior_diag_6d") or {}).get("mean_ss")),
         _nan((nees.get("prior_full_6d") or {}).get("mean_ss")),
         _nan(rec["runtime_s"].get("total")),
+        track_outcome(rec),
+        int((rec.get("track") or {}).get("losses") or 0),
+        _nan((rec.get("track") or {}).get("time_to_converge_s")),
     ]
 
 
@@ -236,6 +241,13 @@ def level_table(records: list[dict]) -> list[dict]:
         row["n_runs"] = len(recs)
         conv = [r for r in recs if r.get("converged")]
         row["n_converged"] = len(conv)
+        outcomes = [track_outcome(r) for r in recs]
+        row["n_lost"] = outcomes.count("lost")
+        row["n_crashed"] = outcomes.count("crashed")
+        row["n_silent"] = outcomes.count("silent")
+        ttc = [(r.get("track") or {}).get("time_to_converge_s") for r in conv]
+        ttc = [x for x in ttc if x is not None]
+        row["ttc_median_s"] = float(np.median(ttc)) if ttc else float("nan")
         for key, short in (("position_error_m", "et"), ("attitude_error_deg", "er")):
             means = np.array([_vec(r, key, "mean") for r in conv]).reshape(-1, 3)
             stds = np.array([_vec(r, key, "std") for r in conv]).reshape(-1, 3)
@@ -271,7 +283,7 @@ def _level_row(row) -> list:
     for short in ("et", "er"):
         out += row[f"{short}_mean"] + row[f"{short}_std"] + row[f"{short}_mean_sd"]
         out += [row[f"{short}_rms_median"], row[f"{short}_rms_max"]]
-    return out
+    return out + [row["n_lost"], row["n_crashed"], row["n_silent"], row["ttc_median_s"]]
 
 
 def _write_rows(path: Path, header, rows) -> None:
@@ -504,6 +516,28 @@ def _write_stress_report(kind: str, records: list[dict], out: Path, scenario_nam
                 f"({r[f'{short}_rms_max']:.{digits}f}) |"
             )
         md.append("")
+    outcomes = [track_outcome(r) for r in records]
+    md += [
+        "## Track outcomes",
+        "",
+        f"Of {len(records)} runs: {outcomes.count('converged')} converged, "
+        f"{outcomes.count('lost')} not converged and said so (not tracking in the steady-state "
+        f"window), {outcomes.count('crashed')} stopped by a numerical error, "
+        f"**{outcomes.count('silent')} silent divergences** (not converged while claiming to "
+        f"track). {sum(bool((r.get('track') or {}).get('lost')) for r in records)} runs "
+        "declared a track lost at some time (then re-acquired or not).",
+        "",
+        "| series | level | lost (said so) | crashed | silent | time to converge, median [s] |",
+        "|---|---|---|---|---|---|",
+        *[
+            f"| {r['series']} | {r['level']:g} {info['unit']} | {r['n_lost']} | "
+            f"{r['n_crashed']} | {r['n_silent']} | "
+            + (f"{r['ttc_median_s']:.0f}" if math.isfinite(r["ttc_median_s"]) else "n/a")
+            + " |"
+            for r in rows
+        ],
+        "",
+    ]
     md += ["## Observations (computed)", "", *_observations(kind, rows), ""]
     failed = [r for r in records if r["status"] != "ok"]
     if failed:

@@ -298,13 +298,19 @@ def pose_sigma_camera(state: FilterState, geom: ServicerGeometry):
     return np.sqrt(np.clip(np.diag(P_pos), 0, None)), np.sqrt(np.clip(np.diag(P_att), 0, None))
 
 
-def pose_covariance_camera(state: FilterState, geom: ServicerGeometry) -> np.ndarray:
-    """(6,6) covariance of [t_c (m), attitude error about camera axes (rad)]."""
+def pose_jacobian_camera(state: FilterState, geom: ServicerGeometry) -> np.ndarray:
+    """(6, n_err) map from the error state to [t_c (m), rotation about camera axes (rad)]
+    (left perturbation R_c_t <- exp([dw]x) R_c_t): dt_c = R_c_rtn T_pos dROE, dw = R_c_t a_p."""
     T_pos, _ = _position_map(geom, state.a_ref)
-    R_c_t = geom.R_c_s @ dcm_from_quat(state.q_s_t)
     J = np.zeros((6, state.n_err))
     J[:3, :6] = geom.R_c_rtn @ T_pos
-    J[3:, 6:9] = R_c_t
+    J[3:, 6:9] = geom.R_c_s @ dcm_from_quat(state.q_s_t)
+    return J
+
+
+def pose_covariance_camera(state: FilterState, geom: ServicerGeometry) -> np.ndarray:
+    """(6,6) covariance of [t_c (m), attitude error about camera axes (rad)]."""
+    J = pose_jacobian_camera(state, geom)
     return J @ state.P @ J.T
 
 
@@ -428,6 +434,26 @@ def predict(state: FilterState, geom, dt: float, config: FilterConfig) -> Filter
     dt = check_predict(state, geom, dt)  # finite inputs, bounded step (spacepose.validation)
     if dt == 0:
         return state
+    new, Phi, Q_units = transition(state, geom, dt, config)
+    n = state.n_err
+    lam = np.ones(2) if state.adapt is None else state.adapt.scale
+    Q = lam[0] * Q_units[0] + lam[1] * Q_units[1]
+    if n > N_ERR:
+        Q[N_ERR:, N_ERR:] += np.eye(n - N_ERR) * (config.inertia_walk**2 * dt)
+    P_new = Phi @ state.P @ Phi.T + Q
+    adapt = state.adapt
+    if adapt is None and config.adaptive_noise:
+        adapt = new_adaptive_noise(n, state.t)
+    if adapt is not None:
+        adapt = propagate_sensitivities(adapt, Phi, Q_units)
+    return replace(new, P=0.5 * (P_new + P_new.T), adapt=adapt)
+
+
+def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: FilterConfig):
+    """The mean over dt and the error-state transition: (state with the propagated mean and the
+    old P, Phi (n, n), the unit process noises Q_units (2, n, n) of the translational and
+    rotational sources). No input checks (`predict` makes them); used alone by batch fits
+    (`navigation.initiation`) that chain Phi instead of propagating covariances."""
     chief = geom.chief
     n = state.n_err
     euler_active = state.euler_active
@@ -435,7 +461,6 @@ def predict(state: FilterState, geom, dt: float, config: FilterConfig) -> Filter
         state.roe, state.q_s_t, state.omega_t, chief, dt, config.dynamics
     )
     omega = state.omega_t
-    lam = np.ones(2) if state.adapt is None else state.adapt.scale
     if config.attitude_dynamics == "euler":
         if state.rate_model != "inertial":
             raise InputError('attitude_dynamics "euler" needs a state with rate_model "inertial"')
@@ -478,25 +503,15 @@ def predict(state: FilterState, geom, dt: float, config: FilterConfig) -> Filter
     Q_units = np.zeros((2, n, n))
     Q_units[0, :6, :6] = Q_roe
     Q_units[1, 6:12, 6:12] = Q_att
-    Q = lam[0] * Q_units[0] + lam[1] * Q_units[1]
-    if n > N_ERR:
-        Q[N_ERR:, N_ERR:] += np.eye(n - N_ERR) * (config.inertia_walk**2 * dt)
-    P_new = Phi @ state.P @ Phi.T + Q
-    adapt = state.adapt
-    if adapt is None and config.adaptive_noise:
-        adapt = new_adaptive_noise(n, state.t)
-    if adapt is not None:
-        adapt = propagate_sensitivities(adapt, Phi, Q_units)
-    return replace(
+    new = replace(
         state,
         t=state.t + dt,
         roe=roe,
         q_s_t=quat_normalize(q),
         omega_t=omega,
-        P=0.5 * (P_new + P_new.T),
-        adapt=adapt,
         euler_active=euler_active,
     )
+    return new, Phi, Q_units
 
 
 def measurement_jacobian(state: FilterState, geom: ServicerGeometry, p1_t, p2_t):

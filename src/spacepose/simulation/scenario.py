@@ -311,6 +311,10 @@ class FilterConfig:
     inertia_walk: float = 3e-4
     adaptive_noise: bool = True
     adapt_time_s: float = 300.0
+    # track initiation: epochs of lines fitted by batch least squares before the MEKF starts
+    # (0: start the MEKF from the a-priori state, as the paper); after a lost track, re-acquire
+    initiation_fixes: int = 5
+    reacquire: bool = True
 
 
 @dataclass(frozen=True)
@@ -601,6 +605,8 @@ _FILTER_INERTIA_KEYS = (
     "inertia_walk",
     "adaptive_noise",
     "adapt_time_s",
+    "initiation_fixes",
+    "reacquire",
 )
 _TRUTH_KEYS = (
     "gravity_degree",
@@ -761,6 +767,12 @@ def _parse_filter(data) -> FilterConfig:
     kw["inertia_walk"] = t.number("inertia_walk", d.inertia_walk, ge=0.0)
     kw["adaptive_noise"] = t.boolean("adaptive_noise", d.adaptive_noise)
     kw["adapt_time_s"] = t.number("adapt_time_s", d.adapt_time_s, gt=0.0)
+    kw["initiation_fixes"] = t.integer("initiation_fixes", d.initiation_fixes, ge=0)
+    if 0 < kw["initiation_fixes"] < 3:
+        raise ConfigError(
+            f"filter.initiation_fixes must be 0 (off) or >= 3, got {kw['initiation_fixes']}"
+        )
+    kw["reacquire"] = t.boolean("reacquire", d.reacquire)
     if kw["attitude_dynamics"] == "euler" and kw["rate_model"] != "inertial":
         raise ConfigError('filter.attitude_dynamics = "euler" needs rate_model = "inertial"')
     if (
