@@ -248,8 +248,8 @@ MUTATIONS = (
         (
             (
                 "vision/tracking.py",
-                "Rk = _rot_exp(delta[3:]) @ Rk",
-                "Rk = _rot_exp(-delta[3:]) @ Rk",
+                "Rk = rot_exp(delta[3:]) @ Rk",
+                "Rk = rot_exp(-delta[3:]) @ Rk",
             ),
         ),
         ("tests/test_tracking_refine.py",),

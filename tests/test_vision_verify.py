@@ -93,24 +93,23 @@ def test_dense_refinement_recovers_a_perturbed_pose(scene):
     assert 1e-4 < sig[3:].max() < np.deg2rad(3.0)
 
 
-def test_covariance_is_in_the_body_frame_convention(scene):
-    """The attitude block is about the target's axes (R_true = R exp([a]x)): rotating the whole
-    scene about the boresight leaves the body-frame attitude covariance unchanged up to the
-    rotation, i.e. P_aa(R) = P_aa of the camera-frame block mapped by R^T."""
+def test_covariance_is_in_the_camera_frame_convention(scene):
+    """[dt, dw] both about the camera axes (docs/conventions.md): the roll about the boresight is
+    the best-determined rotation, and a lateral shift trades against the out-of-plane rotation
+    that moves the visible (near) side the other way: dt_x ~ -dw_y l_z, dt_y ~ dw_x l_z with
+    l_z < 0, i.e. corr(t_x, w_y) > 0 and corr(t_y, w_x) < 0. A body-frame attitude block
+    (R^T dw) mixes these axes."""
     cam, model, _, ev = scene
-    R = dcm_from_quat(Q)
-    fit = refine_dense(model, cam, ev, R, T)
+    fit = refine_dense(model, cam, ev, dcm_from_quat(Q), T)
     P = fit.covariance
-    assert COVARIANCE_CONVENTION.startswith("6x6, state [dt_c")
-    # recompute by hand from the left-perturbation information the fit used: the attitude
-    # block must be R^T P_w R for a camera-frame covariance P_w; check via a sample
-    rng = np.random.default_rng(0)
-    L = np.linalg.cholesky(P)
-    x = L @ rng.normal(size=(6, 2000))
-    a_body = x[3:]
-    w_cam = fit.R @ a_body  # the same perturbations as camera-frame rotation vectors
-    P_w = np.cov(w_cam)
-    assert np.allclose(fit.R.T @ P_w @ fit.R, np.cov(a_body), rtol=1e-6, atol=1e-12)
+    assert COVARIANCE_CONVENTION.startswith("6x6, state [dt_c (m), dw (rad)], both in camera")
+    sig = np.sqrt(np.diag(P))
+    corr = P / np.outer(sig, sig)
+    assert sig[5] < 0.7 * min(sig[3], sig[4])
+    assert corr[0, 4] > 0.2 and corr[1, 3] < -0.2
+    # the same covariance as a body-frame attitude error: the roll no longer stands out
+    sig_body = np.sqrt(np.diag(fit.R.T @ P[3:, 3:] @ fit.R))
+    assert sig_body.min() > 0.7 * sig_body.max()
 
 
 def test_initialize_pose_reports_confidence_covariance_and_alternatives():

@@ -4,6 +4,10 @@ Pixel convention (docs/conventions.md): u right, v down, OpenCV origin. Presets:
 - `prisma`: PRISMA Mango close-range camera (Sharma & D'Amico, Results): 752 x 580 px,
   f = 20.187 mm, pixel pitch 8.6 x 8.3 um, principal point at the image centre, no distortion.
 - `speedplus`: the SPEED+ dataset camera (Park et al. 2022): 1920 x 1200 px with distortion.
+
+Ideal-pinhole projection and its Jacobians (the one copy the vision code uses), with the pose
+perturbation of docs/conventions.md ("Pose perturbations and Jacobians"): a LEFT perturbation in
+camera axes, R_c_t <- exp([dw]x) R_c_t, t_c <- t_c + dt, error vector [dt (m), dw (rad)].
 """
 
 from __future__ import annotations
@@ -244,6 +248,58 @@ class Camera:
             dist=self.dist,
             name=f"{self.name}@{factor:g}",
         )
+
+
+# ---- ideal pinhole and its Jacobians ------------------------------------------------------------
+def _intrinsics(K) -> np.ndarray:
+    return K.K if isinstance(K, Camera) else np.asarray(K, dtype=float)
+
+
+def project_ideal(K, X_c) -> np.ndarray:
+    """Ideal-pinhole pixels (..., 2) of camera points X_c (..., 3) (no distortion, no checks: the
+    hot loops' projection; depths are floored at 1e-9 m). K: (3,3) intrinsics or a Camera."""
+    K = _intrinsics(K)
+    z = np.maximum(X_c[..., 2], 1e-9)
+    u = K[0, 0] * X_c[..., 0] / z + K[0, 1] * X_c[..., 1] / z + K[0, 2]
+    v = K[1, 1] * X_c[..., 1] / z + K[1, 2]
+    return np.stack([u, v], axis=-1)
+
+
+def projection_jacobian(K, X_c) -> np.ndarray:
+    """d(uv)/d(X_c) (..., 2, 3) of the ideal pinhole u = (fx x + s y)/z + cx, v = fy y/z + cy
+    (Hartley & Zisserman 2004, Sec. 6.1) at camera points X_c (..., 3). K: (3,3) or a Camera."""
+    K = _intrinsics(K)
+    x, y, iz = X_c[..., 0], X_c[..., 1], 1.0 / X_c[..., 2]
+    J = np.zeros(X_c.shape[:-1] + (2, 3))
+    J[..., 0, 0] = K[0, 0] * iz
+    J[..., 0, 1] = K[0, 1] * iz
+    J[..., 0, 2] = -(K[0, 0] * x + K[0, 1] * y) * iz * iz
+    J[..., 1, 1] = K[1, 1] * iz
+    J[..., 1, 2] = -K[1, 1] * y * iz * iz
+    return J
+
+
+def pose_jacobian(X_c, t_c) -> np.ndarray:
+    """d(X_c)/d[dt, dw] (..., 3, 6) = [I, -[(X_c - t_c) x]] of camera points X_c = R_c_t X_t + t_c
+    (..., 3) under the left camera-axes perturbation R_c_t <- exp([dw]x) R_c_t, t_c <- t_c + dt:
+    dX_c = dt + dw x (R_c_t X_t). t_c (3,) is the pose's translation (the lever arm's origin)."""
+    X_c = np.asarray(X_c, dtype=float)
+    lx, ly, lz = np.moveaxis(X_c - np.asarray(t_c, dtype=float), -1, 0)
+    J = np.zeros(X_c.shape[:-1] + (3, 6))
+    J[..., 0, 0] = J[..., 1, 1] = J[..., 2, 2] = 1.0
+    J[..., 0, 4], J[..., 0, 5] = lz, -ly
+    J[..., 1, 3], J[..., 1, 5] = -lz, lx
+    J[..., 2, 3], J[..., 2, 4] = ly, -lx
+    return J
+
+
+def line_pose_jacobian(K, X_c, t_c, normals) -> np.ndarray:
+    """(N, 6) pose Jacobian d(n^T uv)/d[dt, dw] of the image displacement of camera points X_c
+    (N, 3) along image directions `normals` (N, 2): n^T projection_jacobian pose_jacobian, the
+    row of a point-to-line residual r = n^T (uv - a) (pose initialisation, dense refinement,
+    tracking gates)."""
+    g = np.einsum("ki,kij->kj", normals, projection_jacobian(K, X_c))  # n^T d(uv)/dX_c
+    return np.einsum("kj,kjl->kl", g, pose_jacobian(X_c, t_c))
 
 
 def camera_presets() -> list[str]:

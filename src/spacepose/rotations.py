@@ -185,6 +185,39 @@ def rotvec_from_quat(q) -> np.ndarray:
     return k * v
 
 
+def rot_exp(w) -> np.ndarray:
+    """Exponential map of so(3): R = exp([w x]) (3,3), or (..., 3, 3) for rotation vectors w
+    (..., 3) (rad). Rodrigues' formula R = I + A [w x] + B [w x]^2 = cos(a) I + A [w x] + B w w^T
+    with a = |w|, A = sin(a)/a, B = (1 - cos(a))/a^2 = 2 sin^2(a/2)/a^2 (cancellation-free,
+    exact at 0 through np.sinc; Shuster 1993, Eq. 147)."""
+    w = np.asarray(w, dtype=float)
+    a2 = np.sum(w * w, axis=-1)
+    a = np.sqrt(a2)
+    A = np.sinc(a / np.pi)
+    B = 0.5 * np.sinc(a / (2.0 * np.pi)) ** 2
+    Aw = A[..., None] * w
+    R = B[..., None, None] * (w[..., :, None] * w[..., None, :])
+    c = 1.0 - B * a2  # cos(a)
+    x, y, z = Aw[..., 0], Aw[..., 1], Aw[..., 2]
+    R[..., 0, 0] += c
+    R[..., 1, 1] += c
+    R[..., 2, 2] += c
+    R[..., 0, 1] -= z
+    R[..., 1, 0] += z
+    R[..., 0, 2] += y
+    R[..., 2, 0] -= y
+    R[..., 1, 2] -= x
+    R[..., 2, 1] += x
+    return R
+
+
+def rot_log(R) -> np.ndarray:
+    """Logarithm map of SO(3): the rotation vector w (..., 3), |w| in [0, pi], with
+    exp([w x]) = R (..., 3, 3); through Shepperd's quaternion, robust near 0 and pi (where the
+    trace formula w = a / (2 sin a) vee(R - R^T) loses all precision)."""
+    return rotvec_from_quat(quat_from_dcm(R))
+
+
 def rotation_angle(q) -> np.ndarray:
     """Rotation angle in [0, pi] of q (rad)."""
     q = np.asarray(q, dtype=float)

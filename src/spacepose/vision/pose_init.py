@@ -26,7 +26,8 @@ distortion):
 5. The best `n_refine` (the paper refines five; 8 by default) are refined by Gauss-Newton /
    Levenberg-Marquardt (Huber weights) on point-to-line distances of the visible model edges
    (hidden-line removal: `models.visible_segments`; antennae as their two silhouette lines) to
-   the associated detected lines, with a shrinking association gate. The best `n_alternatives`
+   the associated detected lines, with a shrinking association gate (pose steps [dt, dw], left
+   perturbation in camera axes: docs/conventions.md). The best `n_alternatives`
    are also re-tried under the model's approximate symmetries and the weak-perspective mirror
    flip. Each candidate is scored (`score_pose`): F1 of the visible-model-edge inlier fraction
    and the coverage, RMS reprojection error. The highest score wins.
@@ -51,10 +52,10 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from ..camera import Camera
+from ..camera import Camera, line_pose_jacobian, project_ideal
 from ..errors import InputError, NoPoseFound
 from ..models import Wireframe, visible_segments
-from ..rotations import dcm_from_quat, quat_from_dcm
+from ..rotations import dcm_from_quat, quat_from_dcm, rot_exp
 from .edges import (
     REF_DIAG_PX,
     EdgeParams,
@@ -72,14 +73,7 @@ from .groups import (
     model_features,
     orderings,
 )
-from .verify import (
-    VerifyParams,
-    build_evidence,
-    project_ideal,
-    projection_jacobian,
-    refine_dense,
-    verification_score,
-)
+from .verify import VerifyParams, build_evidence, refine_dense, verification_score
 
 __all__ = [
     "ImageSizeError",
@@ -254,9 +248,10 @@ class PoseCandidate:
 
 
 COVARIANCE_CONVENTION = (
-    "6x6, state [dt_c (m, camera axes), a (rad)]: t_true = t_c + dt_c and R_true = R_c_t exp([a]x) "
-    "(body-frame / right attitude perturbation, as the navigation filter's MEKF error), from the "
-    "final robust dense-edge fit (Gauss-Newton information, inflated for correlated samples)"
+    "6x6, state [dt_c (m), dw (rad)], both in camera axes: t_true = t_c + dt_c and "
+    "R_true = exp([dw]x) R_c_t (left perturbation about the camera axes, the order and axes of "
+    "navigation.mekf.pose_covariance_camera; the MEKF's body-frame error is a = R_c_t^T dw), from "
+    "the final robust dense-edge fit (Gauss-Newton information, inflated for correlated samples)"
 )
 
 
@@ -736,8 +731,7 @@ def _solve_hypotheses(img_pts_n, mod_pts, planar):
         except cv2.error:
             continue
         for k in range(n):
-            R, _ = cv2.Rodrigues(rvecs[k])
-            Rs.append(R)
+            Rs.append(rot_exp(np.ravel(rvecs[k])))
             ts.append(tvecs[k].ravel())
             src.append(h)
     if not Rs:
@@ -853,7 +847,7 @@ def _local_chamfer_search(ms, imd, centroid, R, t, step_deg: float, levels: int)
     step = np.deg2rad(step_deg)
     for _ in range(levels):
         c = R @ centroid + t
-        dR = np.array([_rot_exp(g * step) for g in grid])  # (27, 3, 3)
+        dR = rot_exp(grid * step)  # (27, 3, 3)
         Rc = dR @ R  # (27, 3, 3)
         size = float(np.linalg.norm(c)) * step  # metres per step at the target
         cands_R, cands_t = [], []
@@ -873,11 +867,6 @@ def _local_chamfer_search(ms, imd, centroid, R, t, step_deg: float, levels: int)
 
 # ---------------------------------------------------------------------------------------------
 # refinement
-
-
-def _rot_exp(w: np.ndarray) -> np.ndarray:
-    R, _ = cv2.Rodrigues(w.reshape(3, 1))
-    return R
 
 
 def _visible_samples(model, R, t, camera, spacing_px, antenna_weight: float = 1.0):
@@ -952,8 +941,7 @@ def _refine(model, camera, img: _ImageData, R, t, params: InitParams):
         a = img.seg[jm, :2]
         lam = 1e-3
         for _ in range(params.inner_iterations):
-            RX = Xm @ R.T
-            Xc = RX + t
+            Xc = Xm @ R.T + t
             if np.any(Xc[:, 2] <= 1e-3):
                 break
             uv = project_ideal(K, Xc)
@@ -961,11 +949,7 @@ def _refine(model, camera, img: _ImageData, R, t, params: InitParams):
             ar = np.abs(r)
             wh = wm * np.where(ar <= huber, 1.0, huber / np.maximum(ar, 1e-12))
             wh = np.where(ar < 2.0 * gate, wh, 0.0)
-            Jp = projection_jacobian(K, Xc)  # (P,2,3)
-            nJ = np.einsum("pi,pij->pj", nrm, Jp)  # (P,3) d r / d Xc
-            # d Xc / d omega = -[RX]x  ->  d r / d omega = (RX x nJ)
-            Jw = np.cross(RX, nJ)
-            J = np.hstack([Jw, nJ])
+            J = line_pose_jacobian(K, Xc, t, nrm)  # (P, 6) d r / d[dt, dw]
             A = J.T @ (J * wh[:, None])
             g = J.T @ (wh * r)
             A += lam * np.diag(np.diag(A) + 1e-9)
@@ -973,9 +957,9 @@ def _refine(model, camera, img: _ImageData, R, t, params: InitParams):
                 delta = -np.linalg.solve(A, g)
             except np.linalg.LinAlgError:
                 break
-            R = _rot_exp(delta[:3]) @ R
-            t = t + delta[3:]
-            if np.linalg.norm(delta[:3]) < 1e-7 and np.linalg.norm(delta[3:]) < 1e-7 * max(t[2], 1):
+            R = rot_exp(delta[3:]) @ R
+            t = t + delta[:3]
+            if np.linalg.norm(delta[3:]) < 1e-7 and np.linalg.norm(delta[:3]) < 1e-7 * max(t[2], 1):
                 break
         last = gate
     return R, t, last
@@ -1276,7 +1260,7 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
 def _axis_rotation(axis: int, angle: float) -> np.ndarray:
     w = np.zeros(3)
     w[axis] = angle
-    return _rot_exp(w)
+    return rot_exp(w)
 
 
 def _dense_candidate(model, camera, imd, ev, R, t, params: InitParams, kind: str, source: str):

@@ -13,7 +13,8 @@ Steps (all vectorised over the N detected x M model lines):
    sight), when r projects to more than `silhouette_min_px`; thinner ones keep the axis.
 2. Gates per model line, widened with the predicted pose uncertainty: the 1-sigma of the
    perpendicular image displacement of each end-point is `sqrt(j P_pose j^T)` with
-   `j = n^T dproj/dX [I, -[X - t_c]x]` (pose error [t_c, rotation about camera axes] as in
+   `j = n^T dproj/dX [I, -[X - t_c]x]` (`camera.line_pose_jacobian`; pose error [dt_c, dw], the
+   left perturbation in camera axes of docs/conventions.md, the order and axes of
    `navigation.pose_covariance_camera`), the angle's 1-sigma is that of the difference of the two
    end-points over the segment length. gate = hypot(base, gate_sigma * sigma), capped.
 3. Pair tests: angle between the lines, RMS perpendicular distance of the detected end-points to
@@ -31,18 +32,17 @@ uses models/camera/lines only (no navigation import); the pose covariance is a p
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..camera import Camera
+from ..camera import Camera, line_pose_jacobian
 from ..errors import InputError, as_array, check_fields
 from ..lines import LineMeasurements, line_normals_from_pixels
 from ..models import Wireframe, visible_segments
-from ..rotations import dcm_from_quat, quat_from_dcm
+from ..rotations import dcm_from_quat, quat_from_dcm, rot_exp, rot_log
 
 REJECT_REASONS = ("short", "angle", "distance", "overlap", "ambiguous", "duplicate")
 _BIG = 1e6
@@ -181,9 +181,9 @@ class ModelLines:
     silhouettes); uv1, uv2 (M,2) visible part in the image; sigma1, sigma2 (M,) predicted 1-sigma
     of the perpendicular image position of uv1, uv2 (px); sigma_angle (M,) of the direction (rad);
     J1, J2 (M,6) Jacobians of the perpendicular image position of uv1, uv2 (px) with respect to
-    the pose error [t_c (m), rotation about camera axes (rad)]; extra_px (M,) extra end-point
-    noise of thin edges modelled by their axis (radius in px: the detector may find either side
-    of the thin bright line), 0 otherwise.
+    the pose error [dt_c (m), dw (rad)] (left perturbation, camera axes); extra_px (M,) extra
+    end-point noise of thin edges modelled by their axis (radius in px: the detector may find
+    either side of the thin bright line), 0 otherwise.
     """
 
     edge_index: np.ndarray
@@ -399,19 +399,10 @@ def detect_lines(image: np.ndarray, camera: Camera, params: DetectParams = Detec
 # ---------------------------------------------------------------------------------------------
 def _perp_sigma(X_c, t_c, n_img, camera: Camera, P_pose):
     """1-sigma (K,) of the perpendicular (along n_img (K,2)) image displacement of camera points
-    X_c (K,3) under the pose covariance P_pose (6,6) [t_c, rotation about camera axes];
-    also the (K,6) row Jacobians."""
-    x, y, z = X_c[:, 0], X_c[:, 1], X_c[:, 2]
-    fx, fy = camera.fx, camera.fy
-    # d(uv)/dX (K,2,3), pinhole (distortion neglected for the gates)
-    Jp = np.zeros((len(X_c), 2, 3))
-    Jp[:, 0, 0] = fx / z
-    Jp[:, 0, 2] = -fx * x / z**2
-    Jp[:, 1, 1] = fy / z
-    Jp[:, 1, 2] = -fy * y / z**2
-    g = np.einsum("ki,kij->kj", n_img, Jp)  # (K,3): n^T dproj/dX
-    lever = X_c - t_c  # dX = dt + dtheta x lever  ->  dX/dtheta = -[lever x]
-    J = np.concatenate([g, np.cross(lever, g)], axis=1)  # g . (dth x l) = dth . (l x g)
+    X_c (K,3) under the pose covariance P_pose (6,6) [dt_c, dw] (camera axes); also the (K,6)
+    row Jacobians (`camera.line_pose_jacobian`, ideal pinhole: distortion neglected for the
+    gates)."""
+    J = line_pose_jacobian(camera, X_c, t_c, n_img)
     if P_pose is None:
         return np.zeros(len(X_c)), J
     var = np.einsum("ki,ij,kj->k", J, P_pose, J)
@@ -568,7 +559,7 @@ def associate(
             if len(rows) < p.refine_min_lines:
                 break
             delta, P_post = _pose_correction(seg, ml, rows, cols, Pk, p)
-            Rk = _rot_exp(delta[3:]) @ Rk
+            Rk = rot_exp(delta[3:]) @ Rk
             tk = tk + delta[:3]
             if tk[2] <= 0:
                 break
@@ -621,7 +612,7 @@ def associate(
         sigma_px=p.sigma_px,
         extra_px=ex,
         final_distance_px=final_dist,
-        correction_deg=float(np.rad2deg(np.linalg.norm(_rot_log(R_fin @ R.T)))),
+        correction_deg=float(np.rad2deg(np.linalg.norm(rot_log(R_fin @ R.T)))),
         correction_m=float(np.linalg.norm(t_fin - t)),
         q_c_t_refined=quat_from_dcm(R_fin),
         t_c_refined=np.array(t_fin, float),
@@ -727,8 +718,9 @@ def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams):
 
 
 def _pose_correction(seg, ml: ModelLines, rows, cols, P_prior, p: TrackParams):
-    """MAP pose correction delta (6,) [dt_c, dtheta] from matched lines (Huber IRLS) and its
-    covariance: minimise sum w (r - J delta)^2 / sigma^2 + delta^T P_prior^-1 delta."""
+    """MAP pose correction delta (6,) [dt_c, dw] (camera axes: R <- exp([dw]x) R, t <- t + dt_c)
+    from matched lines (Huber IRLS) and its covariance (the same convention): minimise
+    sum w (r - J delta)^2 / sigma^2 + delta^T P_prior^-1 delta."""
     o = ml.uv1[cols]
     dm = ml.uv2[cols] - o
     Lm = np.maximum(np.linalg.norm(dm, axis=1), 1e-9)
@@ -752,26 +744,6 @@ def _pose_correction(seg, ml: ModelLines, rows, cols, P_prior, p: TrackParams):
         delta = np.linalg.solve(H, (J.T * w) @ r)
     P_post = np.linalg.inv(H)
     return delta, 0.5 * (P_post + P_post.T)
-
-
-def _rot_log(R: np.ndarray) -> np.ndarray:
-    c = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
-    th = math.acos(c)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-9:
-        return 0.5 * v
-    if th > math.pi - 1e-6:
-        w, V = np.linalg.eigh(0.5 * (R + R.T))
-        return th * V[:, -1]
-    return th / (2.0 * math.sin(th)) * v
-
-
-def _rot_exp(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * K @ K
 
 
 def _greedy(cost: np.ndarray):

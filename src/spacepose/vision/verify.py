@@ -29,10 +29,9 @@ module looks at the image itself:
   biweight on the point-to-tangent residuals with a MAD scale, shrinking search ranges. It
   returns the pose, the fit RMS and the 6x6 covariance of the last step.
 
-Pose perturbation of the refinement: R <- exp([w]x) R, t <- t + dt (camera axes). The
-covariance is reported in the filter's convention (docs/conventions.md): state
-[position error in camera axes (m), attitude error as a body-frame (right) rotation vector
-(rad)], i.e. R_true = R_est exp([a]x) with a = R^T w.
+Pose perturbation of the refinement and of its covariance (docs/conventions.md, "Pose
+perturbations and Jacobians"): R <- exp([dw]x) R, t <- t + dt, state [dt (m), dw (rad)], both
+in camera axes: the order and axes of `navigation.mekf.pose_covariance_camera`.
 """
 
 from __future__ import annotations
@@ -42,8 +41,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..camera import Camera
+from ..camera import Camera, line_pose_jacobian, project_ideal
 from ..models import Wireframe, visible_segments
+from ..rotations import rot_exp
 
 __all__ = [
     "DenseFit",
@@ -178,25 +178,6 @@ def build_evidence(
     return EdgeEvidence(K, (u0, v0, u1, v1), e, eb, dt, B, scale, W, H)
 
 
-def project_ideal(K, Xc):
-    z = np.maximum(Xc[..., 2], 1e-9)
-    u = K[0, 0] * Xc[..., 0] / z + K[0, 1] * Xc[..., 1] / z + K[0, 2]
-    v = K[1, 1] * Xc[..., 1] / z + K[1, 2]
-    return np.stack([u, v], axis=-1)
-
-
-def projection_jacobian(K, Xc):
-    x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
-    iz = 1.0 / z
-    J = np.zeros((len(Xc), 2, 3))
-    J[:, 0, 0] = K[0, 0] * iz
-    J[:, 0, 1] = K[0, 1] * iz
-    J[:, 0, 2] = -(K[0, 0] * x + K[0, 1] * y) * iz * iz
-    J[:, 1, 1] = K[1, 1] * iz
-    J[:, 1, 2] = -K[1, 1] * y * iz * iz
-    return J
-
-
 @dataclass(frozen=True)
 class _Samples:
     X: np.ndarray  # (P, 3) target frame
@@ -321,8 +302,8 @@ class DenseFit:
     """Result of `refine_dense`: pose, fit quality and covariance.
 
     rms_px: robust (inlier) RMS of the point-to-tangent residuals; n_matched: samples matched
-    in the last pass; matched_fraction: their share of the visible samples; covariance: 6x6 in
-    [position camera axes (m), body-frame attitude error (rad)] (None if singular).
+    in the last pass; matched_fraction: their share of the visible samples; covariance: 6x6 of
+    [dt (m), dw (rad)], both in camera axes (module docstring; None if singular).
     """
 
     R: np.ndarray
@@ -396,8 +377,7 @@ def refine_dense(
         Xm, nm, wm = S.X[m], nrm[m], S.w[m] / max(float(S.w[m].mean()), 1e-12)
         lam = 1e-3
         for _ in range(params.iterations):
-            RX = Xm @ R.T
-            Xcm = RX + t
+            Xcm = Xm @ R.T + t
             if np.any(Xcm[:, 2] <= 1e-3):
                 break
             r = np.sum(nm * (project_ideal(K, Xcm) - target), axis=1)
@@ -405,9 +385,7 @@ def refine_dense(
             c = params.tukey_c * sig
             a = np.abs(r) / c
             wt = wm * np.where(a < 1.0, (1.0 - a * a) ** 2, 0.0)
-            Jp = projection_jacobian(K, Xcm)
-            nJ = np.einsum("pi,pij->pj", nm, Jp)
-            J = np.hstack([np.cross(RX, nJ), nJ])
+            J = line_pose_jacobian(K, Xcm, t, nm)  # (P, 6) d r / d[dt, dw]
             A = J.T @ (J * wt[:, None])
             g = J.T @ (wt * r)
             Ad = A + lam * np.diag(np.diag(A) + 1e-9)
@@ -415,32 +393,21 @@ def refine_dense(
                 delta = -np.linalg.solve(Ad, g)
             except np.linalg.LinAlgError:
                 break
-            Rn = cv2.Rodrigues(delta[:3].reshape(3, 1))[0] @ R
-            tn = t + delta[3:]
-            R, t = Rn, tn
+            R = rot_exp(delta[3:]) @ R
+            t = t + delta[:3]
             inl = wt > 0
             n_m = int(inl.sum())
             rms = float(np.sqrt(np.average(r[inl] ** 2))) if n_m else np.inf
             frac = n_m / max(len(S.X), 1)
-            if np.linalg.norm(delta[:3]) < 1e-7 and np.linalg.norm(delta[3:]) < 1e-7 * t[2]:
+            if np.linalg.norm(delta[3:]) < 1e-7 and np.linalg.norm(delta[:3]) < 1e-7 * t[2]:
                 break
         # covariance of the last pass: sigma^2 (J^T W J)^-1, inflated for correlated samples
         try:
             sig2 = max(rms, params.min_sigma_px * s) ** 2
             infl = max(1.0, params.correlation_px / params.spacing_px)
             infl *= params.model_error_inflation
-            P_wt = np.linalg.inv(A) * sig2 * infl
-            cov = _to_filter_convention(P_wt, R)
+            P = np.linalg.inv(A) * sig2 * infl
+            cov = 0.5 * (P + P.T)
         except (np.linalg.LinAlgError, UnboundLocalError):
             cov = None
     return DenseFit(R, t, rms, n_m, frac, cov)
-
-
-def _to_filter_convention(P_wt: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """[w (camera-frame left rotation), dt] -> [dt (camera axes), a (body-frame right rotation,
-    a = R^T w)]."""
-    T = np.zeros((6, 6))
-    T[:3, 3:] = np.eye(3)
-    T[3:, :3] = R.T
-    P = T @ P_wt @ T.T
-    return 0.5 * (P + P.T)
