@@ -37,6 +37,7 @@ NOISE = "tests/test_noise_models.py"
 NAV_MATH = "tests/test_navigation_math.py"
 INERTIA = "tests/test_inertia.py"
 COV = "tests/test_covariance_propagation.py"
+JAC = "tests/test_jacobians.py"
 
 
 @dataclass(frozen=True)
@@ -161,7 +162,7 @@ MUTATIONS = (
                 "Phi[:3, :3] = eye + c1[0] * W + c2[0] * W2",
             ),
         ),
-        (NAV_MATH, CONSISTENCY, COV),
+        (NAV_MATH, CONSISTENCY, COV, JAC),
     ),
     Mutation(
         "pose_attitude_correlation_dropped",
@@ -173,7 +174,7 @@ MUTATIONS = (
                 "P_new = Phi @ state.P @ Phi.T + Q; P_new[:6, 6:] = 0.0; P_new[6:, :6] = 0.0",
             ),
         ),
-        (CONSISTENCY, COV),
+        (CONSISTENCY, COV, JAC),
     ),
     Mutation(
         "initial_covariance_map_transposed",
@@ -185,7 +186,7 @@ MUTATIONS = (
         "pose_covariance_not_rotated",
         "6x6 pose covariance: attitude block left in target axes (not rotated to camera axes)",
         ((NAV, "J[3:, 6:9] = R_c_t", "J[3:, 6:9] = np.eye(3)"),),
-        (NAV_MATH, NOISE, CONSISTENCY),
+        (NAV_MATH, NOISE, CONSISTENCY, JAC),
     ),
     Mutation(
         "nis_denominator",
@@ -255,6 +256,18 @@ MUTATIONS = (
         ("tests/test_tracking_refine.py",),
     ),
     Mutation(
+        "vision_pose_jacobian_lever_sign",
+        "the vision pose Jacobian d(X_c)/d(dw) with the wrong sign on one lever-arm term",
+        (
+            (
+                "camera.py",
+                "J[..., 0, 4], J[..., 0, 5] = lz, -ly",
+                "J[..., 0, 4], J[..., 0, 5] = -lz, -ly",
+            ),
+        ),
+        (JAC,),
+    ),
+    Mutation(
         "resume_trusts_non_records",
         "campaign resume accepts a run file that is JSON but not a record",
         (
@@ -271,7 +284,7 @@ MUTATIONS = (
         "inertia_parameter_jacobian_sign",
         "d(dw/dt)/d(inertia) with the wrong sign in the augmented transition matrix",
         ((DYN, "    return -np.linalg.solve(J, cols.T)", "    return np.linalg.solve(J, cols.T)"),),
-        (INERTIA,),
+        (INERTIA, JAC),
     ),
     Mutation(
         "noise_sensitivity_not_updated",

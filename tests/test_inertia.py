@@ -1,6 +1,7 @@
-"""Inertia estimation: parametrization, augmented transition matrix against finite differences
-and solve_ivp, gravity-gradient torque against a point-mass sum, adaptive-noise sensitivities
-against finite differences, model inertia, and closed loops on a general tumble and a pure spin."""
+"""Inertia estimation: parametrization, augmented propagation against solve_ivp, gravity-gradient
+torque against a point-mass sum, adaptive-noise sensitivities against finite differences, model
+inertia, and closed loops on a general tumble and a pure spin. The partials, the ratio Jacobian
+and the augmented transition matrix against central differences: tests/test_jacobians.py."""
 
 from __future__ import annotations
 
@@ -61,25 +62,6 @@ def test_tensor_round_trip(moments, qv):
     np.testing.assert_allclose(r, m[:2] / m[2], rtol=1e-9)
 
 
-def test_partials_and_ratio_jacobian_against_central_differences():
-    l, q = params_from_inertia(J_GENERAL)
-    dJ = inertia_partials(l, q)
-    h = 1e-6
-    for i in range(5):
-        e = np.zeros(5)
-        e[i] = h
-        num = (
-            inertia_tensor(*apply_inertia_error(l, q, e))
-            - inertia_tensor(*apply_inertia_error(l, q, -e))
-        ) / (2 * h)
-        np.testing.assert_allclose(dJ[i], num, atol=1e-8)
-    _, D = moment_ratios(l)
-    num = np.column_stack(
-        [(moment_ratios(l + h * e)[0] - moment_ratios(l - h * e)[0]) / (2 * h) for e in np.eye(2)]
-    )
-    np.testing.assert_allclose(D, num, atol=1e-8)
-
-
 def test_prior_covariance_is_the_stated_sigma_on_the_log_ratios():
     prior = InertiaPrior(tuple(map(tuple, J_GENERAL)), ratio_sigma=0.3)
     l, _, P = prior.mean_and_covariance()
@@ -109,30 +91,6 @@ def _augmented_case():
     q0 = rot.quat_normalize(np.array([0.9, 0.1, -0.3, 0.2]))
     w0 = np.deg2rad([2.0, -1.5, 1.0])
     return l, qtp, q0, w0
-
-
-def test_augmented_stm_against_central_differences():
-    """Phi (11 x 11) of [a_p, d_omega, dl, theta] over 20 s of a general tumble."""
-    l, qtp, q0, w0 = _augmented_case()
-    dt = 20.0
-    J, dJ = inertia_tensor(l, qtp), inertia_partials(l, qtp)
-    q1, w1, Phi = propagate_attitude_euler(q0, w0, J, dt, dJ=dJ)
-
-    def prop(x):
-        q = rot.quat_multiply(q0, rot.quat_from_rotvec(x[:3]))
-        ll, qq = apply_inertia_error(l, qtp, x[6:])
-        qf, wf, _ = propagate_attitude_euler(q, w0 + x[3:6], inertia_tensor(ll, qq), dt)
-        return np.concatenate(
-            [rot.rotvec_from_quat(rot.quat_multiply(rot.quat_conj(q1), qf)), wf - w1, x[6:]]
-        )
-
-    h = 1e-6
-    num = np.column_stack([(prop(h * e) - prop(-h * e)) / (2 * h) for e in np.eye(11)])
-    # the inertia columns are what is new: relative agreement 1e-3 (sub-step discretisation)
-    assert np.abs(num[:6, 6:] - Phi[:6, 6:]).max() < 1e-3 * np.abs(Phi[:6, 6:]).max()
-    assert np.abs(Phi[:6, 6:]).max() > 1e-2  # and they are not negligible
-    assert np.abs(num[:6, :6] - Phi[:6, :6]).max() < 2e-4 * np.abs(Phi[:6, :6]).max()
-    np.testing.assert_array_equal(Phi[6:], np.eye(11)[6:])
 
 
 def test_augmented_propagation_against_solve_ivp_of_the_full_nonlinear_dynamics():

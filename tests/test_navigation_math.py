@@ -1,10 +1,8 @@
-"""Navigation filter math against independent truth: finite differences, numerical integration,
-Monte Carlo."""
+"""Navigation filter math against independent truth: numerical integration, Monte Carlo (the
+finite-difference checks of every Jacobian are in tests/test_jacobians.py)."""
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from scipy.integrate import quad_vec, solve_ivp
 from scipy.linalg import expm
 
@@ -21,7 +19,7 @@ from spacepose.navigation import (
     predicted_pose,
     update_lines,
 )
-from spacepose.navigation.mekf import measurement_jacobian, pose_covariance_camera
+from spacepose.navigation.mekf import pose_covariance_camera
 from spacepose.orbits import KeplerianElements, roe_to_rtn_matrix
 
 CHIEF = KeplerianElements(7078100.0, 0.001, np.deg2rad(98.2), np.deg2rad(189.9), 0.0, 0.3)
@@ -49,37 +47,6 @@ def segments(rng, k=6):
     p1 = rng.uniform(-0.4, 0.4, (k, 3))
     p2 = rng.uniform(-0.4, 0.4, (k, 3))
     return p1, p2
-
-
-def perturbed_normals(state, geom, p1, p2, dx):
-    roe = state.roe + dx[:6] / state.a_ref
-    q = rot.quat_multiply(state.q_s_t, rot.quat_from_mrp(dx[6:9]))
-    st2 = type(state)(state.t, roe, q, state.omega_t + dx[9:], state.P, state.a_ref)
-    q_c_t, t_c = predicted_pose(st2, geom)
-    P1 = p1 @ rot.dcm_from_quat(q_c_t).T + t_c
-    P2 = p2 @ rot.dcm_from_quat(q_c_t).T + t_c
-    c = np.cross(P1, P2)
-    return c / np.linalg.norm(c, axis=1, keepdims=True)
-
-
-def test_measurement_jacobian_against_central_differences():
-    rng = np.random.default_rng(1)
-    state, geom = state_at(rng)
-    p1, p2 = segments(rng)
-    N, H, _ = measurement_jacobian(state, geom, p1, p2)
-    np.testing.assert_allclose(N, perturbed_normals(state, geom, p1, p2, np.zeros(12)), atol=1e-12)
-    steps = np.r_[np.full(6, 1e-4), np.full(3, 1e-6), np.full(3, 1e-6)]
-    for j in range(12):
-        dx = np.zeros(12)
-        dx[j] = steps[j]
-        fd = (
-            perturbed_normals(state, geom, p1, p2, dx) - perturbed_normals(state, geom, p1, p2, -dx)
-        ) / (2 * steps[j])
-        np.testing.assert_allclose(
-            H[:, :, j], fd, atol=1e-7 * max(1, np.abs(fd).max()), err_msg=f"column {j}"
-        )
-    # a normal carries two pieces of information: N^T H = 0
-    np.testing.assert_allclose(np.einsum("ki,kij->kj", N, H), 0, atol=1e-9)
 
 
 def test_attitude_stm_is_expm_and_matches_integrated_truth():
@@ -270,27 +237,6 @@ def test_inertial_rate_model_follows_a_rotating_servicer_exactly():
 
 # ---- Euler attitude dynamics (beyond the paper) ----------------------------------------------
 INERTIA = np.array([1.308, 1.345, 2.054])  # roe3's Tango box: two nearly equal moments
-
-
-@settings(max_examples=40, deadline=None)
-@given(
-    st.lists(st.floats(-0.2, 0.2), min_size=3, max_size=3),
-    st.lists(st.floats(0.5, 3.0), min_size=3, max_size=3),
-)
-def test_euler_rate_jacobian_against_central_differences(w, inertia):
-    from spacepose.navigation.dynamics import euler_rate_derivative, euler_rate_jacobian
-
-    w, inertia = np.array(w), np.array(inertia)
-    J = euler_rate_jacobian(w, inertia)
-    h = 1e-6
-    num = np.column_stack(
-        [
-            (euler_rate_derivative(w + h * e, inertia) - euler_rate_derivative(w - h * e, inertia))
-            / (2 * h)
-            for e in np.eye(3)
-        ]
-    )
-    np.testing.assert_allclose(J, num, atol=1e-8)
 
 
 def test_euler_propagation_matches_integrated_rigid_body_and_its_stm():

@@ -53,6 +53,36 @@ def test_rotvec_round_trip_and_scipy(q):
     assert np.allclose(phi, ref, atol=1e-8) or np.isclose(np.linalg.norm(phi), np.pi, atol=1e-6)
 
 
+rotvecs = st.tuples(
+    st.lists(st.floats(-1, 1), min_size=3, max_size=3).filter(lambda v: np.linalg.norm(v) > 0.1),
+    st.sampled_from([0.0, 1e-12, 1e-7, 1e-3, 0.5, 2.0, np.pi - 1e-7, np.pi]) | st.floats(0, np.pi),
+).map(lambda va: np.asarray(va[0]) / np.linalg.norm(va[0]) * va[1])
+
+
+@given(rotvecs)
+def test_exp_and_log_maps_match_scipy_near_zero_and_pi(w):
+    R = rot.rot_exp(w)
+    np.testing.assert_allclose(R, Rotation.from_rotvec(w).as_matrix(), atol=1e-14)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-14)
+    back = rot.rot_log(R)
+    np.testing.assert_allclose(rot.rot_exp(back), R, atol=1e-12)
+    if np.linalg.norm(w) < np.pi - 1e-6:  # unique below pi (at pi, w and -w are one rotation)
+        np.testing.assert_allclose(back, w, atol=1e-12)
+
+
+def test_exp_and_log_maps_are_vectorised():
+    w = np.random.default_rng(3).normal(size=(4, 5, 3))
+    R = rot.rot_exp(w)
+    assert R.shape == (4, 5, 3, 3) and rot.rot_log(R).shape == (4, 5, 3)
+    np.testing.assert_allclose(R[2, 3], rot.rot_exp(w[2, 3]), atol=0)
+    wn = (
+        w
+        / np.linalg.norm(w, axis=-1, keepdims=True)
+        * np.mod(np.linalg.norm(w, axis=-1), 3)[..., None]
+    )
+    np.testing.assert_allclose(rot.rot_log(rot.rot_exp(wn)), wn, atol=1e-12)
+
+
 @given(quats)
 def test_mrp_round_trip(q):
     a = rot.mrp_from_quat(q)
