@@ -41,6 +41,18 @@ def test_backproject_round_trip_with_distortion(x, y, z):
     np.testing.assert_allclose(ray[0], p[0] / np.linalg.norm(p[0]), atol=1e-9)
 
 
+def test_project_ideal_is_the_cameras_pinhole():
+    """camera.project_ideal (the vision hot loops' projection; K or a Camera) equals
+    Camera.project without distortion, batched over leading axes."""
+    from spacepose.camera import project_ideal, projection_jacobian
+
+    cam = load_camera("prisma")
+    p = np.array([[0.4, -0.3, 5.0], [-0.6, 0.5, 6.0], [0.0, 0.1, 9.0]])
+    np.testing.assert_allclose(project_ideal(cam, p), cam.project(p), atol=1e-9)
+    np.testing.assert_allclose(project_ideal(cam.K, p[None])[0], cam.project(p), atol=1e-9)
+    assert projection_jacobian(cam, p[None]).shape == (1, 3, 2, 3)
+
+
 def test_undistort_pixels_is_ideal_pinhole():
     cam = load_camera("speedplus")
     p = np.array([[0.4, -0.3, 5.0], [-0.6, 0.5, 6.0]])

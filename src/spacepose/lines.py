@@ -61,18 +61,13 @@ def line_normals_from_pixels(
     k = len(uv1)
     m1 = np.column_stack([camera.normalized(uv1), np.ones(k)])
     m2 = np.column_stack([camera.normalized(uv2), np.ones(k)])
-    c = cross(m1, m2)
-    cn = np.linalg.norm(c, axis=1)
+    n, dn_dm1, dn_dm2, cn = cross_normal(m1, m2)
     length = np.linalg.norm(uv2 - uv1, axis=1)
     ok = cn > 1e-12
-    n = np.zeros_like(c)
-    n[ok] = c[ok] / cn[ok, None]
-    # dn/dc = Pi = (I - n n^T)/|c| ; dc/dm1 = -[m2 x], dc/dm2 = [m1 x] ; dm/duv = Kinv[:, :2]
+    # dm/duv = Kinv[:, :2]
     Kinv2 = camera.K_inv[:, :2]
-    safe = np.where(ok, cn, 1.0)
-    Pi = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / safe[:, None, None]
-    J1 = -np.einsum("kij,kjl,lm->kim", Pi, _skew_batch(m2), Kinv2)
-    J2 = np.einsum("kij,kjl,lm->kim", Pi, _skew_batch(m1), Kinv2)
+    J1 = dn_dm1 @ Kinv2
+    J2 = dn_dm2 @ Kinv2
     R = sigma_px**2 * (J1 @ np.swapaxes(J1, 1, 2) + J2 @ np.swapaxes(J2, 1, 2))
     w, V = np.linalg.eigh(R)
     basis = np.swapaxes(V[:, :, 1:], 1, 2)  # the two non-null directions (largest eigenvalues)
@@ -87,6 +82,19 @@ def line_normals_from_pixels(
         length_px=length,
         edge_index=np.full(k, -1) if edge_index is None else np.asarray(edge_index, int),
     )
+
+
+def cross_normal(a: np.ndarray, b: np.ndarray, tiny: float = 1e-12):
+    """Unit normal n = c/|c| of c = a x b for rows a, b (K,3), its Jacobians dn/da, dn/db
+    (K,3,3) and |c| (K,): with Pi = (I - n n^T)/|c|, dn/da = -Pi [b x], dn/db = Pi [a x]
+    (Sharma & D'Amico Eq. 28-29). Rows with |c| <= tiny get n = 0 and Pi = I."""
+    c = cross(a, b)
+    cn = np.linalg.norm(c, axis=1)
+    ok = cn > tiny
+    safe = np.where(ok, cn, 1.0)
+    n = np.where(ok[:, None], c / safe[:, None], 0.0)
+    Pi = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / safe[:, None, None]
+    return n, -Pi @ _skew_batch(b), Pi @ _skew_batch(a), cn
 
 
 def _skew_batch(v: np.ndarray) -> np.ndarray:
