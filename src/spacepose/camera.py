@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from .errors import ConfigError, InputError, as_array
+from .rotations import cross
 from .validation import check_camera_dict, check_pixel_count
 
 _PRESETS: dict[str, dict] = {
@@ -299,7 +300,8 @@ def line_pose_jacobian(K, X_c, t_c, normals) -> np.ndarray:
     row of a point-to-line residual r = n^T (uv - a) (pose initialisation, dense refinement,
     tracking gates)."""
     g = np.einsum("ki,kij->kj", normals, projection_jacobian(K, X_c))  # n^T d(uv)/dX_c
-    return np.einsum("kj,kjl->kl", g, pose_jacobian(X_c, t_c))
+    # g^T pose_jacobian = [g, -g^T [l x]] = [g, l x g] with the lever arm l = X_c - t_c
+    return np.concatenate([g, cross(X_c - t_c, g)], axis=1)
 
 
 def camera_presets() -> list[str]:
