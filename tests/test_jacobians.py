@@ -7,7 +7,9 @@ differentiate, perturbed the way the code perturbs it:
 - pose Jacobians of the vision package: the left perturbation in camera axes [dt, dw],
   R_c_t <- exp([dw]x) R_c_t, t_c <- t_c + dt (docs/conventions.md);
 - the filter: its error state [a_ref dROE, a_p, d_omega(, inertia)] folded in by
-  `navigation.mekf._apply_error` (right attitude perturbation in target axes).
+  `navigation.mekf._apply_error` (right attitude perturbation in target axes);
+- the orbit maps the filter is built on: the ROE -> RTN matrix against the exact relative state
+  and the ROE transition matrices against the propagations they linearise.
 
 Tolerances are relative to the largest entry of the finite-difference Jacobian: 1e-6 where
 the analytic Jacobian is exact (differences of order h^2 ~ 1e-12 plus round-off ~ eps / h), and
@@ -63,7 +65,16 @@ from spacepose.navigation.mekf import (
     measurement_jacobian,
     pose_covariance_camera,
 )
-from spacepose.orbits import KeplerianElements
+from spacepose.orbits import (
+    KeplerianElements,
+    elements_from_roe,
+    propagate_mean_elements_j2,
+    relative_rtn,
+    roe_from_elements,
+    roe_to_rtn_matrix,
+    stm_j2,
+    stm_keplerian,
+)
 from spacepose.vision.tracking import _perp_sigma, model_lines
 
 CHIEF = KeplerianElements(7078100.0, 0.001, np.deg2rad(98.2), np.deg2rad(189.9), 0.3, 0.2)
@@ -214,8 +225,14 @@ def case_lines_pixel_noise(rng):
     return R.reshape(-1, 9), num.reshape(-1, 9), 1e-6
 
 
-def _filter_state(rng):
-    geom = ServicerGeometry(chief=CHIEF, R_c_rtn=R_C_RTN)
+def _filter_state(rng, mounted: bool = False):
+    """A filter state; `mounted`: the camera rotated on the servicer (R_c_s) and off its centre
+    of mass (r_cam_s), so the pose and its Jacobian carry the mounting."""
+    mount = {}
+    if mounted:
+        R_c_s = rot.rot_exp(np.deg2rad([25.0, -40.0, 70.0]))
+        mount = dict(R_c_s=R_c_s, r_cam_s=np.array([0.35, -0.6, 0.9]))
+    geom = ServicerGeometry(chief=CHIEF, R_c_rtn=R_C_RTN, **mount)
     state = initialize_state(
         0.0,
         rot.random_quaternion(rng),
@@ -227,9 +244,11 @@ def _filter_state(rng):
     return state, geom
 
 
-def case_mekf_measurement(rng):
-    """measurement_jacobian dN/dx_err w.r.t. the 12-D error state folded in by _apply_error."""
-    state, geom = _filter_state(rng)
+def case_mekf_measurement(rng, mounted: bool = False):
+    """measurement_jacobian dN/dx_err w.r.t. the 12-D error state folded in by _apply_error
+    (that the predicted pose places a mounted camera physically is
+    tests/test_noise_models.py::test_predicted_pose_places_the_camera_physically)."""
+    state, geom = _filter_state(rng, mounted)
     p1, p2 = rng.uniform(-0.4, 0.4, (6, 3)), rng.uniform(-0.4, 0.4, (6, 3))
     N, H, _ = measurement_jacobian(state, geom, p1, p2)
 
@@ -356,6 +375,59 @@ def case_moment_ratios(rng):
     return D, central(lambda d: moment_ratios(l + d)[0], 2, 1e-6), 1e-6
 
 
+# chiefs of several eccentricities (perigee above the Earth), e = 0 included for the ROE map
+ORBITS = ((7078.1e3, 0.0, 1.7), (7078.1e3, 0.001, np.deg2rad(98.2)), (8000e3, 0.1, 1.0),
+          (26600e3, 0.5, np.deg2rad(63.4)))  # fmt: skip
+
+
+def _chiefs(rng, min_e: float = 0.0):
+    return [
+        KeplerianElements(a, e, i, np.deg2rad(189.9), 0.7, rng.uniform(0, 2 * np.pi))
+        for a, e, i in ORBITS
+        if e >= min_e
+    ]
+
+
+def case_roe_to_rtn_matrix(rng):
+    """roe_to_rtn_matrix (the filter's position map) against the exact RTN state of the deputy
+    the ROE define (elements, Cartesian states, relative_rtn), each row relative to its largest
+    entry (positions in m, velocities in m/s)."""
+    rows = []
+    for c in _chiefs(rng):
+
+        def rtn(d, c=c):
+            rc, vc = c.to_cartesian()
+            return np.concatenate(relative_rtn(rc, vc, *elements_from_roe(c, d).to_cartesian()))
+
+        J = roe_to_rtn_matrix(c)
+        scale = np.abs(J).max(axis=1, keepdims=True)
+        rows.append((J / scale, central(rtn, 6, 1e-6) / scale))
+    return np.vstack([r[0] for r in rows]), np.vstack([r[1] for r in rows]), 1e-6
+
+
+def _roe_stm_case(rng, stm, propagate, dt: float):
+    rows = []
+    for c in _chiefs(rng, min_e=0.001):
+
+        def roe_at_dt(d, c=c):
+            return roe_from_elements(propagate(c, dt), propagate(elements_from_roe(c, d), dt))
+
+        rows.append((stm(c, dt), central(roe_at_dt, 6, 1e-7)))
+    return np.vstack([r[0] for r in rows]), np.vstack([r[1] for r in rows])
+
+
+def case_stm_keplerian(rng):
+    """stm_keplerian (paper Eq. 7) as the Jacobian of the two-body ROE propagation over 3 h."""
+    a, n = _roe_stm_case(rng, stm_keplerian, lambda el, dt: el.propagate(dt), 3 * 3600.0)
+    return a, n, 1e-6
+
+
+def case_stm_j2(rng):
+    """stm_j2 (Koenig et al. 2017) as the Jacobian of the mean-element J2 propagation, 3 h."""
+    a, n = _roe_stm_case(rng, stm_j2, propagate_mean_elements_j2, 3 * 3600.0)
+    return a, n, 1e-6
+
+
 CASES = {
     "camera.projection_jacobian": case_camera_projection,
     "camera.pose_jacobian": case_camera_pose,
@@ -365,7 +437,11 @@ CASES = {
     "measurement.predict_normals dN/dP": case_measurement_normals,
     "lines.line_normals_from_pixels dn/duv": case_lines_pixel_noise,
     "mekf.measurement_jacobian": case_mekf_measurement,
+    "mekf.measurement_jacobian (mounted camera)": lambda rng: case_mekf_measurement(rng, True),
     "mekf.predict covariance (F P F^T)": case_mekf_predict_covariance,
+    "orbits.roe_to_rtn_matrix": case_roe_to_rtn_matrix,
+    "orbits.stm_keplerian": case_stm_keplerian,
+    "orbits.stm_j2": case_stm_j2,
     "dynamics.attitude_stm_and_noise Phi": case_attitude_stm,
     "dynamics.euler_rate_jacobian": case_euler_rate,
     "dynamics.euler_parameter_jacobian F_p": case_euler_parameters,

@@ -5,8 +5,8 @@
   target at time s inside the step, both spacecraft propagated with Kepler's equation to the
   end of the step, the ROE difference by central differences): no ROE STM, no first-order map.
 - Camera mounting (R_c_s a rotation, r_cam_s a lever arm): the pose the filter predicts against
-  the camera placed physically on the servicer, the initialiser's round trip, and the
-  measurement Jacobian against central differences of that physical model.
+  the camera placed physically on the servicer and the initialiser's round trip (the
+  measurement Jacobian with that mounting against central differences: tests/test_jacobians.py).
 """
 
 import numpy as np
@@ -15,7 +15,7 @@ import pytest
 from spacepose import rotations as rot
 from spacepose.navigation import ServicerGeometry, initialize_state, predicted_pose
 from spacepose.navigation.dynamics import impulse_map, translational_noise
-from spacepose.navigation.mekf import FilterState, measurement_jacobian, pose_covariance_camera
+from spacepose.navigation.mekf import FilterState, pose_covariance_camera
 from spacepose.orbits import (
     KeplerianElements,
     elements_from_roe,
@@ -166,28 +166,3 @@ def test_initializer_round_trips_a_pose_with_a_mounted_camera():
     # the sigmas given about camera axes come back about camera axes
     C = pose_covariance_camera(init, geom)
     np.testing.assert_allclose(np.sqrt(np.diag(C)), np.r_[0.1, 0.2, 0.3, sig_att], rtol=1e-6)
-
-
-def test_measurement_jacobian_with_mounted_camera_against_central_differences():
-    rng = np.random.default_rng(6)
-    geom = _mounted_geometry()
-    st = _state(rng)
-    p1, p2 = rng.uniform(-0.4, 0.4, (6, 3)), rng.uniform(-0.4, 0.4, (6, 3))
-
-    def normals(dx):
-        roe = st.roe + dx[:6] / st.a_ref
-        q = rot.quat_multiply(st.q_s_t, rot.quat_from_mrp(dx[6:9]))
-        P1, P2 = _physical_points_c(roe, q, p1), _physical_points_c(roe, q, p2)
-        c = np.cross(P1, P2)
-        return c / np.linalg.norm(c, axis=1, keepdims=True)
-
-    N, H, _ = measurement_jacobian(st, geom, p1, p2)
-    np.testing.assert_allclose(N, normals(np.zeros(12)), atol=1e-12)
-    steps = np.r_[np.full(6, 1e-4), np.full(6, 1e-6)]
-    for j in range(12):
-        dx = np.zeros(12)
-        dx[j] = steps[j]
-        fd = (normals(dx) - normals(-dx)) / (2 * steps[j])
-        np.testing.assert_allclose(
-            H[:, :, j], fd, atol=1e-7 * max(1, np.abs(fd).max()), err_msg=f"column {j}"
-        )

@@ -1,4 +1,6 @@
-"""Tests of spacepose.orbits against two-body truth, finite differences and independent formulas."""
+"""Tests of spacepose.orbits against two-body truth, finite differences and independent formulas
+(the ROE -> RTN map and the ROE STMs as Jacobians by central differences:
+tests/test_jacobians.py)."""
 
 from __future__ import annotations
 
@@ -304,23 +306,6 @@ def test_roe_to_rtn_residual_is_second_order(e):
     assert 3.5 < res[1] / res[0] < 4.5
 
 
-@pytest.mark.parametrize("e", [0.0, *sorted(CHIEFS)])
-@pytest.mark.parametrize("M", [0.2, 2.5, 4.4])
-def test_roe_to_rtn_jacobian_finite_differences(e, M):
-    c = chief(e, M=M) if e else KeplerianElements(A_MANGO, 0.0, 1.7, 0.3, 0.0, M)
-    J = roe_to_rtn_matrix(c)
-    h = 1e-6
-    J_fd = np.zeros((6, 6))
-    for k in range(6):
-        step = np.zeros(6)
-        step[k] = h
-        plus = np.concatenate(exact_relative(c, step))
-        minus = np.concatenate(exact_relative(c, -step))
-        J_fd[:, k] = (plus - minus) / (2 * h)
-    scale = np.max(np.abs(J), axis=1, keepdims=True)
-    assert np.max(np.abs(J - J_fd) / scale) < 1e-6
-
-
 def test_roe_to_rtn_matrix_near_circular_limit():
     """Regular at e = 0 and continuous; equals the HCW-type near-circular map there."""
     a, i, u = A_MANGO, 1.2, 0.8
@@ -404,19 +389,6 @@ def test_stm_j2_against_mean_element_propagation(e):
     assert err[0] < 1e-2  # metres after one day at ~10 m separation
     assert err[0] < 1e-3 * kep_err  # J2 removes the first-order secular part
     assert 3.5 < err[1] / err[0] < 4.5  # what is left is second order
-
-
-@pytest.mark.parametrize("e", sorted(CHIEFS))
-def test_stm_j2_is_jacobian_of_mean_propagation(e):
-    c0 = chief(e, M=2.0)
-    dt = 3 * 3600.0
-    h = 1e-7
-    J_fd = np.zeros((6, 6))
-    for k in range(6):
-        step = np.zeros(6)
-        step[k] = h
-        J_fd[:, k] = (_mean_j2_roe_map(c0, dt, step) - _mean_j2_roe_map(c0, dt, -step)) / (2 * h)
-    assert np.allclose(stm_j2(c0, dt), J_fd, rtol=0, atol=1e-6)
 
 
 def test_stm_j2_limits_and_rates():
