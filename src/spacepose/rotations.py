@@ -189,7 +189,7 @@ def rot_exp(w) -> np.ndarray:
     """Exponential map of so(3): R = exp([w x]) (3,3), or (..., 3, 3) for rotation vectors w
     (..., 3) (rad). Rodrigues' formula R = I + A [w x] + B [w x]^2 = cos(a) I + A [w x] + B w w^T
     with a = |w|, A = sin(a)/a, B = (1 - cos(a))/a^2 = 2 sin^2(a/2)/a^2 (cancellation-free,
-    exact at 0 through np.sinc; Shuster 1993, Eq. 147)."""
+    exact at 0 through np.sinc; Shuster 1993, "A survey of attitude representations")."""
     w = np.asarray(w, dtype=float)
     a2 = np.sum(w * w, axis=-1)
     a = np.sqrt(a2)
@@ -213,8 +213,8 @@ def rot_exp(w) -> np.ndarray:
 
 def rot_log(R) -> np.ndarray:
     """Logarithm map of SO(3): the rotation vector w (..., 3), |w| in [0, pi], with
-    exp([w x]) = R (..., 3, 3); through Shepperd's quaternion, robust near 0 and pi (where the
-    trace formula w = a / (2 sin a) vee(R - R^T) loses all precision)."""
+    exp([w x]) = R (..., 3, 3); through Shepperd's quaternion (`quat_from_dcm`), robust near 0
+    and near pi, where the trace formula w = a / (2 sin a) vee(R - R^T) loses its precision."""
     return rotvec_from_quat(quat_from_dcm(R))
 
 
