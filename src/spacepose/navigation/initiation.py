@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
+from ..camera import pose_jacobian
 from ..errors import InputError
 from ..rotations import (
     dcm_from_quat,
@@ -38,6 +39,7 @@ from ..rotations import (
     quat_from_rotvec,
     quat_multiply,
     right_jacobian_inv,
+    rot_exp,
     rotvec_from_quat,
 )
 from .inertia import InertiaPrior
@@ -146,16 +148,7 @@ def _line_residuals(R, t, meas: LineMeasurements, want_jacobian: bool = True):
     r = np.einsum("kji,ki->kj", meas.basis_c, s[:, None] * n - N) * w
     if not want_jacobian:
         return r.ravel(), None
-    K = len(n)
-    dP1 = np.zeros((K, 3, 6))
-    dP2 = np.zeros((K, 3, 6))
-    dP1[:, :, :3] = dP2[:, :, :3] = np.eye(3)
-    for i, P in ((0, P1 - t), (1, P2 - t)):
-        S = np.zeros((K, 3, 3))
-        S[:, 0, 1], S[:, 0, 2] = P[:, 2], -P[:, 1]
-        S[:, 1, 0], S[:, 1, 2] = -P[:, 2], P[:, 0]
-        S[:, 2, 0], S[:, 2, 1] = P[:, 1], -P[:, 0]
-        (dP1 if i == 0 else dP2)[:, :, 3:] = S  # -[P x]
+    dP1, dP2 = pose_jacobian(P1, t), pose_jacobian(P2, t)  # (K, 3, 6) each
     dN = dN1 @ dP1 + dN2 @ dP2  # (K, 3, 6)
     J = -np.einsum("kji,kil->kjl", meas.basis_c, dN) * w[:, :, None]
     return r.ravel(), J.reshape(-1, 6)
@@ -200,7 +193,7 @@ def _gauss_newton_pose(R, t, meas: LineMeasurements, iterations: int = 30):
         return _line_residuals(pose[0], pose[1], meas, want_jacobian=jac)
 
     def retract(pose, dx):  # left perturbation in camera axes: [dt, dw]
-        return dcm_from_quat(quat_from_rotvec(dx[3:])) @ pose[0], pose[1] + dx[:3]
+        return rot_exp(dx[3:]) @ pose[0], pose[1] + dx[:3]
 
     (R, t), cost, J = levenberg_marquardt(evaluate, retract, (R, t), iterations, 1e6)
     return R, t, cost, J
