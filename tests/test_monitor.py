@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spacepose.navigation.monitor import MonitorConfig, TrackMonitor, monitor_update
+from spacepose.navigation.monitor import (
+    MonitorConfig,
+    TrackMonitor,
+    monitor_covariance,
+    monitor_update,
+)
 
 
 def _feed(mon, epochs):
@@ -27,6 +32,14 @@ def test_large_accepted_innovations_declare_it_lost_and_it_stays_lost():
     t = mon.lost_at_s
     _feed(mon, [(4, 0, [1.0] * 8)] * 20)
     assert mon.lost_at_s == t
+
+
+def test_a_covariance_that_no_longer_knows_where_the_target_is_declares_it_lost():
+    mon = monitor_covariance(TrackMonitor(), 5.0, 0.5, 3.75)  # 13 % of the range: tracking
+    assert not mon.lost
+    monitor_covariance(mon, 6.0, 1.2, 3.75)  # 32 %
+    assert mon.lost and mon.lost_at_s == 6.0 and "1-sigma" in mon.reason
+    assert monitor_covariance(TrackMonitor(), 1.0, float("nan"), 3.75).lost
 
 
 def test_a_healthy_window_is_not_lost():

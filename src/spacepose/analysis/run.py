@@ -31,7 +31,7 @@ from ..navigation import (
 from ..navigation.inertia import InertiaPrior, moment_ratios
 from ..navigation.initiation import InitiationConfig, LineFix, initiate
 from ..navigation.mekf import REJECT_REASONS, carry_inertia, relative_rate
-from ..navigation.monitor import TrackMonitor, monitor_update
+from ..navigation.monitor import TrackMonitor, monitor_covariance, monitor_update
 from ..orbits import KeplerianElements
 from ..rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
 from ..simulation.measurements import simulate_lines
@@ -451,6 +451,9 @@ def _run_filter(
                         monitor_update(
                             monitor, truth.t_s[k], stats.used, stats.n_rejected, stats.nis
                         )
+                        _q, t_pred = predicted_pose(state, geom)
+                        sp3 = float(np.linalg.norm(pose_sigma_camera(state, geom)[0]))
+                        monitor_covariance(monitor, truth.t_s[k], sp3, np.linalg.norm(t_pred))
                         if monitor.lost:
                             track.lose(monitor.lost_at_s, monitor.reason)
                 t_filter += time.perf_counter() - t1

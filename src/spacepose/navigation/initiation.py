@@ -369,7 +369,8 @@ def initiate(
     rest with a weak prior (`InitiationConfig`). Levenberg-Marquardt with central-difference
     sensitivities, over a window grown one fix at a time (each fit starts from the last, so the
     1 m/s a-priori velocity error of Table 3 never has to be absorbed over the whole window at
-    once), from two starts (the prior, and the prior's pose at rest), the lower cost kept. The
+    once), from three starts (the prior; the prior's pose at rest in translation with the
+    prior's rate; the prior's pose at rest), the lowest cost kept. The
     posterior covariance (J^T J)^-1 at the first fix is carried to the last fix by `predict`,
     which adds the process noise. The inertia states (if any) keep the prior's, uncorrelated.
     ok = the residual chi-square (its dof = the number of scalar residuals) within its
@@ -404,7 +405,9 @@ def initiate(
             ) from None
     ref, P0 = _reference_state(fixes[0], prior, config, ini, inertia_prior)
     best = None
-    for x_start in (np.zeros(N_ERR), _at_rest(ref, fixes[0].geom, config)):
+    rest = _at_rest(ref, fixes[0].geom, config)
+    rest_translation = np.r_[rest[:9], np.zeros(3)]  # at rest, the prior's rate
+    for x_start in (np.zeros(N_ERR), rest_translation, rest):
         x = x_start
         for m in range(1, len(fixes) + 1):
             x, cost, J = _fit(ref, P0, fixes[:m], W_sqrt[:m], config, ini, x)

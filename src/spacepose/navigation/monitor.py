@@ -11,7 +11,14 @@ lost when
 
 - more than `max_rejected_fraction` of at least `min_lines` lines were rejected, or
 - the mean NIS per scalar of at least `min_scalars` accepted scalars exceeds `max_mean_nis`
-  (accepted innovations far larger than the filter's own prediction of them).
+  (accepted innovations far larger than the filter's own prediction of them), or
+- (at any epoch, `monitor_covariance`) the filter's own 3D position 1-sigma exceeds
+  `max_sigma_range_fraction` of the range: it no longer knows where the target is, whatever
+  its innovations say (a long coast, or a covariance blown up by the adaptive noise).
+
+An innovation-bias test is not made: the decorrelated scalar directions of a line's noise are
+eigenvectors whose sign is arbitrary from one epoch to the next, so a mean signed innovation
+carries no information.
 
 Pure state + function (`TrackMonitor`, `monitor_update`): the run loop marks every later sample
 as not tracking; what to do then (re-initialise from an image, stop) is the caller's choice.
@@ -22,7 +29,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-__all__ = ["MonitorConfig", "TrackMonitor", "monitor_update"]
+__all__ = ["MonitorConfig", "TrackMonitor", "monitor_covariance", "monitor_update"]
 
 
 @dataclass(frozen=True)
@@ -32,6 +39,7 @@ class MonitorConfig:
     max_rejected_fraction: float = 0.5
     min_scalars: int = 60
     max_mean_nis: float = 5.0
+    max_sigma_range_fraction: float = 0.25
 
 
 @dataclass
@@ -72,5 +80,19 @@ def monitor_update(mon: TrackMonitor, t: float, used: int, rejected: int, nis) -
         mon.lost_at_s, mon.reason = (
             float(t),
             (f"mean NIS per scalar {s / m:.1f} over the last {m} scalars (> {c.max_mean_nis:g})"),
+        )
+    return mon
+
+
+def monitor_covariance(mon: TrackMonitor, t: float, sigma_pos_3d: float, range_m: float):
+    """Declare the track lost when the 3D position 1-sigma exceeds `max_sigma_range_fraction`
+    of the range (once lost, it stays lost)."""
+    if mon.lost:
+        return mon
+    frac = mon.config.max_sigma_range_fraction
+    if not (sigma_pos_3d <= frac * range_m):  # NaN counts as lost
+        mon.lost_at_s = float(t)
+        mon.reason = (
+            f"position 1-sigma {sigma_pos_3d:.3g} m above {frac:.0%} of the {range_m:.3g} m range"
         )
     return mon
