@@ -352,6 +352,30 @@ TABLE4_HEADER = [
 ]
 
 
+def track_lines(track: dict | None) -> list[str]:
+    """The track's life in one or two report bullets (summary.json `track`)."""
+    if not track:
+        return []
+    first = track.get("first_track_s")
+    ttc = track.get("time_to_converge_s")
+    out = [
+        "- Track: "
+        + (f"first track {first:.0f} s after the start" if first is not None else "never tracked")
+        + (
+            f", converged (< 0.1 m, < 2 deg for good) after {ttc:.0f} s"
+            if ttc is not None
+            else ", not converged at the end"
+        )
+        + f"; {track.get('losses', 0)} loss(es), {track.get('reacquisitions', 0)} "
+        f"re-acquisition(s), {track.get('initiation_failures', 0)} failed initiation fit(s); "
+        f"tracking {100 * (track.get('tracking_fraction') or 0):.1f} % of the samples "
+        "(estimate.csv `mode`)."
+    ]
+    if track.get("lost"):
+        out.append(f"- First loss at t = {track['lost_at_s']:g} s: {track['reason']}.")
+    return out
+
+
 def write_run_report(
     out: Path, scenario, summary: dict, figures: list[str], extra_sections: list[str] = ()
 ) -> Path:
@@ -376,6 +400,7 @@ def write_run_report(
         f"({s['measurements']['rejected_by_reason']}); skipped updates: "
         f"{s['measurements']['skipped_updates'] or 'none'}. Mean NIS per scalar "
         f"{s['mean_nis']:.2f} (1 for a consistent filter).",
+        *track_lines(s.get("track")),
         f"- Run time {s['runtime_s']['total']:.1f} s: "
         + ", ".join(f"{k} {v:.2f} s" for k, v in s["runtime_s"].items() if k != "total")
         + ".",
