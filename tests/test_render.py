@@ -262,6 +262,102 @@ def test_earth_behind_target_composited_and_target_eclipsed():
     assert np.isfinite(lit.depth[lit.mask]).all() and np.isinf(lit.depth[lit.alpha == 0]).all()
 
 
+def _terminator_scene(gmst=0.3):
+    """700 km, looking 30 deg above nadir with the limb in view, the terminator across the
+    image (about 40 % of the Earth pixels lit), the limb lit, Tango in front."""
+    r_i = np.array([EARTH_RADIUS_M + 700e3, 0.0, 0.0])
+    a = np.radians(60.0)
+    return _earth([-np.cos(a), 0.15, np.sin(a)], r_i=r_i, gmst_rad=gmst)
+
+
+def _limb_rows(res, ref_mask):
+    """Per image column without target: the first row whose radiance reaches half of the
+    brightest radiance in the 5 rows below the limb of `ref_mask`."""
+    rows = []
+    for c in np.flatnonzero(ref_mask.any(axis=0) & ~res.mask.any(axis=0)):
+        v0 = int(np.argmax(ref_mask[:, c]))
+        if v0 < 3:
+            continue
+        col = res.radiance[max(v0 - 3, 0) : v0 + 5, c]
+        rows.append(v0 - 3 + int(np.argmax(col >= 0.5 * col.max())))
+    return np.array(rows)
+
+
+def _earth_agreement(a, b):
+    """(mean, 99.9th percentile) |grey difference| over the Earth pixels free of target."""
+    m = a.earth_mask & b.earth_mask & (a.alpha == 0) & (b.alpha == 0)
+    d = np.abs(a.image.astype(int) - b.image.astype(int))[m]
+    return float(d.mean()), float(np.percentile(d, 99.9))
+
+
+def _within_rounding(mean, p999):
+    return mean < 0.1 and p999 <= 1.0
+
+
+@gl
+@needs_gl
+@pytest.mark.parametrize("camname, scale", [("prisma", 0.5), ("speedplus", 0.25)])
+def test_gl_earth_agrees_with_numpy(tango, camname, scale):
+    """Same scene, Earth shaded by the GL shader and by numpy: the noiseless 8-bit images agree
+    to rounding (measured: mean 0.001-0.005 grey levels, 99.9th percentile 1), the masks and the
+    limb coincide. The same comparison flags an error of 0.002 rad in the Earth rotation angle
+    (27 s of rotation: 99.9th percentile 5-6 grey levels) or of 1 deg in the Sun (mean 1.4-1.9
+    grey levels) in one path: its tolerance has teeth."""
+    cam = load_camera(camname).scaled(scale)  # speedplus: lens distortion
+    q, t = quat_from_rotvec(np.array([2.2, -0.4, 0.3])), np.array([0.2, 0.1, 9.0])
+    view = _terminator_scene()
+    sun_i = np.array([-0.2, 0.0, 1.0])
+    args = (tango, cam, q, t, view.sun_c_from_eci(sun_i), view)
+    a = render(*args, settings=NOISELESS, backend="numpy")
+    b = render(*args, settings=NOISELESS, backend="gl")
+    earth = a.earth_mask & (a.alpha == 0)
+    assert 0.5 < earth.mean() and 0.2 < (a.image[earth] > 8).mean() < 0.8  # terminator in view
+    assert iou(a.earth_mask, b.earth_mask) > 0.98
+    assert _within_rounding(*_earth_agreement(a, b)), _earth_agreement(a, b)
+    la, lb = _limb_rows(a, a.earth_mask), _limb_rows(b, a.earth_mask)
+    assert len(la) > cam.width // 2 and np.abs(la - lb).max() <= 1
+    # the target occludes the Earth: where it covers a pixel fully, the Earth adds nothing
+    nofill = RenderSettings(sensor=None, earth_fill=0.0)
+    front = render(*args, settings=nofill, backend="gl")
+    bare = render(*args[:5], settings=nofill, backend="gl")
+    full = front.alpha >= 1.0
+    assert full.sum() > 100 and np.array_equal(front.radiance[full], bare.radiance[full])
+    # a wrong Earth rotation or Sun in one path would fail the tolerance above
+    rot = _terminator_scene(gmst=0.302)
+    wrong = render(
+        tango, cam, q, t, rot.sun_c_from_eci(sun_i), rot, settings=NOISELESS, backend="gl"
+    )
+    assert not _within_rounding(*_earth_agreement(a, wrong))
+    tilt = dcm_from_quat(quat_from_rotvec(np.radians(1.0) * np.array([0.0, 1.0, 0.0])))
+    wrong = render(
+        *args[:4], view.sun_c_from_eci(tilt @ sun_i), view, settings=NOISELESS, backend="gl"
+    )
+    assert not _within_rounding(*_earth_agreement(a, wrong))
+
+
+@gl
+@needs_gl
+def test_render_draws_the_earth_with_the_backend_of_the_target(monkeypatch):
+    from spacepose.render import earth as earth_mod
+    from spacepose.render import gl_earth
+
+    calls = []
+    monkeypatch.setattr(
+        gl_earth, "_shade_gl", lambda *a: calls.append(1) or earth_mod.shade_terms(*a)
+    )
+    cam = load_camera("prisma").scaled(0.25)
+    view = _earth([-1.0, 0, 0])
+    sun = view.sun_c_from_eci([1.0, 0.2, 0.3])
+    assert render(box_mesh(), cam, [1, 0, 0, 0], [0, 0, 10], sun, view, rng=0).backend == "gl"
+    assert len(calls) == 1
+    render(box_mesh(), cam, [1, 0, 0, 0], [0, 0, 10], sun, view, backend="numpy", rng=0)
+    assert len(calls) == 1
+    # no GL Earth here (e.g. the shader does not compile): numpy draws it behind the GL target
+    monkeypatch.setattr(gl_backend._state(), "earth", RuntimeError("no shader (simulated)"))
+    res = render(box_mesh(), cam, [1, 0, 0, 0], [0, 0, 10], sun, view, rng=0)
+    assert res.backend == "gl" and res.earth_mask.all() and len(calls) == 1
+
+
 def test_bluemarble_loads_without_basemap():
     from spacepose.render.earth import _bluemarble, bluemarble_available
 

@@ -9,8 +9,10 @@
 Pipeline: the target is rendered by a backend ("gl": moderngl on EGL, "numpy": pure numpy
 z-buffer; "auto" tries GL and falls back) on an undistorted pinhole canvas, remapped through the
 camera's lens distortion (exact per-pixel inverse map) when it has any; the Earth is ray-traced
-for the real (distorted) rays of the output pixels; the two are composited with the target's
-antialiased coverage, and the sensor model (`sensor.apply_sensor`) turns radiance into 8 bits.
+for the real (distorted) rays of the output pixels by the same backend (`gl_earth`: a fragment
+shader on the GL context; `earth`: numpy); the two are composited with the target's antialiased
+coverage (the target always in front), and the sensor model (`sensor.apply_sensor`) turns
+radiance into 8 bits.
 Frames and pixel conventions: docs/conventions.md; Sun units and materials: `scene`.
 """
 
@@ -24,7 +26,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import InputError, as_array
-from . import gl_backend, numpy_backend
+from . import gl_backend, gl_earth, numpy_backend
 from .earth import EARTH_RADIUS_M, EarthView, bluemarble_available, look_rotation, render_earth
 from .scene import (
     Lighting,
@@ -150,7 +152,10 @@ def render(
     radiance = rad_t
     earth_mask = None
     if earth is not None:
-        e_rad, e_cov = render_earth(earth, camera, sun, settings.earth_resolution)
+        draw_earth = (
+            gl_earth.render_earth if which == "gl" and gl_earth.available() else render_earth
+        )
+        e_rad, e_cov = draw_earth(earth, camera, sun, settings.earth_resolution)
         radiance = rad_t + (1.0 - alpha) * e_rad
         earth_mask = e_cov >= 0.5
     t3 = time.perf_counter()

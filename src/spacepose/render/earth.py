@@ -28,8 +28,9 @@ from ..errors import InputError, as_array
 from .scene import camera_rays, unit_vector
 
 EARTH_RADIUS_M = 6378137.0
-_ATM_SCALE_HEIGHT_KM = 12.0
-_TILE_N = 1024
+ATM_SCALE_HEIGHT_KM = 12.0
+TILE_N = 1024
+RELIEF_BLUR_PX = 2.5  # Gaussian blur of the cloud field before its relief gradient (shading px)
 
 
 @dataclass(frozen=True, eq=False)
@@ -253,7 +254,7 @@ def _procedural_maps(seed: int):
     return _CACHE[key]
 
 
-def _cloud_map(seed: int):
+def cloud_map(seed: int):
     key = ("clouds", seed)
     if key not in _CACHE:
         rng = np.random.default_rng([seed, 7002])
@@ -269,11 +270,11 @@ def _cloud_map(seed: int):
     return _CACHE[key]
 
 
-def _detail_tile():
+def detail_tile():
     """Periodic fbm tile (1024^2, unit std) and its mip pyramid (box-filtered, still periodic)."""
     if "tile" not in _CACHE:
         rng = np.random.default_rng(7003)
-        t = _periodic_fbm_2d(_TILE_N, 2.8, rng)
+        t = _periodic_fbm_2d(TILE_N, 2.8, rng)
         pyr = [t]
         while pyr[-1].shape[0] > 8:
             a = pyr[-1]
@@ -282,14 +283,14 @@ def _detail_tile():
     return _CACHE["tile"]
 
 
-def _ground_texture(view: EarthView):
+def ground_texture(view: EarthView):
     use_bm = view.texture == "bluemarble" or (view.texture == "auto" and bluemarble_available())
     return _bluemarble() if use_bm else _procedural_maps(view.seed), use_bm
 
 
 # ---- detail layers: (period_km, rotation_rad, offset) ----
-_CLOUD_LAYERS = ((331.0, 0.0, 0.0, 1.0), (37.3, 0.61, 311.0, 0.35))
-_GROUND_LAYERS = ((127.0, 2.4, 133.0, 1.0),)
+CLOUD_LAYERS = ((331.0, 0.0, 0.0, 1.0), (37.3, 0.61, 311.0, 0.35))
+GROUND_LAYERS = ((127.0, 2.4, 133.0, 1.0),)
 
 
 def _smoothstep(e0, e1, x):
@@ -300,7 +301,7 @@ def _smoothstep(e0, e1, x):
 _F = np.float32
 
 
-def _rays_soa(camera: Camera) -> np.ndarray:
+def rays_soa(camera: Camera) -> np.ndarray:
     """(3, H, W) float32 unit rays of the output pixels, one contiguous plane per component."""
     key = ("rays_soa", camera.K.tobytes(), camera.dist.tobytes(), camera.width, camera.height)
     r = _CACHE.get(key)
@@ -332,9 +333,9 @@ def _triplanar(layers, w3, pos_km, footprint_km, pyramid):
     active = [p for p in range(3) if float(w3[p].max()) > 0]
     top = len(pyramid) - 1
     for period, rot, off, amp in layers:
-        lod = np.clip(lf - _F(np.log2(period / _TILE_N) + 1.0), 0.0, top + 1.0)
-        c = np.cos(rot) * _TILE_N / period
-        s = np.sin(rot) * _TILE_N / period
+        lod = np.clip(lf - _F(np.log2(period / TILE_N) + 1.0), 0.0, top + 1.0)
+        c = np.cos(rot) * TILE_N / period
+        s = np.sin(rot) * TILE_N / period
         lo_l, hi_l = int(np.floor(lod.min())), int(np.ceil(lod.max()))
         for level in range(lo_l, min(hi_l, top) + 1):
             wl = np.maximum(_F(1.0) - np.abs(lod - _F(level)), _F(0.0))
@@ -353,6 +354,56 @@ def _triplanar(layers, w3, pos_km, footprint_km, pyramid):
     return out
 
 
+def earth_frame(view: EarthView, s_c: np.ndarray):
+    """(A camera -> ECEF (3,3), camera position o in ECEF (Earth radii), Sun se in ECEF, o.o - 1)
+    for the Earth rotation angle of the view (ECEF = R3(gmst) ECI)."""
+    g = float(view.gmst_rad)
+    Rz = np.array([[np.cos(g), np.sin(g), 0.0], [-np.sin(g), np.cos(g), 0.0], [0.0, 0.0, 1.0]])
+    A = Rz @ view.R_c_i.T
+    o = (Rz @ view.r_i) / view.radius_m
+    return A, o, A @ s_c, float(o @ o - 1.0)
+
+
+def limb_constants(view: EarthView, camera: Camera):
+    """(unit Earth-centre direction (camera), cos of the disc half-angle, 1 / (sin(rho) * pixel
+    angle)): coverage = clip((ray . dir - cos_rho) * gain + 0.5, 0, 1) (analytic antialiasing,
+    rho - angle ~ (cos(angle) - cos(rho)) / sin(rho), exact to O(px^2) where it matters)."""
+    rho = view.disc_half_angle_rad
+    cdir = view.earth_centre_c / np.linalg.norm(view.earth_centre_c)
+    pix_ang = 1.0 / float(np.sqrt(camera.fx * camera.fy))
+    return cdir, float(np.cos(rho)), float(1.0 / (np.sin(rho) * pix_ang))
+
+
+def earth_in_view(view: EarthView, camera: Camera) -> bool:
+    """True when the disc (plus its glow and 3 px) may reach a pixel of `camera`.
+
+    ray . dir has one maximum on the sphere (the ray along dir): over the image it is there when
+    the Earth centre projects into the image, else on the border rays (cheap; both backends)."""
+    cdir, _, _ = limb_constants(view, camera)
+    rho = view.disc_half_angle_rad
+    max_glow = 0.0 if view.atmosphere <= 0 else 0.03  # rad beyond the limb
+    pix_ang = 1.0 / float(np.sqrt(camera.fx * camera.fy))
+    if cdir[2] > 1e-6 and camera.in_image(camera.project(cdir[None, :]), margin=-1.0)[0]:
+        return True
+    r = rays_soa(camera)
+    border = np.concatenate([r[:, 0, :], r[:, -1, :], r[:, :, 0], r[:, :, -1]], axis=1)
+    return float((cdir.astype(_F) @ border).max()) >= np.cos(
+        min(rho + max_glow + 3 * pix_ang, np.pi)
+    )
+
+
+def cloud_threshold(view: EarthView) -> float:
+    """Value of the cloud field above which a point is cloudy (the cover's quantile)."""
+    _, cq = cloud_map(view.seed)
+    return float(np.interp(1.0 - view.cloud_cover, np.linspace(0, 1, 101), cq))
+
+
+def sun_image_direction(s_c: np.ndarray) -> tuple[float, float]:
+    """Unit direction of the Sun in the image plane (x, y) (cloud relief shading)."""
+    n = max(float(np.hypot(s_c[0], s_c[1])), 1e-9)
+    return float(s_c[0] / n), float(s_c[1] / n)
+
+
 def render_earth(
     view: EarthView, camera: Camera, sun_c, resolution: float = 0.5
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -361,47 +412,55 @@ def render_earth(
 
     The shading (textures, clouds, haze, glow) is evaluated on the camera scaled by `resolution`
     (0.5: every 2x2 pixels; 1: every pixel) and upsampled bilinearly; the limb coverage is always
-    computed per output pixel, so the limb stays sharp and exactly placed.
+    computed per output pixel, so the limb stays sharp and exactly placed. This is the numpy
+    shading; `gl_earth.render_earth` shades on the GL context, the rest is shared.
     """
+    return render_earth_with(shade_terms, view, camera, sun_c, resolution)
+
+
+def render_earth_with(shade, view: EarthView, camera: Camera, sun_c, resolution: float):
+    """`render_earth` with the per-pixel shading `shade(view, cam, s_c) -> (val, s0, s1, glow)`
+    (see `shade_terms`): the cloud relief, the upsampling and the limb are the same for both."""
     s_c = unit_vector(sun_c, "sun_c")
     if not (0.0 < resolution <= 1.0):
         raise InputError(f"Earth resolution must be in (0, 1], got {resolution}")
     H, W = camera.height, camera.width
-    rho = view.disc_half_angle_rad
-    cdir = view.earth_centre_c / np.linalg.norm(view.earth_centre_c)
-    pix_ang = 1.0 / float(np.sqrt(camera.fx * camera.fy))
-    rx, ry, rz = _rays_soa(camera)
-    cosang = rx * _F(cdir[0]) + ry * _F(cdir[1]) + rz * _F(cdir[2])
-    max_glow = 0.0 if view.atmosphere <= 0 else 0.03  # rad beyond the limb
-    if float(cosang.max()) < np.cos(min(rho + max_glow + 3 * pix_ang, np.pi)):
+    if not earth_in_view(view, camera):
         z = np.zeros((H, W), _F)
         return z, z.copy()
-    # analytic antialiasing of the limb from the angular distance of the ray to the disc edge,
-    # rho - angle ~ (cos(angle) - cos(rho)) / sin(rho) (exact to O(px^2) where it matters)
-    cover = np.clip(
-        (cosang - _F(np.cos(rho))) * _F(1.0 / (np.sin(rho) * pix_ang)) + _F(0.5), 0.0, 1.0
-    )
     lo = camera if resolution == 1.0 else camera.scaled(resolution)
-    surf, glow = _shade_earth(view, lo, s_c)
+    surf, glow = cloud_relief(*shade(view, lo, s_c), s_c)
     if lo is not camera:
         surf = cv2.resize(surf, (W, H), interpolation=cv2.INTER_LINEAR)
         glow = cv2.resize(glow, (W, H), interpolation=cv2.INTER_LINEAR)
+    cdir, cos_rho, gain = limb_constants(view, camera)
+    rx, ry, rz = rays_soa(camera)
+    cosang = rx * _F(cdir[0]) + ry * _F(cdir[1]) + rz * _F(cdir[2])
+    cover = np.clip((cosang - _F(cos_rho)) * _F(gain) + _F(0.5), 0.0, 1.0)
     rad = glow + cover * (surf - glow)
     return rad, cover
 
 
-def _shade_earth(view: EarthView, cam: Camera, s_c: np.ndarray):
-    """(surface radiance, sky glow) per pixel of `cam`: the surface term for the ray's hit point
-    (or the tangent point of a miss), the glow for the tangent altitude of a miss. Computed on
-    component planes (structure of arrays) in float32."""
+def cloud_relief(val, s0, s1, glow, s_c):
+    """(surface radiance, glow): s0 + s1 * relief, the relief being the gradient of the blurred
+    cloud field `val` along the Sun's image direction (cloud tops lit on their Sun side)."""
+    sxy = sun_image_direction(s_c)
+    vs = cv2.GaussianBlur(val, (0, 0), RELIEF_BLUR_PX)
+    gx = cv2.Sobel(vs, cv2.CV_32F, 1, 0, ksize=3, scale=0.125 * sxy[0])
+    gy = cv2.Sobel(vs, cv2.CV_32F, 0, 1, ksize=3, scale=0.125 * sxy[1])
+    relief = np.clip(_F(1.6) * (gx + gy), -0.2, 0.2)
+    return (s0 + s1 * relief).astype(_F), glow
+
+
+def shade_terms(view: EarthView, cam: Camera, s_c: np.ndarray):
+    """(cloud field val, surface radiance s0 without the cloud relief, s1 its change per unit
+    relief, sky glow) per pixel of `cam`: the surface for the ray's hit point (or the tangent
+    point of a miss), the glow for the tangent altitude of a miss. Computed on component planes
+    (structure of arrays) in float32; `gl_earth` has the same in GLSL."""
     Re_km = view.radius_m / 1000.0
-    g = float(view.gmst_rad)
-    Rz = np.array([[np.cos(g), np.sin(g), 0.0], [-np.sin(g), np.cos(g), 0.0], [0.0, 0.0, 1.0]])
-    A = Rz @ view.R_c_i.T  # camera -> ECEF
-    o = (Rz @ view.r_i) / view.radius_m  # camera position, Earth radii
-    se = A @ s_c
-    c0 = _F(o @ o - 1.0)
-    rays = _rays_soa(cam)
+    A, o, se, c0 = earth_frame(view, s_c)
+    c0 = _F(c0)
+    rays = rays_soa(cam)
     d = [rays[0] * _F(A[i, 0]) + rays[1] * _F(A[i, 1]) + rays[2] * _F(A[i, 2]) for i in range(3)]
     b = d[0] * _F(o[0]) + d[1] * _F(o[1]) + d[2] * _F(o[2])
     disc = b * b - c0
@@ -415,7 +474,7 @@ def _shade_earth(view: EarthView, cam: Camera, s_c: np.ndarray):
     # ---- textures ----
     lat = np.arcsin(np.clip(n[2], -1.0, 1.0))
     lon = np.arctan2(n[1], n[0])
-    ground, _ = _ground_texture(view)
+    ground, _ = ground_texture(view)
     gh, gw = ground.shape[:2]
     mx = (lon + _F(np.pi)) * _F(gw / (2 * np.pi)) - _F(0.5)
     my = (_F(np.pi / 2) - lat) * _F(gh / np.pi) - _F(0.5)
@@ -423,7 +482,7 @@ def _shade_earth(view: EarthView, cam: Camera, s_c: np.ndarray):
     if gs.dtype == np.uint16:
         gs = gs.astype(_F) * _F(1.0 / 65535.0)
     albedo, ocean = gs[..., 0], gs[..., 1]
-    cf, cq = _cloud_map(view.seed)
+    cf, _ = cloud_map(view.seed)
     ch, cw = cf.shape
     cmx = (mx + _F(0.5)) * _F(cw / gw) - _F(0.5)
     cmy = (my + _F(0.5)) * _F(ch / gh) - _F(0.5)
@@ -435,13 +494,13 @@ def _shade_earth(view: EarthView, cam: Camera, s_c: np.ndarray):
     w3 = [np.square(np.maximum(np.abs(n[i]) - _F(0.5), _F(0.0))) for i in range(3)]
     wsum = np.maximum(w3[0] + w3[1] + w3[2], _F(1e-12))
     w3 = [w / wsum for w in w3]
-    tile = _detail_tile()
-    cdet = _triplanar(_CLOUD_LAYERS, w3, pos_km, foot_km, tile)
-    gdet = _triplanar(_GROUND_LAYERS, w3, pos_km, foot_km, tile)
+    tile = detail_tile()
+    cdet = _triplanar(CLOUD_LAYERS, w3, pos_km, foot_km, tile)
+    gdet = _triplanar(GROUND_LAYERS, w3, pos_km, foot_km, tile)
 
     # ---- clouds over the ground ----
     val = cbase + _F(0.6) * cdet
-    th = _F(np.interp(1.0 - view.cloud_cover, np.linspace(0, 1, 101), cq))
+    th = _F(cloud_threshold(view))
     if view.cloud_cover > 0:
         cov_c = _smoothstep(th - _F(0.12), th + _F(0.2), val)
     else:
@@ -449,17 +508,12 @@ def _shade_earth(view: EarthView, cam: Camera, s_c: np.ndarray):
     thick = _smoothstep(th, th + _F(1.2), val)
     land = _F(1.0) - ocean
     ground_alb = albedo * (_F(1.0) + _F(0.35) * land * np.clip(gdet, -2.0, 2.0))
-    # cloud tops: brighter where thicker, with relief shading along the Sun's image direction
-    sxy = s_c[:2] / max(float(np.hypot(s_c[0], s_c[1])), 1e-9)
-    vs = cv2.GaussianBlur(val, (0, 0), 2.5)
-    gx = cv2.Sobel(vs, cv2.CV_32F, 1, 0, ksize=3, scale=0.125 * sxy[0])
-    gy = cv2.Sobel(vs, cv2.CV_32F, 0, 1, ksize=3, scale=0.125 * sxy[1])
-    relief = np.clip(_F(1.6) * (gx + gy), -0.2, 0.2)
-    cloud_alb = (_F(0.32) + _F(0.33) * thick) * (_F(1.0) + relief)
-    alb = (ground_alb + (cloud_alb - ground_alb) * cov_c) * _F(view.albedo_scale)
+    # cloud tops: brighter where thicker; the relief (needs the blurred field) comes later
+    cloud_alb = _F(0.32) + _F(0.33) * thick
     mu0 = n[0] * _F(se[0]) + n[1] * _F(se[1]) + n[2] * _F(se[2])
     lit = np.maximum(mu0, _F(0.0))
-    surf = alb * lit
+    s1 = cloud_alb * cov_c * _F(view.albedo_scale) * lit
+    surf = (ground_alb + (cloud_alb - ground_alb) * cov_c) * _F(view.albedo_scale) * lit
     # Sun glint: specular lobe of a wavy ocean (Cox-Munk-like slope variance 0.02)
     hv = [_F(se[i]) - d[i] for i in range(3)]
     hn2 = np.maximum(hv[0] * hv[0] + hv[1] * hv[1] + hv[2] * hv[2], _F(1e-18))
@@ -472,9 +526,11 @@ def _shade_earth(view: EarthView, cam: Camera, s_c: np.ndarray):
     if view.atmosphere > 0:
         trans = np.exp(_F(-0.12) * atm / mu)
         surf = surf * trans + _F(0.22) * atm * (_F(1.0) - trans) * dusk
+        s1 = s1 * trans
     surf = np.where(toward, surf, _F(0.0))
+    s1 = np.where(toward, s1, _F(0.0))
     # ---- sky above the limb: exponential glow with the tangent altitude ----
     h_km = (pn - _F(1.0)) * _F(Re_km)
-    glow = _F(0.22) * atm * np.exp(-np.maximum(h_km, _F(0.0)) / _F(_ATM_SCALE_HEIGHT_KM)) * dusk
+    glow = _F(0.22) * atm * np.exp(-np.maximum(h_km, _F(0.0)) / _F(ATM_SCALE_HEIGHT_KM)) * dusk
     glow = np.where(toward, glow, _F(0.0))
-    return surf.astype(_F), glow.astype(_F)
+    return val.astype(_F), surf.astype(_F), s1.astype(_F), glow.astype(_F)

@@ -268,13 +268,18 @@ def _state() -> _GLState:
     return st
 
 
-def available() -> bool:
-    """True when an EGL OpenGL 3.3 context can be created in this process/thread."""
+def succeeds(make) -> bool:
+    """True when `make()` does not raise RuntimeError (how the GL parts say "not here")."""
     try:
-        _state()
+        make()
         return True
     except RuntimeError:
         return False
+
+
+def available() -> bool:
+    """True when an EGL OpenGL 3.3 context can be created in this process/thread."""
+    return succeeds(_state)
 
 
 def unavailable_reason() -> str | None:
@@ -290,7 +295,7 @@ def renderer_name() -> str:
     return _state().renderer
 
 
-def _m3(A: np.ndarray) -> bytes:
+def mat3_bytes(A: np.ndarray) -> bytes:
     """Bytes of A for a GLSL mat3 uniform M such that M * v == A @ v."""
     return np.ascontiguousarray(np.asarray(A, dtype="f4").T).tobytes()
 
@@ -320,7 +325,7 @@ def render_target(
     far = 2.0 * zmax + 1.0
 
     prog = st.prog
-    prog["R"].write(_m3(R_c_t))
+    prog["R"].write(mat3_bytes(R_c_t))
     prog["t"].value = tuple(float(x) for x in t_c)
     prog["nf"].value = (near, far)
     prog["sun"].value = tuple(float(x) for x in lighting.sun_c)
@@ -338,7 +343,7 @@ def render_target(
     prog["mats"].write(mats.tobytes())
     prog["noise_n"].value = float(NOISE_N)
     prog["crease_mean"].value = float(CREASE_MEAN)
-    prog["crot"].write(_m3(CRINKLE_ROT))
+    prog["crot"].write(mat3_bytes(CRINKLE_ROT))
     prog["octaves"].write(np.array(CRINKLE_OCTAVES, dtype="f4").tobytes())
     st.noise.use(location=0)
     prog["noise"].value = 0
@@ -348,9 +353,9 @@ def render_target(
     basis, centre, r = shadow_setup(mesh, R_c_t, t_c, lighting.sun_c)
     if settings.shadows:
         sp = st.sprog
-        sp["R"].write(_m3(R_c_t))
+        sp["R"].write(mat3_bytes(R_c_t))
         sp["t"].value = tuple(float(x) for x in t_c)
-        sp["lbasis"].write(_m3(basis))
+        sp["lbasis"].write(mat3_bytes(basis))
         sp["lcentre"].value = tuple(float(x) for x in centre)
         sp["lr"].value = float(r)
         sfbo.use()
@@ -360,7 +365,7 @@ def render_target(
         sfbo.clear(depth=1.0)
         svao.render(moderngl.TRIANGLES)
     prog["use_shadow"].value = 1 if settings.shadows else 0
-    prog["lbasis"].write(_m3(basis))
+    prog["lbasis"].write(mat3_bytes(basis))
     prog["lcentre"].value = tuple(float(x) for x in centre)
     prog["lr"].value = float(r)
     prog["lsize"].value = float(S)
