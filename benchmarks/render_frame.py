@@ -1,27 +1,39 @@
 """Median time of one rendered 752 x 580 frame (PRISMA camera, Tango at 10 m, sensor on), per
-backend, on black and in front of the Earth (700 km, looking down).
+backend, on black and in front of the Earth (700 km, looking 30 deg above nadir).
 
-Run: .venv/bin/python benchmarks/render_frame.py [repeats]  (prints JSON, medians in ms, with
-the per-stage medians; the first frame of each case, which creates the GL context, compiles the
-shaders and builds the texture caches, is not timed)
+Cases: "gl" / "gl+earth" (target and Earth on the GL context), "numpy" / "numpy+earth", and
+"gl+numpy-earth": the GL target over the numpy Earth, which is what "gl+earth" was before the
+Earth had a shader (measured in the same run, so the two sit side by side). The cases run
+interleaved, frame by frame, so that a load from other jobs weighs on all of them alike; the
+first frame of each case (GL context, shader compilation, texture caches) is not timed.
+
+Run: .venv/bin/python benchmarks/render_frame.py [frames] [--out PATH]
+(prints a table; writes JSON, medians in ms with the per-stage medians, to PATH, default
+benchmarks/results/render_frame_<date>.json)
 """
 
 from __future__ import annotations
 
+import argparse
+import datetime
 import json
-import sys
+import os
 import time
+from pathlib import Path
 
 import numpy as np
 
 from spacepose.camera import load_camera
 from spacepose.models import load_mesh
-from spacepose.render import EarthView, gl_available, render
+from spacepose.render import EarthView, gl_available, gl_backend, gl_earth, render
 from spacepose.render.earth import EARTH_RADIUS_M, bluemarble_available
 from spacepose.rotations import quat_from_rotvec
 
+RESULTS = Path(__file__).resolve().parent / "results"
 
-def main(repeats: int = 15) -> dict:
+
+def scene():
+    """(camera, mesh, q_c_t, t_c, sun_c, EarthView) of the benchmark frame."""
     cam = load_camera("prisma")
     mesh = load_mesh("tango-speed")
     q = quat_from_rotvec(np.array([2.2, -0.4, 0.3]))
@@ -32,34 +44,90 @@ def main(repeats: int = 15) -> dict:
     earth = EarthView.looking(
         r_i, np.cos(off) * nadir + np.sin(off) * np.array([0.0, 0.0, 1.0]), up_i=[0, 0, 1]
     )
-    sun = earth.sun_c_from_eci([0.75, 0.35, 0.55])
-    out = {
+    return cam, mesh, q, t, earth.sun_c_from_eci([0.75, 0.35, 0.55]), earth
+
+
+def _cases(with_gl: bool) -> dict:
+    """name -> (backend, with Earth, GL Earth allowed)."""
+    cases = {}
+    if with_gl:
+        cases |= {"gl": ("gl", False, True), "gl+earth": ("gl", True, True)}
+        cases["gl+numpy-earth"] = ("gl", True, False)
+    return cases | {"numpy": ("numpy", False, True), "numpy+earth": ("numpy", True, True)}
+
+
+def _frame(case, args, seed):
+    """(total s, per-stage s) of one render of `case`."""
+    backend, with_earth, gl_earth_on = case
+    cam, mesh, q, t, sun, earth = args
+    real = gl_earth.available
+    if not gl_earth_on:
+        gl_earth.available = lambda: False  # the numpy Earth behind the GL target
+    try:
+        t0 = time.perf_counter()
+        res = render(
+            mesh, cam, q, t, sun, earth=earth if with_earth else None, backend=backend, rng=seed
+        )
+        return time.perf_counter() - t0, res.timings_s
+    finally:
+        gl_earth.available = real
+
+
+def main(frames: int = 30) -> dict:
+    args = scene()
+    cases = _cases(gl_available())
+    for case in cases.values():
+        _frame(case, args, 0)  # warm-up
+    load0 = os.getloadavg()
+    total = {k: [] for k in cases}
+    stages = {k: {} for k in cases}
+    for i in range(frames):
+        for name, case in cases.items():
+            dt, st = _frame(case, args, i + 1)
+            total[name].append(dt)
+            for k, v in st.items():
+                stages[name].setdefault(k, []).append(v)
+    cam = args[0]
+    return {
+        "date": datetime.date.today().isoformat(),
         "image": f"{cam.width}x{cam.height}",
+        "frames": frames,
         "earth_texture": "bluemarble" if bluemarble_available() else "procedural",
-        "cases": {},
-    }
-    backends = (["gl"] if gl_available() else []) + ["numpy"]
-    for be in backends:
-        for with_earth in (False, True):
-            ev = earth if with_earth else None
-            render(mesh, cam, q, t, sun, earth=ev, backend=be, rng=0)  # warm-up
-            total, stages = [], {}
-            for i in range(repeats):
-                t0 = time.perf_counter()
-                res = render(mesh, cam, q, t, sun, earth=ev, backend=be, rng=i)
-                total.append(time.perf_counter() - t0)
-                for k, v in res.timings_s.items():
-                    stages.setdefault(k, []).append(v)
-            key = f"{be}{'+earth' if with_earth else ''}"
-            out["cases"][key] = {
-                "median_ms": round(1e3 * float(np.median(total)), 1),
+        "gl_renderer": gl_backend.renderer_name() if gl_available() else None,
+        "cpu_count": os.cpu_count(),
+        "loadavg_1min_before_after": [round(load0[0], 2), round(os.getloadavg()[0], 2)],
+        "cases": {
+            name: {
+                "median_ms": round(1e3 * float(np.median(total[name])), 1),
+                "p90_ms": round(1e3 * float(np.percentile(total[name], 90)), 1),
                 "stages_median_ms": {
-                    k: round(1e3 * float(np.median(v)), 1) for k, v in stages.items()
+                    k: round(1e3 * float(np.median(v)), 1) for k, v in stages[name].items()
                 },
             }
-    return out
+            for name in cases
+        },
+    }
+
+
+def table(out: dict) -> str:
+    """The cases as a text table (ms)."""
+    keys = sorted({k for c in out["cases"].values() for k in c["stages_median_ms"]})
+    head = f"{'case':<16}{'median':>8}{'p90':>8}" + "".join(f"{k:>12}" for k in keys)
+    rows = [head]
+    for name, c in out["cases"].items():
+        st = "".join(f"{c['stages_median_ms'].get(k, float('nan')):>12.1f}" for k in keys)
+        rows.append(f"{name:<16}{c['median_ms']:>8.1f}{c['p90_ms']:>8.1f}{st}")
+    return "\n".join(rows)
 
 
 if __name__ == "__main__":
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 15
-    print(json.dumps(main(n), indent=2))
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("frames", nargs="?", type=int, default=30)
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args()
+    res = main(a.frames)
+    path = a.out or RESULTS / f"render_frame_{res['date']}.json"
+    path.write_text(json.dumps(res, indent=2) + "\n")
+    print(table(res))
+    load = res["loadavg_1min_before_after"]
+    print(f"({res['image']}, {res['frames']} frames, {res['gl_renderer']}, load {load}; {path})")

@@ -358,6 +358,51 @@ def test_render_draws_the_earth_with_the_backend_of_the_target(monkeypatch):
     assert res.backend == "gl" and res.earth_mask.all() and len(calls) == 1
 
 
+@gl
+@needs_gl
+def test_gl_earth_plane_sorted_passes_equal_one_pass(monkeypatch):
+    """Shading the pixels by plane set (only the fetches a pixel needs) gives the very image of
+    the one-pass shader, the fallback for a driver where the sorted passes leave a pixel."""
+    from spacepose.render import gl_earth
+
+    cam = load_camera("speedplus").scaled(0.25)
+    view = _terminator_scene()
+    sun_c = view.sun_c_from_eci([-0.2, 0.0, 1.0])
+    sorted_ = gl_earth.render_earth(view, cam, sun_c)
+    monkeypatch.setattr(gl_earth._earth_gl(), "sorted", False)
+    one = gl_earth.render_earth(view, cam, sun_c)
+    assert np.array_equal(sorted_[0], one[0]) and np.array_equal(sorted_[1], one[1])
+    # a pixel left unshaded by the sorted passes is caught (NaN) and the one pass used
+    monkeypatch.setattr(gl_earth._earth_gl(), "sorted", True)
+    monkeypatch.setattr(gl_earth, "_run", _skipping(gl_earth._run, skip=1))
+    again = gl_earth.render_earth(view, cam, sun_c)
+    assert np.array_equal(again[0], one[0]) and not gl_earth._earth_gl().sorted
+
+
+@gl
+@needs_gl
+def test_gl_earth_16_bit_texture_like_numpy(monkeypatch):
+    """The Blue Marble path (a 16-bit two-channel texture, here a stand-in made of the
+    procedural map) draws the same on both backends."""
+    from spacepose.render import earth as earth_mod
+    from spacepose.render import gl_earth
+
+    fake = np.rint(np.clip(earth_mod._procedural_maps(3), 0, 1) * 65535).astype(np.uint16)
+    monkeypatch.setitem(earth_mod._CACHE, "bm", fake)
+    monkeypatch.setattr(gl_earth._earth_gl(), "textures", dict(gl_earth._earth_gl().textures))
+    cam = load_camera("prisma").scaled(0.25)
+    r_i = np.array([EARTH_RADIUS_M + 700e3, 0.0, 0.0])
+    view = EarthView.looking(r_i, [-1.0, 0.1, 0.4], up_i=[0, 0, 1], texture="bluemarble")
+    sun_c = view.sun_c_from_eci([0.3, 0.2, 1.0])
+    a = earth_mod.render_earth(view, cam, sun_c)
+    b = gl_earth.render_earth(view, cam, sun_c)
+    assert float(a[0].mean()) > 0.01 and np.abs(a[0] - b[0]).max() < 1e-3  # measured 2.2e-4
+
+
+def _skipping(run, skip):
+    return lambda e, k, tex, uni: None if k == skip else run(e, k, tex, uni)
+
+
 def test_bluemarble_loads_without_basemap():
     from spacepose.render.earth import _bluemarble, bluemarble_available
 

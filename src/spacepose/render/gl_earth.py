@@ -1,15 +1,19 @@
-"""The Earth on the OpenGL context: `earth.shade_terms` as one fragment shader.
+"""The Earth on the OpenGL context: `earth.shade_terms` as a fragment shader.
 
-A full-screen pass over the shading grid (the camera scaled by `resolution`) casts each pixel's
+Full-screen passes over the shading grid (the camera scaled by `resolution`) cast each pixel's
 ray (a texture of the real, distorted rays of the camera) against the sphere: exact on the limb,
-no mesh. It evaluates what costs in numpy: latitude/longitude, the ground and cloud textures, the
+no mesh. They evaluate what costs in numpy: latitude/longitude, the ground and cloud textures, the
 triplanar detail from an explicit mip chain (stored pre-scaled by 1.15^level so that one
 trilinear fetch per plane is `earth._triplanar`'s tent between two levels), glint, haze and the
 sky glow, and returns (cloud field, surface radiance without and per unit of cloud relief,
-glow). The rest is the numpy code of `earth.render_earth_with`, shared by both backends: the
-blurred cloud relief, the bilinear upsampling, the per-pixel analytic limb coverage.
+glow). llvmpipe (software GL) executes both sides of every branch, but skips pixel blocks that
+fail an early depth test: a first pass writes, as depth, the set of triplanar planes each pixel
+uses (a plane's weight is zero where |n_i| <= 0.5), then one program per set shades only the
+pixels of its set (depth test EQUAL) with only its texture fetches: mostly one plane of three,
+the same sums. The rest is the numpy code of `earth.render_earth_with`, shared by both
+backends: the blurred cloud relief, the bilinear upsampling, the per-pixel analytic limb coverage.
 
-The program, the textures (uploaded once) and the framebuffer are cached on the GL state of the
+The programs, the textures (uploaded once) and the framebuffer are cached on the GL state of the
 (process, thread). The formulas are those of earth.py (kept in step by hand;
 tests/test_render.py renders both and compares).
 """
@@ -38,14 +42,14 @@ from .scene import camera_rays
 
 _VS = """
 #version 330
+uniform float depth;  // window depth of the pass (its plane set / 8)
 void main() {
     vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
-    gl_Position = vec4(2.0 * p - 1.0, 0.0, 1.0);
+    gl_Position = vec4(2.0 * p - 1.0, 2.0 * depth - 1.0, 1.0);
 }
 """
 
-_FS_SHADE = """
-#version 330
+_HEAD = """
 uniform sampler2D rays;
 uniform sampler2D ground;
 uniform sampler2D clouds;
@@ -66,9 +70,48 @@ uniform float top;
 uniform vec4 lay[3];
 uniform float lamp[3];
 out vec4 frag;
-
 const float PI = 3.14159265358979;
 
+// the ray of the pixel against the unit sphere (ECEF, Earth radii): direction d, b = d.o,
+// distance t to the hit (or to the closest approach of a miss), that point p and its normal n
+void cast_ray(out vec3 d, out float b, out float t, out vec3 p, out vec3 n) {
+    vec3 r = texelFetch(rays, ivec2(gl_FragCoord.xy), 0).xyz;
+    d = A * r;
+    b = dot(d, o);
+    float disc = b * b - c0;
+    t = max(-b - sqrt(max(disc, 0.0)), 0.0);
+    p = o + t * d;
+    n = p * (1.0 / length(p));
+}
+
+// triplanar weights before normalisation: a plane is used where |n_i| > 0.5
+vec3 plane_weights(vec3 n) {
+    vec3 w3 = max(abs(n) - 0.5, 0.0);
+    return w3 * w3;
+}
+"""
+
+# pass 1: the set of planes each pixel uses, as its depth (1..7) / 8
+_FS_PLANES = (
+    "#version 330\n"
+    + _HEAD
+    + """
+void main() {
+    vec3 d, p, n;
+    float b, t;
+    cast_ray(d, b, t, p, n);
+    vec3 w3 = plane_weights(n);
+    int code = (w3.x > 0.0 ? 1 : 0) + (w3.y > 0.0 ? 2 : 0) + (w3.z > 0.0 ? 4 : 0);
+    gl_FragDepth = float(code) / 8.0;
+    frag = vec4(uintBitsToFloat(0x7fc00000u));  // NaN until a set's program shades the pixel
+}
+"""
+)
+
+# pass 2, once per plane set PLANES (depth test EQUAL: each pixel shaded once, with its planes)
+_FS_SHADE = (
+    _HEAD
+    + """
 float triplanar(int l, vec3 w3, vec3 pos, float lf) {
     // the mip levels are stored pre-scaled by 1.15^level: one trilinear fetch per plane blends
     // the two levels of the footprint like earth._triplanar's tent; beyond the last level the
@@ -79,9 +122,16 @@ float triplanar(int l, vec3 w3, vec3 pos, float lf) {
     vec2 uv0 = vec2(pos.y * L.x - pos.z * L.y, pos.y * L.y + pos.z * L.x) + L.z;
     vec2 uv1 = vec2(pos.z * L.x - pos.x * L.y, pos.z * L.y + pos.x * L.x) + L.z;
     vec2 uv2 = vec2(pos.x * L.x - pos.y * L.y, pos.x * L.y + pos.y * L.x) + L.z;
-    float s = w3.x * textureLod(tile, fract(uv0), lod).r;
+    float s = 0.0;
+#if (PLANES & 1) != 0
+    s += w3.x * textureLod(tile, fract(uv0), lod).r;
+#endif
+#if (PLANES & 2) != 0
     s += w3.y * textureLod(tile, fract(uv1), lod).r;
+#endif
+#if (PLANES & 4) != 0
     s += w3.z * textureLod(tile, fract(uv2), lod).r;
+#endif
     return fade * s;
 }
 
@@ -91,14 +141,10 @@ float sstep(float e0, float e1, float x) {
 }
 
 void main() {
-    vec3 r = texelFetch(rays, ivec2(gl_FragCoord.xy), 0).xyz;
-    vec3 d = A * r;
-    float b = dot(d, o);
-    float disc = b * b - c0;
-    float t = max(-b - sqrt(max(disc, 0.0)), 0.0);
-    vec3 p = o + t * d;
+    vec3 d, p, n;
+    float b, t;
+    cast_ray(d, b, t, p, n);
     float pn = length(p);
-    vec3 n = p * (1.0 / pn);
     bool toward = b < 0.0;
     float lat = asin(clamp(n.z, -1.0, 1.0));
     float lon = atan(n.y, n.x);
@@ -109,8 +155,7 @@ void main() {
     float mu = max(-dot(d, n), 0.02);
     float lf = log2(max(t * re_km / fx / mu, 1e-6));
     vec3 pos = n * re_km;
-    vec3 w3 = max(abs(n) - 0.5, 0.0);
-    w3 *= w3;
+    vec3 w3 = plane_weights(n);
     w3 /= max(w3.x + w3.y + w3.z, 1e-12);
     float cdet = triplanar(0, w3, pos, lf) + triplanar(1, w3, pos, lf);
     float gdet = triplanar(2, w3, pos, lf);
@@ -143,6 +188,7 @@ void main() {
     frag = vec4(val, s0, s1, glow);
 }
 """
+)
 
 
 def _camera_key(camera: Camera) -> tuple:
@@ -154,11 +200,17 @@ class _EarthGL:
 
     def __init__(self, ctx):
         self.ctx = ctx
-        self.prog = ctx.program(vertex_shader=_VS, fragment_shader=_FS_SHADE)
-        self.vao = ctx.vertex_array(self.prog, [])
+        srcs = {0: _FS_PLANES} | {
+            k: f"#version 330\n#define PLANES {k}\n{_FS_SHADE}" for k in range(1, 8)
+        }
+        self.progs = {
+            k: ctx.program(vertex_shader=_VS, fragment_shader=fs) for k, fs in srcs.items()
+        }
+        self.vaos = {k: ctx.vertex_array(p, []) for k, p in self.progs.items()}
         self.textures: dict[tuple, object] = {}
         self.targets: dict[tuple, tuple] = {}
         self.tile = self._tile()
+        self.sorted = True  # the plane-set passes work on this driver
 
     def _texture(self, key, make):
         tex = self.textures.get(key)
@@ -214,7 +266,7 @@ class _EarthGL:
         return self._texture(("rays", *_camera_key(camera)), make)
 
     def target(self, w: int, h: int):
-        """An RGBA32F framebuffer of w x h, cached by size."""
+        """An RGBA32F framebuffer of w x h with a depth buffer, cached by size."""
         fbo = self.targets.get((w, h))
         if fbo is None:
             if len(self.targets) > 8:
@@ -222,7 +274,8 @@ class _EarthGL:
                     f.release()
                 self.targets.clear()
             fbo = self.ctx.framebuffer(
-                color_attachments=[self.ctx.renderbuffer((w, h), 4, dtype="f4")]
+                color_attachments=[self.ctx.renderbuffer((w, h), 4, dtype="f4")],
+                depth_attachment=self.ctx.depth_renderbuffer((w, h)),
             )
             self.targets[(w, h)] = fbo
         return fbo
@@ -267,20 +320,22 @@ def _layer_uniforms():
     return np.array(rows, "f4"), np.array(amps, "f4")
 
 
-def _run(e: _EarthGL, fbo, w: int, h: int, textures: dict, uniforms: dict):
-    """One full-screen pass of the shading program into `fbo` (w x h)."""
-    prog = e.prog
+def _run(e: _EarthGL, k: int, textures: dict, uniforms: dict):
+    """One full-screen pass of program k (0: the plane sets, 1..7: shading) at depth k / 8."""
+    prog = e.progs[k]
     for unit, (uname, tex) in enumerate(textures.items()):
-        tex.use(location=unit)
-        prog[uname].value = unit
-    for uname, v in uniforms.items():
+        if prog.get(uname, None) is not None:
+            tex.use(location=unit)
+            prog[uname].value = unit
+    for uname, v in {**uniforms, "depth": k / 8.0}.items():
+        u = prog.get(uname, None)
+        if u is None:
+            continue
         if isinstance(v, bytes):
-            prog[uname].write(v)
+            u.write(v)
         else:
-            prog[uname].value = v
-    fbo.use()
-    fbo.viewport = (0, 0, w, h)
-    e.vao.render(vertices=3)
+            u.value = v
+    e.vaos[k].render(vertices=3)
 
 
 def _shade_uniforms(view: EarthView, lo: Camera, s_c: np.ndarray) -> dict:
@@ -304,17 +359,49 @@ def _shade_uniforms(view: EarthView, lo: Camera, s_c: np.ndarray) -> dict:
     }
 
 
+def _read(fbo, w: int, h: int) -> np.ndarray:
+    return np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32).reshape(h, w, 4)
+
+
+def _shade_sorted(e: _EarthGL, fbo, tex: dict, uni: dict) -> np.ndarray | None:
+    """The shading, pixels sorted by plane set (see the module doc); None if a pixel was left."""
+    ctx = e.ctx
+    w, h = fbo.size
+    fbo.depth_mask = True
+    fbo.use()
+    ctx.depth_func = "1"
+    _run(e, 0, tex, uni)
+    fbo.depth_mask = False
+    fbo.use()
+    ctx.depth_func = "=="
+    for k in range(1, 8):
+        _run(e, k, tex, uni)
+    ctx.depth_func = "<"
+    fbo.depth_mask = True
+    buf = _read(fbo, w, h)
+    return None if np.isnan(buf[..., 0]).any() else buf
+
+
 def _shade_gl(view: EarthView, lo: Camera, s_c: np.ndarray):
     """`earth.shade_terms` on the GL context: (val, s0, s1, glow) (h, w) float32 each."""
     import moderngl
 
     e = _earth_gl()
-    e.ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
+    ctx = e.ctx
+    ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+    ctx.enable(moderngl.DEPTH_TEST)
     w, h = lo.width, lo.height
     fbo = e.target(w, h)
     tex = {"rays": e.rays(lo), "ground": e.ground(view), "clouds": e.clouds(view), "tile": e.tile}
-    _run(e, fbo, w, h, tex, _shade_uniforms(view, lo, s_c))
-    buf = np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32).reshape(h, w, 4)
+    uni = _shade_uniforms(view, lo, s_c)
+    fbo.use()
+    fbo.viewport = (0, 0, w, h)
+    buf = _shade_sorted(e, fbo, tex, uni) if e.sorted else None
+    if buf is None:  # a pixel no set program shaded (a driver's depth precision): one pass
+        e.sorted = False
+        ctx.disable(moderngl.DEPTH_TEST)
+        _run(e, 7, tex, uni)
+        buf = _read(fbo, w, h)
     return tuple(np.ascontiguousarray(buf[..., i]) for i in range(4))
 
 
