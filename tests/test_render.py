@@ -201,6 +201,24 @@ def test_gl_context_reused_and_works_in_a_fresh_process():
     assert out[0] == "gl" and int(out[1]) > 100 and out[1] == out[2]
 
 
+@gl
+@needs_gl
+def test_gl_target_window_reuses_a_larger_framebuffer(monkeypatch):
+    """A target window that shrinks renders into the cached larger buffers (no allocation per
+    frame size) and gives the very image of a fresh buffer."""
+    cam = load_camera("prisma").scaled(0.5)
+    st = gl_backend._state()
+    monkeypatch.setattr(st, "fbos", {})
+    far = (box_mesh(), cam, [1, 0, 0, 0], [0.1, 0, 12], [0, 0, -1])
+    small = render(*far, settings=NOISELESS, backend="gl")  # in a buffer of its own size
+    monkeypatch.setattr(st, "fbos", {})
+    render(box_mesh(), cam, [1, 0, 0, 0], [0, 0, 2.0], [0, 0, -1], settings=NOISELESS, backend="gl")
+    big = list(st.fbos)
+    again = render(*far, settings=NOISELESS, backend="gl")
+    assert list(st.fbos) == big and big[0][:2] == (cam.width, cam.height)
+    np.testing.assert_array_equal(small.radiance, again.radiance)
+
+
 # ---------------------------------------------------------------------------------------------
 # Earth
 # ---------------------------------------------------------------------------------------------

@@ -188,29 +188,39 @@ class _GLState:
         self.max_samples = int(ctx.max_samples)
         self.renderer = str(ctx.info.get("GL_RENDERER", "?"))
 
-    def framebuffers(self, w: int, h: int, samples: int):
-        key = (w, h, samples)
-        f = self.fbos.get(key)
-        if f is None:
-            ctx = self.ctx
-            if len(self.fbos) > 12:
-                for fb in self.fbos.values():
-                    for obj in fb[2]:
-                        obj.release()
-                self.fbos.clear()
-            color = ctx.renderbuffer((w, h), 4, samples=samples, dtype="f4")
-            depth = ctx.depth_renderbuffer((w, h), samples=samples)
-            fbo = ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
-            objs = [color, depth, fbo]
-            if samples > 1:
-                rcolor = ctx.renderbuffer((w, h), 4, dtype="f4")
-                rfbo = ctx.framebuffer(color_attachments=[rcolor])
-                objs += [rcolor, rfbo]
-            else:
-                rfbo = fbo
-            f = (fbo, rfbo, objs)
-            self.fbos[key] = f
+    def framebuffers(self, w: int, h: int, samples: int, max_w: int, max_h: int):
+        """(multisample fbo, resolved fbo) of at least w x h: the smallest cached one that fits,
+        else a new one of w x h rounded up to 128 px (at most max_w x max_h); the least recently
+        used beyond 4 is released. Render and read a (0, 0, w, h) viewport of it: a window that
+        changes size from frame to frame reuses the buffers (allocating them costs more than
+        drawing)."""
+        fits = [k for k in self.fbos if k[2] == samples and k[0] >= w and k[1] >= h]
+        if fits:
+            key = min(fits, key=lambda k: k[0] * k[1])
+            f = self.fbos.pop(key)
+        else:
+            key = (min(-(-w // 128) * 128, max(max_w, w)), min(-(-h // 128) * 128, max(max_h, h)))
+            key += (samples,)
+            f = self._new_framebuffers(*key)
+            while len(self.fbos) >= 4:
+                for obj in self.fbos.pop(next(iter(self.fbos)))[2]:
+                    obj.release()
+        self.fbos[key] = f  # most recently used last
         return f[0], f[1]
+
+    def _new_framebuffers(self, w: int, h: int, samples: int):
+        ctx = self.ctx
+        color = ctx.renderbuffer((w, h), 4, samples=samples, dtype="f4")
+        depth = ctx.depth_renderbuffer((w, h), samples=samples)
+        fbo = ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+        objs = [color, depth, fbo]
+        if samples > 1:
+            rcolor = ctx.renderbuffer((w, h), 4, dtype="f4")
+            rfbo = ctx.framebuffer(color_attachments=[rcolor])
+            objs += [rcolor, rfbo]
+        else:
+            rfbo = fbo
+        return fbo, rfbo, objs
 
     def shadow_map(self, size: int):
         s = self.shadow.get(size)
@@ -393,16 +403,17 @@ def render_target(
     v0 = min(v0, H - h)
     prog["kx"].value = (K[0, 0], K[0, 1], K[0, 2] - u0 + 0.5, float(w))
     prog["ky"].value = (K[1, 1], K[1, 2] - v0 + 0.5, float(h), 0.0)
-    fbo, rfbo = st.framebuffers(w, h, samples)
+    fbo, rfbo = st.framebuffers(w, h, samples, W, H)
     fbo.use()
     fbo.viewport = (0, 0, w, h)
     ctx.enable(moderngl.DEPTH_TEST)
     ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
-    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=(0, 0, w, h))
     vao.render(moderngl.TRIANGLES)
     if rfbo is not fbo:
         ctx.copy_framebuffer(rfbo, fbo)
-    buf = np.frombuffer(rfbo.read(components=4, dtype="f4"), dtype=np.float32).reshape(h, w, 4)
+    buf = rfbo.read(viewport=(0, 0, w, h), components=4, dtype="f4")
+    buf = np.frombuffer(buf, dtype=np.float32).reshape(h, w, 4)
     a = np.clip(buf[..., 3], 0.0, 1.0)
     radiance[v0 : v0 + h, u0 : u0 + w] = buf[..., 0]
     alpha[v0 : v0 + h, u0 : u0 + w] = a
