@@ -317,7 +317,7 @@ def _within_rounding(mean, p999):
 @pytest.mark.parametrize("camname, scale", [("prisma", 0.5), ("speedplus", 0.25)])
 def test_gl_earth_agrees_with_numpy(tango, camname, scale):
     """Same scene, Earth shaded by the GL shader and by numpy: the noiseless 8-bit images agree
-    to rounding (measured: mean 0.001-0.005 grey levels, 99.9th percentile 1), the masks and the
+    to rounding (measured: mean 0.0006-0.0013 grey levels, 99.9th percentile 0-1), masks and
     limb coincide. The same comparison flags an error of 0.002 rad in the Earth rotation angle
     (27 s of rotation: 99.9th percentile 5-6 grey levels) or of 1 deg in the Sun (mean 1.4-1.9
     grey levels) in one path: its tolerance has teeth."""
