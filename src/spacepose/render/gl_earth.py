@@ -215,9 +215,10 @@ class _EarthGL:
     def _texture(self, key, make):
         tex = self.textures.get(key)
         if tex is None:
-            if len(self.textures) > 24:  # rays of many cameras: drop them
-                for k in [k for k in self.textures if k[0] == "rays"]:
-                    self.textures.pop(k).release()
+            if len(self.textures) > 24:  # many cameras or seeds: start again
+                for t in self.textures.values():
+                    t.release()
+                self.textures.clear()
             tex = make()
             self.textures[key] = tex
         return tex
@@ -271,7 +272,8 @@ class _EarthGL:
         if fbo is None:
             if len(self.targets) > 8:
                 for f in self.targets.values():
-                    f.release()
+                    for obj in (*f.color_attachments, f.depth_attachment, f):
+                        obj.release()
                 self.targets.clear()
             fbo = self.ctx.framebuffer(
                 color_attachments=[self.ctx.renderbuffer((w, h), 4, dtype="f4")],
