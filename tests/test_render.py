@@ -204,19 +204,23 @@ def test_gl_context_reused_and_works_in_a_fresh_process():
 @gl
 @needs_gl
 def test_gl_target_window_reuses_a_larger_framebuffer(monkeypatch):
-    """A target window that shrinks renders into the cached larger buffers (no allocation per
-    frame size) and gives the very image of a fresh buffer."""
+    """A target window renders into a cached buffer that fits with < 25 % more pixels (a
+    window that changes size from frame to frame does not allocate each time) and gives the
+    very image of a buffer of its own size; the least recently used buffer beyond 8 goes."""
     cam = load_camera("prisma").scaled(0.5)
     st = gl_backend._state()
     monkeypatch.setattr(st, "fbos", {})
     far = (box_mesh(), cam, [1, 0, 0, 0], [0.1, 0, 12], [0, 0, -1])
-    small = render(*far, settings=NOISELESS, backend="gl")  # in a buffer of its own size
+    own = render(*far, settings=NOISELESS, backend="gl")
+    ((w, h, samples),) = st.fbos
     monkeypatch.setattr(st, "fbos", {})
-    render(box_mesh(), cam, [1, 0, 0, 0], [0, 0, 2.0], [0, 0, -1], settings=NOISELESS, backend="gl")
-    big = list(st.fbos)
-    again = render(*far, settings=NOISELESS, backend="gl")
-    assert list(st.fbos) == big and big[0][:2] == (cam.width, cam.height)
-    np.testing.assert_array_equal(small.radiance, again.radiance)
+    st.framebuffers(w, int(1.25 * h), samples)
+    reused = render(*far, settings=NOISELESS, backend="gl")
+    assert list(st.fbos) == [(w, int(1.25 * h), samples)]
+    np.testing.assert_array_equal(own.radiance, reused.radiance)
+    for i in range(10):
+        st.framebuffers(64 + 64 * i, 64, samples)
+    assert len(st.fbos) == 8 and (w, int(1.25 * h), samples) not in st.fbos
 
 
 # ---------------------------------------------------------------------------------------------

@@ -188,21 +188,22 @@ class _GLState:
         self.max_samples = int(ctx.max_samples)
         self.renderer = str(ctx.info.get("GL_RENDERER", "?"))
 
-    def framebuffers(self, w: int, h: int, samples: int, max_w: int, max_h: int):
-        """(multisample fbo, resolved fbo) of at least w x h: the smallest cached one that fits,
-        else a new one of w x h rounded up to 128 px (at most max_w x max_h); the least recently
-        used beyond 4 is released. Render and read a (0, 0, w, h) viewport of it: a window that
-        changes size from frame to frame reuses the buffers (allocating them costs more than
-        drawing)."""
-        fits = [k for k in self.fbos if k[2] == samples and k[0] >= w and k[1] >= h]
+    def framebuffers(self, w: int, h: int, samples: int):
+        """(multisample fbo, resolved fbo) of at least w x h: a cached one that fits with at
+        most 25 % more pixels (resolving costs per pixel), else a new one of w x h; the least
+        recently used beyond 8 is released. Render and read a (0, 0, w, h) viewport of it."""
+        fits = [
+            k
+            for k in self.fbos
+            if k[2] == samples and k[0] >= w and k[1] >= h and k[0] * k[1] <= 1.25 * w * h
+        ]
         if fits:
             key = min(fits, key=lambda k: k[0] * k[1])
             f = self.fbos.pop(key)
         else:
-            key = (min(-(-w // 128) * 128, max(max_w, w)), min(-(-h // 128) * 128, max(max_h, h)))
-            key += (samples,)
+            key = (w, h, samples)
             f = self._new_framebuffers(*key)
-            while len(self.fbos) >= 4:
+            while len(self.fbos) >= 8:
                 for obj in self.fbos.pop(next(iter(self.fbos)))[2]:
                     obj.release()
         self.fbos[key] = f  # most recently used last
@@ -403,7 +404,7 @@ def render_target(
     v0 = min(v0, H - h)
     prog["kx"].value = (K[0, 0], K[0, 1], K[0, 2] - u0 + 0.5, float(w))
     prog["ky"].value = (K[1, 1], K[1, 2] - v0 + 0.5, float(h), 0.0)
-    fbo, rfbo = st.framebuffers(w, h, samples, W, H)
+    fbo, rfbo = st.framebuffers(w, h, samples)
     fbo.use()
     fbo.viewport = (0, 0, w, h)
     ctx.enable(moderngl.DEPTH_TEST)
