@@ -187,6 +187,7 @@ class _GLState:
         self.meshes: dict[int, tuple] = {}
         self.max_samples = int(ctx.max_samples)
         self.renderer = str(ctx.info.get("GL_RENDERER", "?"))
+        self.earth = None  # gl_earth's programs and textures, made on first use
 
     def framebuffers(self, w: int, h: int, samples: int):
         """(multisample fbo, resolved fbo) of at least w x h: a cached one that fits with at
