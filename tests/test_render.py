@@ -201,6 +201,28 @@ def test_gl_context_reused_and_works_in_a_fresh_process():
     assert out[0] == "gl" and int(out[1]) > 100 and out[1] == out[2]
 
 
+@gl
+@needs_gl
+def test_gl_target_window_reuses_a_larger_framebuffer(monkeypatch):
+    """A target window renders into a cached buffer that fits with < 25 % more pixels (a
+    window that changes size from frame to frame does not allocate each time) and gives the
+    very image of a buffer of its own size; the least recently used buffer beyond 8 goes."""
+    cam = load_camera("prisma").scaled(0.5)
+    st = gl_backend._state()
+    monkeypatch.setattr(st, "fbos", {})
+    far = (box_mesh(), cam, [1, 0, 0, 0], [0.1, 0, 12], [0, 0, -1])
+    own = render(*far, settings=NOISELESS, backend="gl")
+    ((w, h, samples),) = st.fbos
+    monkeypatch.setattr(st, "fbos", {})
+    st.framebuffers(w, int(1.25 * h), samples)
+    reused = render(*far, settings=NOISELESS, backend="gl")
+    assert list(st.fbos) == [(w, int(1.25 * h), samples)]
+    np.testing.assert_array_equal(own.radiance, reused.radiance)
+    for i in range(10):
+        st.framebuffers(64 + 64 * i, 64, samples)
+    assert len(st.fbos) == 8 and (w, int(1.25 * h), samples) not in st.fbos
+
+
 # ---------------------------------------------------------------------------------------------
 # Earth
 # ---------------------------------------------------------------------------------------------
@@ -260,6 +282,147 @@ def test_earth_behind_target_composited_and_target_eclipsed():
     dark = render(mesh, cam, [1, 0, 0, 0], [0, 0, 10], -sun_c, view, settings=NOISELESS)
     assert lit.radiance[lit.mask].mean() > 5 * dark.radiance[dark.mask].mean()
     assert np.isfinite(lit.depth[lit.mask]).all() and np.isinf(lit.depth[lit.alpha == 0]).all()
+
+
+def _terminator_scene(gmst=0.3):
+    """700 km, looking 30 deg above nadir with the limb in view, the terminator across the
+    image (about 40 % of the Earth pixels lit), the limb lit, Tango in front."""
+    r_i = np.array([EARTH_RADIUS_M + 700e3, 0.0, 0.0])
+    a = np.radians(60.0)
+    return _earth([-np.cos(a), 0.15, np.sin(a)], r_i=r_i, gmst_rad=gmst)
+
+
+def _limb_rows(res, ref_mask):
+    """Per image column without target: the first row whose radiance reaches half of the
+    brightest radiance in the 5 rows below the limb of `ref_mask`."""
+    rows = []
+    for c in np.flatnonzero(ref_mask.any(axis=0) & ~res.mask.any(axis=0)):
+        v0 = int(np.argmax(ref_mask[:, c]))
+        if v0 < 3:
+            continue
+        col = res.radiance[max(v0 - 3, 0) : v0 + 5, c]
+        rows.append(v0 - 3 + int(np.argmax(col >= 0.5 * col.max())))
+    return np.array(rows)
+
+
+def _earth_agreement(a, b):
+    """(mean, 99.9th percentile) |grey difference| over the Earth pixels free of target."""
+    m = a.earth_mask & b.earth_mask & (a.alpha == 0) & (b.alpha == 0)
+    d = np.abs(a.image.astype(int) - b.image.astype(int))[m]
+    return float(d.mean()), float(np.percentile(d, 99.9))
+
+
+def _within_rounding(mean, p999):
+    return mean < 0.1 and p999 <= 1.0
+
+
+@gl
+@needs_gl
+@pytest.mark.parametrize("camname, scale", [("prisma", 0.5), ("speedplus", 0.25)])
+def test_gl_earth_agrees_with_numpy(tango, camname, scale):
+    """Same scene, Earth shaded by the GL shader and by numpy: the noiseless 8-bit images agree
+    to rounding (measured: mean 0.0006-0.0013 grey levels, 99.9th percentile 0-1), masks and
+    limb coincide. The same comparison flags an error of 0.002 rad in the Earth rotation angle
+    (27 s of rotation: 99.9th percentile 5-6 grey levels) or of 1 deg in the Sun (mean 1.4-1.9
+    grey levels) in one path: its tolerance has teeth."""
+    cam = load_camera(camname).scaled(scale)  # speedplus: lens distortion
+    q, t = quat_from_rotvec(np.array([2.2, -0.4, 0.3])), np.array([0.2, 0.1, 9.0])
+    view = _terminator_scene()
+    sun_i = np.array([-0.2, 0.0, 1.0])
+    args = (tango, cam, q, t, view.sun_c_from_eci(sun_i), view)
+    a = render(*args, settings=NOISELESS, backend="numpy")
+    b = render(*args, settings=NOISELESS, backend="gl")
+    earth = a.earth_mask & (a.alpha == 0)
+    assert 0.5 < earth.mean() and 0.2 < (a.image[earth] > 8).mean() < 0.8  # terminator in view
+    assert iou(a.earth_mask, b.earth_mask) > 0.98
+    assert _within_rounding(*_earth_agreement(a, b)), _earth_agreement(a, b)
+    la, lb = _limb_rows(a, a.earth_mask), _limb_rows(b, a.earth_mask)
+    assert len(la) > cam.width // 2 and np.abs(la - lb).max() <= 1
+    # the target occludes the Earth: where it covers a pixel fully, the Earth adds nothing
+    nofill = RenderSettings(sensor=None, earth_fill=0.0)
+    front = render(*args, settings=nofill, backend="gl")
+    bare = render(*args[:5], settings=nofill, backend="gl")
+    full = front.alpha >= 1.0
+    assert full.sum() > 100 and np.array_equal(front.radiance[full], bare.radiance[full])
+    # a wrong Earth rotation or Sun in one path would fail the tolerance above
+    rot = _terminator_scene(gmst=0.302)
+    wrong = render(
+        tango, cam, q, t, rot.sun_c_from_eci(sun_i), rot, settings=NOISELESS, backend="gl"
+    )
+    assert not _within_rounding(*_earth_agreement(a, wrong))
+    tilt = dcm_from_quat(quat_from_rotvec(np.radians(1.0) * np.array([0.0, 1.0, 0.0])))
+    wrong = render(
+        *args[:4], view.sun_c_from_eci(tilt @ sun_i), view, settings=NOISELESS, backend="gl"
+    )
+    assert not _within_rounding(*_earth_agreement(a, wrong))
+
+
+@gl
+@needs_gl
+def test_render_draws_the_earth_with_the_backend_of_the_target(monkeypatch):
+    from spacepose.render import earth as earth_mod
+    from spacepose.render import gl_earth
+
+    calls = []
+    monkeypatch.setattr(
+        gl_earth, "_shade_gl", lambda *a: calls.append(1) or earth_mod.shade_terms(*a)
+    )
+    cam = load_camera("prisma").scaled(0.25)
+    view = _earth([-1.0, 0, 0])
+    sun = view.sun_c_from_eci([1.0, 0.2, 0.3])
+    assert render(box_mesh(), cam, [1, 0, 0, 0], [0, 0, 10], sun, view, rng=0).backend == "gl"
+    assert len(calls) == 1
+    render(box_mesh(), cam, [1, 0, 0, 0], [0, 0, 10], sun, view, backend="numpy", rng=0)
+    assert len(calls) == 1
+    # no GL Earth here (e.g. the shader does not compile): numpy draws it behind the GL target
+    monkeypatch.setattr(gl_backend._state(), "earth", RuntimeError("no shader (simulated)"))
+    res = render(box_mesh(), cam, [1, 0, 0, 0], [0, 0, 10], sun, view, rng=0)
+    assert res.backend == "gl" and res.earth_mask.all() and len(calls) == 1
+
+
+@gl
+@needs_gl
+def test_gl_earth_plane_sorted_passes_equal_one_pass(monkeypatch):
+    """Shading the pixels by plane set (only the fetches a pixel needs) gives the very image of
+    the one-pass shader, the fallback for a driver where the sorted passes leave a pixel."""
+    from spacepose.render import gl_earth
+
+    cam = load_camera("speedplus").scaled(0.25)
+    view = _terminator_scene()
+    sun_c = view.sun_c_from_eci([-0.2, 0.0, 1.0])
+    sorted_ = gl_earth.render_earth(view, cam, sun_c)
+    monkeypatch.setattr(gl_earth._earth_gl(), "sorted", False)
+    one = gl_earth.render_earth(view, cam, sun_c)
+    assert np.array_equal(sorted_[0], one[0]) and np.array_equal(sorted_[1], one[1])
+    # a pixel left unshaded by the sorted passes is caught (NaN) and the one pass used
+    monkeypatch.setattr(gl_earth._earth_gl(), "sorted", True)
+    monkeypatch.setattr(gl_earth, "_run", _skipping(gl_earth._run, skip=1))
+    again = gl_earth.render_earth(view, cam, sun_c)
+    assert np.array_equal(again[0], one[0]) and not gl_earth._earth_gl().sorted
+
+
+@gl
+@needs_gl
+def test_gl_earth_16_bit_texture_like_numpy(monkeypatch):
+    """The Blue Marble path (a 16-bit two-channel texture, here a stand-in made of the
+    procedural map) draws the same on both backends."""
+    from spacepose.render import earth as earth_mod
+    from spacepose.render import gl_earth
+
+    fake = np.rint(np.clip(earth_mod._procedural_maps(3), 0, 1) * 65535).astype(np.uint16)
+    monkeypatch.setitem(earth_mod._CACHE, "bm", fake)
+    monkeypatch.setattr(gl_earth._earth_gl(), "textures", dict(gl_earth._earth_gl().textures))
+    cam = load_camera("prisma").scaled(0.25)
+    r_i = np.array([EARTH_RADIUS_M + 700e3, 0.0, 0.0])
+    view = EarthView.looking(r_i, [-1.0, 0.1, 0.4], up_i=[0, 0, 1], texture="bluemarble")
+    sun_c = view.sun_c_from_eci([0.3, 0.2, 1.0])
+    a = earth_mod.render_earth(view, cam, sun_c)
+    b = gl_earth.render_earth(view, cam, sun_c)
+    assert float(a[0].mean()) > 0.01 and np.abs(a[0] - b[0]).max() < 1e-3  # measured 2.2e-4
+
+
+def _skipping(run, skip):
+    return lambda e, k, tex, uni: None if k == skip else run(e, k, tex, uni)
 
 
 def test_bluemarble_loads_without_basemap():
