@@ -171,3 +171,33 @@ def test_bad_fixes_are_named(case):
     assert not res.ok and "too few" in res.reason
     with pytest.raises(InputError, match="n_fixes"):
         InitiationConfig(n_fixes=2)
+
+
+def test_a_prior_racing_towards_the_camera_does_not_break_the_fit(case):
+    """Monte Carlo draw 54 of roe3: -2.1 m/s along the boresight at 3.75 m range. Once the
+    window has slid (a first fit refused), the prior propagated to the first fix puts the
+    target behind the camera; the fit must still work (that crashed the run before) and start
+    its at-rest guess where pose initialization saw the target."""
+    from spacepose.analysis.campaign import drawn_initial_state
+    from spacepose.analysis.run import simulated_source
+
+    sc, truth, model, cam = case
+    st = settings_from_scenario(sc, seed=57)
+    errors = {
+        "position_m": [-0.069, -0.029, -0.004],
+        "attitude_deg": [-0.89, -1.0, -3.17],
+        "velocity_m_s": [-0.125, 0.314, -2.108],
+        "omega_deg_s": [-0.68, -1.26, 0.58],
+    }
+    prior = drawn_initial_state(truth, errors, st)
+    src = simulated_source(truth, model, cam, st)
+    ks = range(3, 8)
+    fixes = [
+        LineFix(float(truth.t_s[k]), src(k, geometry_at(truth, k), None)[0], geometry_at(truth, k))
+        for k in ks
+    ]
+    assert predicted_pose(prior, geometry_at(truth, 3))[1][2] < 0  # the prior: behind the camera
+    res = initiate(fixes, st.filter, prior, None, None, geometry_at(truth, 0))
+    assert res.ok, res.reason
+    e = _pose_error(res.state, truth, 7)
+    assert np.linalg.norm(e[:3]) < 0.2

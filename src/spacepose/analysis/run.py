@@ -383,7 +383,7 @@ def _run_filter(
     n = len(truth.t_s)
     cfg = settings.filter
     state = state0 or initial_state(truth, settings)
-    track = _TrackStart(settings, state)
+    track = _TrackStart(settings, state, geometry_at(truth, 0))
     out = dict(
         q=np.zeros((n, 4)),
         t=np.zeros((n, 3)),
@@ -419,7 +419,7 @@ def _run_filter(
             t_filter += time.perf_counter() - t0
         if track.mode == "lost" and settings.reacquire:
             state = carry_inertia(acquire(k), state)  # a new pose initialization
-            track.restart(state, truth.t_s[k])
+            track.restart(state, truth.t_s[k], geom)
             monitor = TrackMonitor()
         if k > 0 and truth.t_s[k] >= next_update - eps:
             next_update += settings.interval_s
@@ -506,16 +506,18 @@ class _TrackStart:
     verdict; a new pose initialization restarts the initiation when the run re-acquires).
     Every change is an event (t, kind, detail)."""
 
-    def __init__(self, settings: RunSettings, prior: FilterState):
+    def __init__(self, settings: RunSettings, prior: FilterState, geom: ServicerGeometry):
         self.config = settings.initiation
         self.inertia_prior = settings.inertia_prior
         self.events: list = []
         self.first_lost_at_s = self.first_lost_reason = None
         self.failures = 0
-        self.restart(prior, prior.t, initial=True)
+        self.restart(prior, prior.t, geom, initial=True)
 
-    def restart(self, prior: FilterState, t: float, initial: bool = False) -> None:
-        self.prior, self.fixes, self.failures = prior, [], 0
+    def restart(
+        self, prior: FilterState, t: float, geom: ServicerGeometry, initial: bool = False
+    ) -> None:
+        self.prior, self.prior_geom, self.fixes, self.failures = prior, geom, [], 0
         self.mode = "track" if self.config is None else "initiate"
         if not initial:
             self.events.append((float(t), "reacquired", "new pose initialization"))
@@ -527,7 +529,9 @@ class _TrackStart:
         self.fixes.append(fix)
         if len(self.fixes) < self.config.n_fixes:
             return None
-        res = initiate(self.fixes, cfg, self.prior, self.inertia_prior, self.config)
+        res = initiate(
+            self.fixes, cfg, self.prior, self.inertia_prior, self.config, self.prior_geom
+        )
         if res.ok:
             self.mode = "track"
             self.events.append((fix.t, "track", f"initiated from {len(self.fixes)} epochs"))

@@ -326,13 +326,23 @@ def _reference_state(fix0: PoseFix, prior, cfg: FilterConfig, config, inertia_pr
     return ref, ref.P[:N_ERR, :N_ERR]
 
 
-def _at_rest(ref: FilterState, geom: ServicerGeometry, cfg: FilterConfig) -> np.ndarray:
-    """Error x taking ref to the same pose with zero relative velocity and rate (the second
-    start of the fit: a slow target is nearer this than a prior with a large velocity error)."""
+def _at_rest(ref: FilterState, geom: ServicerGeometry, prior=None, prior_geom=None):
+    """Error x taking ref to a target at rest relative to the servicer (zero relative velocity
+    and rate) where pose initialization saw it: the prior's position at its own time (with
+    `prior_geom`) held in RTN, else ref's, with ref's attitude. A slow target is nearer this
+    than a prior with a large velocity error (the 1 m/s of Table 3 moves the prior's position a
+    metre a second). None when that position is not in front of the camera."""
     q, t = predicted_pose(ref, geom)
+    if prior is not None and prior_geom is not None:
+        _, t_p = predicted_pose(prior, prior_geom)
+        rho = prior_geom.R_c_rtn.T @ (t_p + prior_geom.R_c_s @ prior_geom.r_cam_s)
+        t = geom.R_c_rtn @ rho - geom.R_c_s @ geom.r_cam_s
+    if not t[2] > 0:
+        return None
     rest = initialize_state(ref.t, q, t, geom, rate_model=ref.rate_model)
     x = np.zeros(N_ERR)
     x[:6] = (rest.roe - ref.roe) * ref.a_ref
+    x[6:9] = 0.0
     x[9:] = rest.omega_t - ref.omega_t
     return x
 
@@ -358,6 +368,7 @@ def initiate(
     prior: FilterState | None = None,
     inertia_prior: InertiaPrior | None = None,
     initiation: InitiationConfig | None = None,
+    prior_geom: ServicerGeometry | None = None,
 ) -> Initiation:
     """Fit one trajectory to the fixes and return the filter state at the last fix.
 
@@ -369,8 +380,9 @@ def initiate(
     rest with a weak prior (`InitiationConfig`). Levenberg-Marquardt with central-difference
     sensitivities, over a window grown one fix at a time (each fit starts from the last, so the
     1 m/s a-priori velocity error of Table 3 never has to be absorbed over the whole window at
-    once), from three starts (the prior; the prior's pose at rest in translation with the
-    prior's rate; the prior's pose at rest), the lowest cost kept. The
+    once), from three starts (the prior; the target at rest where pose initialization saw it,
+    with the prior's rate; the same without rate: `_at_rest`, with `prior_geom` the servicer
+    geometry at the prior's time), the lowest cost kept. The
     posterior covariance (J^T J)^-1 at the first fix is carried to the last fix by `predict`,
     which adds the process noise. The inertia states (if any) keep the prior's, uncorrelated.
     ok = the residual chi-square (its dof = the number of scalar residuals) within its
@@ -405,9 +417,11 @@ def initiate(
             ) from None
     ref, P0 = _reference_state(fixes[0], prior, config, ini, inertia_prior)
     best = None
-    rest = _at_rest(ref, fixes[0].geom, config)
-    rest_translation = np.r_[rest[:9], np.zeros(3)]  # at rest, the prior's rate
-    for x_start in (np.zeros(N_ERR), rest_translation, rest):
+    starts = [np.zeros(N_ERR)]
+    rest = _at_rest(ref, fixes[0].geom, prior, prior_geom)
+    if rest is not None:
+        starts += [np.r_[rest[:9], np.zeros(3)], rest]  # at rest with the prior's rate; at rest
+    for x_start in starts:
         x = x_start
         for m in range(1, len(fixes) + 1):
             x, cost, J = _fit(ref, P0, fixes[:m], W_sqrt[:m], config, ini, x)
