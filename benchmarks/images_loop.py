@@ -20,12 +20,12 @@ import time
 
 import numpy as np
 
-from spacepose.analysis.images import TruthRenderer
 from spacepose.analysis.run import geometry_at, settings_from_scenario
 from spacepose.models import load_mesh, load_wireframe
 from spacepose.navigation import initialize_state, update_lines
 from spacepose.rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
 from spacepose.simulation import load_scenario, simulate_truth
+from spacepose.simulation.camera_feed import TruthRenderer
 from spacepose.vision.tracking import (
     TrackParams,
     _pair_geometry,

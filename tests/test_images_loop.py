@@ -3,26 +3,26 @@
 Rendered frames of Tango -> detected lines -> association with the filter's prediction -> MEKF.
 The filter never sees the truth: the image source is built from a renderer's `frame(k)` only
 (checked by construction below). Tests that need a pose initialisation use a STAND-IN for
-`vision.initialize_pose` (marked as such) so that they do not depend on its success rate; the
-real initialiser runs in the slow end-to-end test.
+`vision.initialize_pose` and for `navigation.initiation.initiate` (marked as such) so that they
+do not depend on their success rate; the real ones run in the slow end-to-end test.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
 
 from spacepose.analysis.images import (
     Frame,
+    FrameChecks,
     FrameRecorder,
     ImageLoopParams,
-    ImageTracker,
+    ImageNavigator,
+    Mode,
     TruthRenderer,
-    _overwrite_state,
-    acquire,
     frame_check,
     gap_intervals,
     gap_recovery,
@@ -35,8 +35,15 @@ from spacepose.camera import Camera, load_camera
 from spacepose.errors import InputError, NoPoseFound
 from spacepose.models import load_mesh, load_wireframe
 from spacepose.navigation import initialize_state, predicted_pose
+from spacepose.navigation.track_manager import ManagerParams, Reset, Skip
 from spacepose.render import EarthView, render
-from spacepose.rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
+from spacepose.rotations import (
+    dcm_from_quat,
+    quat_conj,
+    quat_from_rotvec,
+    quat_multiply,
+    rotvec_from_quat,
+)
 from spacepose.simulation import load_scenario, simulate_truth, with_overrides
 from spacepose.simulation.truth import Truth
 from spacepose.vision.tracking import (
@@ -138,6 +145,37 @@ def _stand_in_state(truth, k, pos_err=(0.01, -0.01, 0.03), att_err_deg=1.5, sig_
 _STATE_OPTIONS = settings_from_scenario(load_scenario("roe3")).state_options()
 
 
+@dataclass(frozen=True)
+class _Initiation:
+    state: object
+    ok: bool
+    chi2: float = 0.0
+    dof: int = 0
+    reason: str | None = None
+
+
+def stand_in_initiator(fixes, config, prior=None, inertia_prior=None):
+    """STAND-IN for navigation.initiation.initiate: the last fix, the relative rate and
+    velocity from the first and last fixes (finite differences, camera axes), broad sigma."""
+    f0, f1 = fixes[0], fixes[-1]
+    dt = f1.t - f0.t
+    w_c = rotvec_from_quat(quat_multiply(f1.q_c_t, quat_conj(f0.q_c_t))) / dt
+    state = initialize_state(
+        f1.t,
+        f1.q_c_t,
+        f1.t_c,
+        f1.geom,
+        v_c=(f1.t_c - f0.t_c) / dt,
+        omega_c=w_c,
+        sigma_pos_c=[0.02, 0.02, 0.1],
+        sigma_att_c=np.deg2rad([2.0] * 3),
+        sigma_vel_c=[0.02] * 3,
+        sigma_omega_c=np.deg2rad([1.0] * 3),
+        **({"inertia_prior": inertia_prior} if inertia_prior is not None else {}),
+    )
+    return _Initiation(state, True, 1.0, 6 * len(fixes) - 12)
+
+
 # ---------------------------------------------------------------------------------------------
 def test_association_recovers_model_edges_with_earth_clutter(cam, model, mesh):
     res = render(mesh, cam, Q_C_T, T_C, SUN_C, earth=_background_earth(SUN_C), rng=3)
@@ -193,7 +231,7 @@ def test_detect_lines_rectifies_a_distorted_camera(cam):
 
 
 def test_frame_check_and_gap_intervals():
-    p = ImageLoopParams()
+    p = FrameChecks()
     assert frame_check(np.zeros((580, 752), np.uint8), p) == "blank_frame"
     assert frame_check(np.full((580, 752), 255, np.uint8), p) == "saturated_frame"
     img = np.zeros((580, 752), np.uint8)
@@ -210,24 +248,51 @@ def test_frame_check_and_gap_intervals():
     assert 15 <= r[0]["position_m"]["reconverged_after_s"] <= 21
 
 
-def test_reinitialization_in_place_continues_run_filter(roe3_window, model, cam):
+def test_a_reset_action_replaces_the_run_state_without_mutating_it(roe3_window, model, cam):
     sc, truth = roe3_window
     settings = settings_from_scenario(sc)
-    new_t = {}
+    seen, new_t = {}, {}
 
-    def source(k, geom, state):  # no measurements; re-initialise at step 5
+    def source(k, geom, state):  # no measurements; reset at step 5
+        seen[k] = (state, state.roe.copy(), state.P.copy())
         if k == 5:
             q, t = predicted_pose(state, geom)
-            new = initialize_state(truth.t_s[k], q, t + [0.0, 0.0, 0.5], geom, **_STATE_OPTIONS)
-            _overwrite_state(state, new)
-            new_t[k] = predicted_pose(state, geom)[1]
-        return None, "test"
+            new = initialize_state(tr.t_s[k], q, t + [0.0, 0.0, 0.5], geom, **_STATE_OPTIONS)
+            new_t[k] = predicted_pose(new, geom)[1]
+            return Reset(new)
+        return Skip("test")
 
     tr = slice_truth(truth, 100)
     run = run_filter(tr, model, cam, settings, source=source, state0=_stand_in_state(tr, 0))
     assert np.allclose(run.t_c[5], new_t[5])
     assert run.t_c[6][2] - run.t_c[4][2] > 0.45  # the jump persists: the loop used the new state
-    assert np.all(np.isfinite(run.t_c)) and run.skipped["test"] == len(tr.t_s) - 1
+    assert np.all(np.isfinite(run.t_c)) and run.skipped["test"] == len(tr.t_s) - 2
+    assert run.skipped["reset"] == 1
+    for state, roe, P in seen.values():  # no state handed to the source was changed
+        assert np.array_equal(state.roe, roe) and np.array_equal(state.P, P)
+    with pytest.raises(InputError, match="Reset state at"):  # a reset at the wrong time
+        run_filter(
+            tr, model, cam, settings, state0=_stand_in_state(tr, 0),
+            source=lambda k, g, s: Reset(_stand_in_state(tr, 0)),
+        )  # fmt: skip
+
+
+def test_acquire_run_starts_without_a_state(roe3_window, model, cam):
+    sc, truth = roe3_window
+    settings = settings_from_scenario(sc)
+    tr = slice_truth(truth, 100)
+    states = []
+
+    def source(k, geom, state):
+        states.append(state)
+        return Reset(_stand_in_state(tr, k)) if k == 4 else (None, "nothing")
+
+    run = run_filter(tr, model, cam, settings, source=source, acquire=True, monitor=False)
+    assert states[:3] == [None, None, None] and states[4] is not None
+    assert np.all(np.isnan(run.t_c[:4])) and np.all(np.isfinite(run.t_c[4:]))
+    assert not run.tracking[:4].any() and run.tracking[4:].all()
+    with pytest.raises(InputError, match="without a state"):
+        run_filter(tr, model, cam, settings, source=lambda k, g, s: (object(), None), acquire=True)
 
 
 def test_blank_saturated_eclipse_and_sun_frames_are_skipped(roe3_window, model, cam, mesh):
@@ -249,8 +314,10 @@ def test_blank_saturated_eclipse_and_sun_frames_are_skipped(roe3_window, model, 
         return renderer.frame(k)
 
     rec = FrameRecorder()
-    tracker = ImageTracker(frames, model, cam, tr.t_s, ImageLoopParams(), rec, mode="tracking")
-    run = run_filter(tr, model, cam, settings, source=tracker, state0=_stand_in_state(tr, 0))
+    nav = ImageNavigator(
+        frames, model, cam, tr.t_s, settings.filter, ImageLoopParams(), rec, mode=Mode.TRACK
+    )
+    run = run_filter(tr, model, cam, settings, source=nav, state0=_stand_in_state(tr, 0))
     for reason in ("blank_frame", "saturated_frame", "eclipse", "sun_in_fov"):
         assert run.skipped.get(reason, 0) >= 5, (reason, run.skipped)
     assert np.all(np.isfinite(run.t_c)) and np.all(np.isfinite(run.sigma_att_c))
@@ -267,10 +334,10 @@ def test_closed_loop_with_images_converges_and_coasts_an_outage(roe3_window, mod
     sc = with_overrides(sc, {"outages.intervals_s": [[400.0, 420.0]], "measurements.interval_s": 2})
     settings = settings_from_scenario(sc)
     rec = FrameRecorder()
-    factory = image_source_factory(earth=False, record=rec, mode="tracking")
+    factory = image_source_factory(earth=False, record=rec, mode="track")
     source = factory(truth, model, cam, settings)
     # by construction the source holds no truth: only the renderer's frame method
-    assert isinstance(source, ImageTracker)
+    assert isinstance(source, ImageNavigator)
     assert source.frames.__name__ == "frame" and isinstance(source.frames.__self__, TruthRenderer)
     assert not any(isinstance(v, Truth) for v in vars(source).values())
     state0 = _stand_in_state(truth, 0)
@@ -325,24 +392,38 @@ def test_lost_track_is_reinitialized_with_a_stand_in_initializer(roe3_window, mo
         return _Pose(quat_multiply(dq, tr.q_c_t[k]), tr.t_c[k] + [0.003, -0.002, 0.01])
 
     rec = FrameRecorder()
-    p = replace(ImageLoopParams(), lost_after=3, nis_frames=3)
-    tracker = ImageTracker(frames, model, cam, tr.t_s, p, rec, "tracking", stand_in_initializer)
+    p = ImageLoopParams(manager=ManagerParams(lost_after=3, nis_frames=3))
+    nav = ImageNavigator(
+        frames, model, cam, tr.t_s, settings.filter, p, rec, stand_in_initializer,
+        stand_in_initiator, settings.inertia_prior, Mode.TRACK,
+    )  # fmt: skip
     state0 = _stand_in_state(tr, 0, pos_err=(0.05, 0.05, 0.2), att_err_deg=40.0, sig_scale=0.5)
-    run = run_filter(tr, model, cam, settings, source=tracker, state0=state0)
-    assert tracker.counts["lost_events"] >= 1 and tracker.counts["reinitializations"] >= 1
+    run = run_filter(tr, model, cam, settings, source=nav, state0=state0, monitor=False)
+    assert nav.counts["lost_events"] >= 1 and nav.counts["initiations"] >= 1
     kinds = [e["event"] for e in rec.events]
-    assert "lost" in kinds and "reinitialized" in kinds
+    assert kinds.index("lost") < kinds.index("acquired") < kinds.index("initiated")
+    modes = [m for _, m in nav.modes]
+    assert {"lost", "acquire", "initiate", "track"} <= set(modes)
     ea = np.rad2deg(np.linalg.norm(run.e_r[-10:], axis=1))
     ep = np.linalg.norm(run.e_t[-10:], axis=1)
     assert ea.max() < 2.0 and ep.max() < 0.03
 
 
 def test_acquisition_skips_unusable_frames_and_counts_failures(roe3_window, model, cam, mesh):
+    """Acquisition is the first mode of the navigator: eclipse frames are skipped, failed
+    initialisations counted, then N fixes initiate the track (Reset) and it tracks."""
     sc, truth = roe3_window
-    renderer = TruthRenderer(truth, mesh, cam, earth=False)
-    calls = []
+    settings = settings_from_scenario(sc)
+    tr = truth
+    tr = Truth(
+        **{k: v[:20] for k, v in vars(tr).items() if isinstance(v, np.ndarray)},
+        epoch=tr.epoch, mu=tr.mu, scenario_name=tr.scenario_name,
+    )  # fmt: skip
+    renderer = TruthRenderer(tr, mesh, cam, earth=False)
+    calls, last = [], {}
 
     def frames(k):
+        last["k"] = k
         if k < 3:
             return Frame(None, 90.0, 0.0)  # eclipse
         return renderer.frame(k)
@@ -351,18 +432,24 @@ def test_acquisition_skips_unusable_frames_and_counts_failures(roe3_window, mode
         calls.append(1)
         if len(calls) < 3:
             raise NoPoseFound("stand-in failure")
-        k = 3 + len(calls) - 1
-        return type("P", (), {"q_c_t": truth.q_c_t[k], "t_c": truth.t_c[k]})()
+        k = last["k"]
+        return type("P", (), {"q_c_t": tr.q_c_t[k], "t_c": tr.t_c[k]})()
 
     rec = FrameRecorder()
-    p = ImageLoopParams()
-    tracker = ImageTracker(frames, model, cam, truth.t_s, p, rec, "tentative", stand_in_initializer)
-    k0, state0 = acquire(tracker, frames, truth, p, max_steps=20)
-    assert k0 == 5 and state0 is not None
-    assert tracker.counts["init_attempts"] == 3 and tracker.counts["init_failures"] == 2
-    assert [r["status"] for r in rec.rows[:6]] == ["eclipse"] * 3 + ["init_failed"] * 2 + [
-        "initialized"
-    ]
+    p = replace(ImageLoopParams(), initiate_fixes=4)
+    nav = ImageNavigator(
+        frames, model, cam, tr.t_s, settings.filter, p, rec, stand_in_initializer,
+        stand_in_initiator, settings.inertia_prior,
+    )  # fmt: skip
+    run = run_filter(tr, model, cam, settings, source=nav, acquire=True, monitor=False)
+    assert nav.counts["init_attempts"] == 3 and nav.counts["init_failures"] == 2
+    status = [r["status"] for r in rec.rows]
+    # k = 1, 2 eclipse; 3, 4 failed; 5 hypotheses -> initiate; 6, 7 fixes; 8: 4th fix -> reset
+    assert status[:8] == ["eclipse"] * 2 + ["acquire"] * 2 + ["initiate"] * 3 + ["reset"]
+    assert [r["mode"] for r in rec.rows[:8]] == ["acquire"] * 4 + ["initiate"] * 3 + ["track"]
+    assert np.all(np.isnan(run.t_c[:8])) and np.all(np.isfinite(run.t_c[8:]))
+    assert set(status[8:]) == {"update"}
+    assert np.linalg.norm(run.e_t[-1]) < 0.05
 
 
 def test_run_images_writes_outputs(roe3_window, tmp_path):
@@ -389,8 +476,9 @@ def test_run_images_writes_outputs(roe3_window, tmp_path):
         return type("P", (), {"q_c_t": tr.q_c_t[k], "t_c": tr.t_c[k]})()
 
     res = run_images(
-        sc, tmp_path, earth=False, truth=tr, initializer=stand_in_initializer, every=10
-    )
+        sc, tmp_path, earth=False, truth=tr, initializer=stand_in_initializer, every=10,
+        initiator=stand_in_initiator,
+    )  # fmt: skip
     for f in (
         "truth.csv",
         "estimate.csv",
@@ -403,14 +491,21 @@ def test_run_images_writes_outputs(roe3_window, tmp_path):
         "images_vs_simulated.png",
     ):
         assert (tmp_path / f).is_file(), f
-    assert len(list((tmp_path / "frames").glob("frame_*.png"))) == 4
+    assert len(list((tmp_path / "frames").glob("frame_*.png"))) == 3  # k = 10, 20, 30
     s = res.summary
-    assert s["images"]["updates"] > 30
+    assert s["images"]["updates"] > 25
     assert "simulated" in s and "ratio_to_simulated" in s
+    acq = s["images"]["acquisition"]
+    assert 5 <= acq["first_track_k"] == res.k0 <= 10  # >= 1 + 5 fixes - 1
+    assert acq["first_lit_k"] == 1 and acq["frames_from_first_lit_to_track"] == res.k0 - 1
+    assert s["images"]["modes"]["track"] > 0.9
     text = (tmp_path / "report.md").read_text()
     assert "paper Table 4" in text and "simulated lines" in text
     lines = (tmp_path / "frames.csv").read_text().splitlines()
-    assert len(lines) == 41 and lines[0].startswith("k,t_s,mode,status")
+    assert len(lines) == 40 and lines[0].startswith("k,t_s,mode,status")  # frames k = 1..39
+    est = (tmp_path / "estimate.csv").read_text().splitlines()
+    assert est[0].split(",")[-2:] == ["tracking", "mode"]
+    assert len(est) == 40 - res.k0 + 1 and est[1].endswith(",1,track")
 
 
 def test_run_images_without_any_initialisation_fails_clearly(roe3_window, tmp_path):
@@ -424,8 +519,9 @@ def test_run_images_without_any_initialisation_fails_clearly(roe3_window, tmp_pa
     with pytest.raises(NoPoseFound, match="no image of the run initialised the filter"):
         run_images(sc, tmp_path, earth=False, truth=tr, initializer=never, contact_sheet=False)
     rows = (tmp_path / "frames.csv").read_text().splitlines()
-    assert len(rows) == len(tr.t_s) + 1
-    assert all(",init_failed," in r for r in rows[1:]) and not (tmp_path / "summary.json").exists()
+    assert len(rows) == len(tr.t_s)  # header + frames k = 1..N-1
+    assert all(",acquire,acquire," in r and "no_pose" in r for r in rows[1:])
+    assert not (tmp_path / "summary.json").exists()
 
 
 @pytest.mark.slow

@@ -196,7 +196,7 @@ def run(
 ):
     """Simulate truth, measurements and the navigation filter; write CSV/JSON/PNG and report.md.
 
-    With --images the filter sees only rendered images (analysis.images.run_images)."""
+    With --images the filter sees only rendered images (analysis.image_run.run_images)."""
     from .analysis.run import run_scenario
     from .simulation.scenario import load_scenario, with_overrides
 

@@ -1,4 +1,4 @@
-"""`spacepose run --images`: the navigation filter on rendered images (analysis.images).
+"""`spacepose run --images`: the navigation filter on rendered images (analysis.image_run).
 
 `spacepose run --images` (cli.py) calls `run_images_on` with the scenario it loaded.
 """
@@ -21,9 +21,9 @@ def run_images_on(
     contact_sheet: bool = True,
     eclipses: bool = True,
 ):
-    """Run `analysis.images.run_images` on the Scenario `sc` with a progress bar and print the
+    """Run `analysis.image_run.run_images` on the Scenario `sc` with a progress bar and print the
     headline figures; a SpaceposeError becomes one `error:` line and exit code 2."""
-    from .analysis.images import run_images
+    from .analysis.image_run import run_images
     from .cli import _fail, _progress, _stage_callback, report_status
 
     try:

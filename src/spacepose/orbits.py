@@ -29,6 +29,21 @@ MU_EARTH = 3.986004418e14
 R_EARTH = 6378136.3
 """Earth equatorial radius [m] of the EGM-96 / GGM gravity models (normalises J2)."""
 
+R_EARTH_WGS84 = 6378137.0
+"""Earth equatorial radius [m] of the WGS-84 ellipsoid (the rendered Earth's sphere)."""
+
+GMST_J2000_DEG = 280.46061837
+"""Greenwich mean sidereal angle at J2000.0 (2000-01-01 12:00 UT1) [deg] (IAU 1982, linear)."""
+
+GMST_RATE_DEG_PER_DAY = 360.98564736629
+"""Rate of the Greenwich mean sidereal angle [deg per solar day] (IAU 1982, linear)."""
+
+JD_UNIX_EPOCH = 2440587.5
+"""Julian date of 1970-01-01 00:00 UTC."""
+
+JD_J2000 = 2451545.0
+"""Julian date of J2000.0."""
+
 J2 = 1.08262668e-3
 """Earth's unnormalised second zonal harmonic, EGM-96: J2 = -sqrt(5) C20_bar = 1.0826267e-3."""
 
@@ -624,11 +639,32 @@ def stm_j2(chief: KeplerianElements, dt, mu=MU_EARTH, j2=J2, r_earth=R_EARTH) ->
     )
 
 
+def gmst_rad(epoch_iso: str, t_s: float) -> float:
+    """Greenwich mean sidereal angle (rad, in [0, 2 pi)) at `t_s` seconds after the ISO epoch
+    (IAU 1982 linear form, ~0.1 s; UTC taken for UT1; an empty epoch is J2000.0): the Earth
+    rotation angle with ECEF = R3(gmst) ECI. Only the look of the rendered Earth depends on it."""
+    from datetime import UTC, datetime
+
+    s = epoch_iso.replace("Z", "+00:00") if epoch_iso else "2000-01-01T12:00:00+00:00"
+    dt = datetime.fromisoformat(s)
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=UTC)
+    jd = dt.timestamp() / 86400.0 + JD_UNIX_EPOCH + t_s / 86400.0
+    deg = GMST_J2000_DEG + GMST_RATE_DEG_PER_DAY * (jd - JD_J2000)
+    return math.radians(deg % 360.0)
+
+
 __all__ = [
+    "GMST_J2000_DEG",
+    "GMST_RATE_DEG_PER_DAY",
     "J2",
+    "JD_J2000",
+    "JD_UNIX_EPOCH",
     "MU_EARTH",
     "R_EARTH",
+    "R_EARTH_WGS84",
     "KeplerianElements",
+    "gmst_rad",
     "elements_from_roe",
     "propagate_mean_elements_j2",
     "relative_rtn",

@@ -19,16 +19,21 @@ from .errors import PAPER_TABLE4, paper_rms_3d  # noqa: E402
 AXES = ("c1", "c2", "c3")
 
 
-def write_csv(path: Path, header: list[str], columns: list[np.ndarray]) -> None:
-    """Write equal-length columns (each (N,) or (N,k)) under `header` (k names per column)."""
+def write_csv(path: Path, header: list[str], columns: list[np.ndarray], text=None) -> None:
+    """Write equal-length columns (each (N,) or (N,k)) under `header` (k names per column);
+    `text`: {name: (N,) strings} columns appended at the end."""
     cols = [np.asarray(c, float).reshape(len(columns[0]), -1) for c in columns]
     data = np.hstack(cols)
     if data.shape[1] != len(header):
         raise ValueError(f"{path.name}: {len(header)} names for {data.shape[1]} columns")
+    rows = np.char.mod("%.10g", data).tolist()
+    for name, col in (text or {}).items():
+        header = [*header, name]
+        rows = [[*r, str(v)] for r, v in zip(rows, col, strict=True)]
     with io.StringIO(newline="") as f:
         w = csv.writer(f)
         w.writerow(header)
-        w.writerows(np.char.mod("%.10g", data).tolist())
+        w.writerows(rows)
         write_text_atomic(path, f.getvalue())
 
 
@@ -110,6 +115,7 @@ def write_time_series(out: Path, truth, run) -> None:
             run.rejected,
             *_inertia_columns(run),
         ],
+        text=None if getattr(run, "mode", None) is None else {"mode": run.mode},
     )
     write_csv(
         out / "errors.csv",

@@ -31,6 +31,7 @@ from ..navigation import (
 from ..navigation.inertia import InertiaPrior, moment_ratios
 from ..navigation.mekf import REJECT_REASONS, relative_rate
 from ..navigation.monitor import TrackMonitor, monitor_update
+from ..navigation.track_manager import Reset, Skip, Update
 from ..orbits import KeplerianElements
 from ..rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
 from ..simulation.measurements import simulate_lines
@@ -44,8 +45,21 @@ from ..validation import (
 from .errors import fraction_within, pose_errors, steady_state_stats
 from .evidence import evidence_status, steady_state_window
 
-# A measurement source returns the associated lines at step k (or None and a reason to skip).
-MeasurementSource = Callable[[int, ServicerGeometry, FilterState], tuple]
+# A measurement source `source(k, geom, state)` returns what the filter does at step k: an
+# action (navigation.track_manager: Update(measurements), Reset(state), Skip(reason)) or the
+# tuple (measurements, None) / (None, reason). `state` is None before the first Reset of a run
+# started with `acquire=True`. A source with an `updated(t, stats)` method is told the
+# UpdateStats of each update it asked for.
+MeasurementSource = Callable[[int, ServicerGeometry, FilterState | None], object]
+
+
+def as_action(ret) -> Update | Reset | Skip:
+    """A source's return value as an action (the (measurements, reason) tuple of simple
+    sources becomes Update or Skip)."""
+    if isinstance(ret, Update | Reset | Skip):
+        return ret
+    meas, reason = ret
+    return Skip(str(reason)) if meas is None else Update(meas)
 
 
 @dataclass(frozen=True)
@@ -123,6 +137,7 @@ class FilterRun:
     euler_active: np.ndarray = None  # (N,) bool: the Euler model (and inertia updates) ran
     final_state: FilterState = None
     tracking: np.ndarray = None  # (N,) bool: False from the time the monitor declared it lost
+    mode: np.ndarray = None  # (N,) str: the track manager's mode (image loop), else None
     track_lost_at_s: float | None = None
     track_lost_reason: str | None = None
 
@@ -293,12 +308,17 @@ def _run_filter(
     progress: Callable[[float], None] | None = None,
     state0: FilterState | None = None,
     monitor: bool = True,
+    acquire: bool = False,
 ) -> FilterRun:
+    """The loop. `acquire=True`: the run starts without a state (the source acquires the
+    target and starts the filter with a Reset; the samples before it are NaN and not
+    tracking); otherwise from `state0` or the a-priori state (`initial_state`)."""
     source = source or simulated_source(truth, model, camera, settings)
+    updated = getattr(source, "updated", None)
     watch = monitor
     n = len(truth.t_s)
     cfg = settings.filter
-    state = state0 or initial_state(truth, settings)
+    state = None if acquire else (state0 or initial_state(truth, settings))
     out = dict(
         q=np.zeros((n, 4)),
         t=np.zeros((n, 3)),
@@ -323,14 +343,18 @@ def _run_filter(
     next_update = truth.t_s[0] + settings.interval_s
     eps = 1e-9
     geom_prev = None
+
+    def diverged(k, exc):
+        return FilterDiverged(f"filter diverged at t = {truth.t_s[k]:g} s: {exc}")
+
     for k in range(n):
         geom = geometry_at(truth, k)
-        if k > 0:
+        if k > 0 and state is not None:
             t0 = time.perf_counter()
             try:
                 state = predict(state, geom_prev, truth.t_s[k] - truth.t_s[k - 1], cfg)
             except InputError as exc:  # the filter's own state: divergence, not bad input
-                raise FilterDiverged(f"filter diverged at t = {truth.t_s[k]:g} s: {exc}") from exc
+                raise diverged(k, exc) from exc
             t_filter += time.perf_counter() - t0
         if k > 0 and truth.t_s[k] >= next_update - eps:
             next_update += settings.interval_s
@@ -338,18 +362,28 @@ def _run_filter(
                 skipped["outage"] = skipped.get("outage", 0) + 1
             else:
                 t0 = time.perf_counter()
-                meas, reason = source(k, geom, state)
+                action = as_action(source(k, geom, state))
                 t1 = time.perf_counter()
                 t_meas += t1 - t0
-                if meas is None:
-                    skipped[reason] = skipped.get(reason, 0) + 1
+                if isinstance(action, Skip):
+                    skipped[action.reason] = skipped.get(action.reason, 0) + 1
+                elif isinstance(action, Reset):
+                    if abs(action.state.t - truth.t_s[k]) > 1e-6:
+                        raise InputError(
+                            f"Reset state at t = {action.state.t:g} s applied at "
+                            f"t = {truth.t_s[k]:g} s"
+                        )
+                    state = action.state
+                    skipped["reset"] = skipped.get("reset", 0) + 1
+                elif state is None:
+                    raise InputError("the measurement source updated a run without a state")
                 else:
                     try:
-                        state, stats = update_lines(state, geom, meas, cfg, UpdateStats())
+                        state, stats = update_lines(
+                            state, geom, action.measurements, cfg, UpdateStats()
+                        )
                     except InputError as exc:
-                        raise FilterDiverged(
-                            f"filter diverged at t = {truth.t_s[k]:g} s: {exc}"
-                        ) from exc
+                        raise diverged(k, exc) from exc
                     used[k], rejected[k] = stats.used, stats.n_rejected
                     for r, c in stats.rejected.items():
                         by_reason[r] += c
@@ -358,7 +392,17 @@ def _run_filter(
                         monitor_update(
                             monitor, truth.t_s[k], stats.used, stats.n_rejected, stats.nis
                         )
+                    if updated is not None:
+                        updated(truth.t_s[k], stats)
                 t_filter += time.perf_counter() - t1
+        geom_prev = geom
+        if progress is not None and (k % 200 == 0 or k == n - 1):
+            progress((k + 1) / n)
+        if state is None:
+            for key in ("q", "t", "sp", "sa", "roe", "w"):
+                out[key][k] = np.nan
+            tracking[k] = False
+            continue
         q, t = predicted_pose(state, geom)
         sp, sa = pose_sigma_camera(state, geom)
         out["q"][k], out["t"][k], out["sp"][k], out["sa"][k] = q, t, sp, sa
@@ -369,9 +413,6 @@ def _run_filter(
             out["lam"][k] = state.adapt.scale
         out["ea"][k] = state.euler_active
         tracking[k] = not monitor.lost
-        geom_prev = geom
-        if progress is not None and (k % 200 == 0 or k == n - 1):
-            progress((k + 1) / n)
     run = FilterRun(
         t_s=np.asarray(truth.t_s),
         q_c_t=out["q"],
@@ -487,6 +528,25 @@ def truth_model_label(scenario) -> str:
     return ", ".join(parts)
 
 
+def run_facts(scenario, truth, settings: RunSettings, run: FilterRun, lines, pixel_noise_px):
+    """The summary keys of every run besides the statistics: duration, interval, measurement
+    kind (`lines`, `pixel_noise_px`), seed and models, and the inertia estimate if any."""
+    facts = {
+        "duration_s": float(truth.t_s[-1] - truth.t_s[0]),
+        "interval_s": settings.interval_s,
+        "lines": lines,
+        "pixel_noise_px": pixel_noise_px,
+        "seed": settings.seed,
+        "dynamics": settings.filter.dynamics,
+        "attitude_model": attitude_model_label(settings.filter),
+        "truth_model": truth_model_label(scenario),
+    }
+    inertia = inertia_summary(run, scenario.target.spacecraft.inertia, settings.inertia_prior)
+    if inertia is not None:
+        facts["inertia"] = inertia
+    return facts
+
+
 @dataclass
 class ScenarioResult:
     scenario: object
@@ -538,18 +598,8 @@ def run_scenario(
         "scenario": scenario.name,
         **evidence_status(run, settings.interval_s, settings.outages_s, window, notes),
         **run.summary(window),
-        "duration_s": float(truth.t_s[-1] - truth.t_s[0]),
-        "interval_s": settings.interval_s,
-        "lines": settings.lines,
-        "pixel_noise_px": settings.pixel_noise_px,
-        "seed": settings.seed,
-        "dynamics": settings.filter.dynamics,
-        "attitude_model": attitude_model_label(settings.filter),
-        "truth_model": truth_model_label(scenario),
+        **run_facts(scenario, truth, settings, run, settings.lines, settings.pixel_noise_px),
     }
-    inertia = inertia_summary(run, scenario.target.spacecraft.inertia, settings.inertia_prior)
-    if inertia is not None:
-        summary["inertia"] = inertia
     if run.final_state is not None and run.final_state.adapt is not None:
         from ..navigation.adaptive import SOURCES
 

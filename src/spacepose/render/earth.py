@@ -25,9 +25,10 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import InputError, as_array
+from ..orbits import R_EARTH_WGS84
 from .scene import camera_rays, unit_vector
 
-EARTH_RADIUS_M = 6378137.0
+EARTH_RADIUS_M = R_EARTH_WGS84  # the WGS-84 sphere (constants: spacepose.orbits)
 _ATM_SCALE_HEIGHT_KM = 12.0
 _TILE_N = 1024
 

@@ -1,0 +1,532 @@
+"""Navigation from images: the measurement source of the filter run in the image loop.
+
+    nav = ImageNavigator(frames, model, camera, t_s, config, params, observer)
+    run = run_filter(truth, model, camera, settings, source=nav, acquire=True, monitor=False)
+
+`nav(k, geom, state)` sees only the frame of step k (`frames(k) -> Frame`: an image and the
+onboard-predictable Sun angle and illumination), the servicer's own geometry and the filter
+state. Per frame it builds the `Quality` the track manager needs (frame usable or why not,
+the tracker's figures, the divergence monitor's verdict, the initiation outcome), asks
+`track_manager.step` for the next mode and returns its action (Update / Reset / Skip).
+
+- ACQUIRE: `vision.tracker.initialize` on each usable frame (and, with a coasted state, the
+  prediction itself validated by `track` with a capped covariance): up to `max_hypotheses`
+  pose hypotheses (the answer and its alternatives, flips included) start hypothesis chains.
+- INITIATE: each chain tracks its last fix (constant-rate extrapolation, broad covariance) and
+  gains a pose fix per usable frame; after `initiate_fixes` fixes it calls
+  `navigation.initiation.initiate` (the owner's batch fit of ROE, attitude and rate); ok ->
+  a parallel filter; inconsistent -> the oldest fix is dropped; a chain that misses twice is
+  dropped. The first successful initiation resets the run to its chain's state (TRACK).
+- TRACK with several filters: every filter is propagated and updated with its own `track`
+  result; their cumulative log-likelihoods (TrackResult.log_likelihood) are compared and when
+  the best leads by `llr_threshold` (or the others lose their track, or after
+  `max_hypothesis_frames` frames) one is kept; a rival that wins resets the run (Reset). Each
+  resolution is an event (count, time, whether a flip was involved).
+- A track is LOST when the monitor (navigation.monitor, fed with the run's UpdateStats) says
+  so, after repeated bad frames or when the predicted 1-sigma exceeds `max_sigma_*`; the next
+  usable frame starts again in ACQUIRE. `carry_inertia` keeps what the filter learnt of the
+  target's inertia across re-initiations.
+
+The observer receives one row per frame (`observer.row(**fields)`, FRAME_COLUMNS of
+analysis.frame_record), events (`observer.event(kind, k, t, **info)`) and images
+(`observer.image(k, image, segments)`); the default observer discards them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import InputError, SpaceposeError
+from ..rotations import quat_conj, quat_multiply, quat_normalize
+from ..simulation.camera_feed import FrameChecks, frame_condition, half_fov_diagonal_deg
+from ..vision.tracker import (
+    Detections,
+    PoseHypothesis,
+    TrackerParams,
+    detect,
+    initialize,
+    pose_distance,
+    track,
+)
+from .mekf import (
+    FilterConfig,
+    FilterState,
+    ServicerGeometry,
+    UpdateStats,
+    carry_inertia,
+    pose_covariance_camera,
+    predict,
+    predicted_pose,
+    update_lines,
+)
+from .monitor import TrackMonitor, monitor_update
+from .track_manager import ManagerParams, Mode, ModeState, Quality, Reset, Update, step
+
+__all__ = ["ImageLoopParams", "ImageNavigator", "NullObserver"]
+
+
+@dataclass(frozen=True)
+class ImageLoopParams:
+    """Image-in-the-loop options (the defaults are the tuned values of docs/images_loop.md).
+
+    tracker: detection, association, pose initialisation and validation (TrackerParams);
+    manager: the track manager's lost-track rules (ManagerParams); frames: when a frame is
+        unusable (FrameChecks; half_fov_deg None: from the camera).
+    max_sigma_pos_m / max_sigma_att_deg: predicted 1-sigma (largest axis) above either -> lost
+        (the linearised update is not trusted that far from its prediction).
+    reacquire_sigma_pos_m / reacquire_sigma_att_deg: in ACQUIRE with a coasted state, the
+        prediction is a hypothesis too, tracked with its covariance capped at these.
+    init_every: in ACQUIRE after a lost track, the initialiser runs every that many usable
+        frames (the first acquisition: every usable frame).
+    initiate_fixes: pose fixes per track initiation; fix_sigma_pos_m / fix_sigma_att_deg: added
+        to the last fix's covariance for the fix-to-fix tracking prediction; fix_max_rms_px: a
+        tracked fix is valid up to this RMS (its covariance scaled, TrackResult.fix_covariance).
+    llr_threshold / max_hypothesis_frames: parallel filters are resolved when the best leads the
+        next by this log-likelihood ratio, or after that many frames (the best is kept).
+    agree_deg / agree_m: two hypotheses closer than both are the same.
+    """
+
+    tracker: TrackerParams = TrackerParams()
+    manager: ManagerParams = ManagerParams()
+    frames: FrameChecks = FrameChecks(half_fov_deg=None)
+    max_sigma_pos_m: float = 0.3
+    max_sigma_att_deg: float = 15.0
+    reacquire_sigma_pos_m: float = 0.1
+    reacquire_sigma_att_deg: float = 10.0
+    init_every: int = 3
+    initiate_fixes: int = 5
+    fix_sigma_pos_m: float = 0.02
+    fix_sigma_att_deg: float = 3.0
+    fix_max_rms_px: float = 3.0
+    llr_threshold: float = math.log(100.0)
+    max_hypothesis_frames: int = 60
+    agree_deg: float = 8.0
+    agree_m: float = 0.1
+
+    def __post_init__(self):
+        if int(self.init_every) < 1 or int(self.max_hypothesis_frames) < 1:
+            raise InputError("ImageLoopParams.init_every and max_hypothesis_frames must be >= 1")
+        if int(self.initiate_fixes) < 2:
+            raise InputError("ImageLoopParams.initiate_fixes must be >= 2")
+
+    def checks(self, camera: Camera) -> FrameChecks:
+        """The frame checks with the camera's half field of view (unless given)."""
+        if self.frames.half_fov_deg is not None:
+            return self.frames
+        return replace(self.frames, half_fov_deg=half_fov_diagonal_deg(camera))
+
+
+class NullObserver:
+    """Discards the rows, events and images of the navigator."""
+
+    def row(self, **kw) -> dict:
+        return kw
+
+    def event(self, kind: str, k: int, t: float, **kw) -> None:
+        return None
+
+    def image(self, k: int, image, segments) -> None:
+        return None
+
+
+@dataclass
+class _Chain:
+    """A pose hypothesis collecting fixes (INITIATE), then a filter (TRACK)."""
+
+    fixes: list
+    flip: bool = False
+    rank: int = 0
+    from_prediction: bool = False
+    ll: float = 0.0
+    misses: int = 0
+    state: FilterState | None = None  # rivals only: the lead's state is the run's
+    geom: ServicerGeometry | None = None
+    few: int = 0
+
+
+@dataclass
+class _Hypotheses:
+    """The parallel filters of one initiation: [lead, rivals...], started at t0."""
+
+    chains: list = field(default_factory=list)
+    t0: float = 0.0
+    frames: int = 0
+    had_flip: bool = False
+
+
+def _pose_fix(t, q_c_t, t_c, cov, geom):
+    try:
+        from .initiation import PoseFix
+    except ImportError:  # TEMPORARY until navigation.initiation lands: same fields
+        from types import SimpleNamespace as PoseFix
+    return PoseFix(t=float(t), q_c_t=np.asarray(q_c_t, float), t_c=np.asarray(t_c, float),
+                   cov=np.asarray(cov, float), geom=geom)  # fmt: skip
+
+
+def _default_initiator(fixes, config, prior=None, inertia_prior=None):
+    from .initiation import initiate
+
+    return initiate(fixes, config, prior=prior, inertia_prior=inertia_prior)
+
+
+def _extrapolate(fixes) -> tuple[np.ndarray, np.ndarray]:
+    """(q_c_t, t_c) of a constant-rate step from the last two fixes to the next one at the
+    same spacing (the last fix when there is one): R_next = (R1 R0^T) R1."""
+    last = fixes[-1]
+    if len(fixes) < 2:
+        return np.asarray(last.q_c_t, float), np.asarray(last.t_c, float)
+    prev = fixes[-2]
+    dq = quat_multiply(last.q_c_t, quat_conj(prev.q_c_t))  # left step, camera axes
+    q = quat_normalize(quat_multiply(dq, last.q_c_t))
+    return q, 2 * np.asarray(last.t_c, float) - np.asarray(prev.t_c, float)
+
+
+class ImageNavigator:
+    """Measurement source `nav(k, geom, state) -> action` of `analysis.run.run_filter` from
+    images (module docstring). `initializer` replaces `vision.initialize_pose` and `initiator`
+    `navigation.initiation.initiate` (same signatures); `mode`: the first mode (TRACK for a run
+    started from a trusted state)."""
+
+    def __init__(
+        self,
+        frames: Callable,
+        model,
+        camera: Camera,
+        t_s,
+        config: FilterConfig,
+        params: ImageLoopParams = ImageLoopParams(),
+        observer=None,
+        initializer: Callable | None = None,
+        initiator: Callable | None = None,
+        inertia_prior=None,
+        mode: Mode = Mode.ACQUIRE,
+    ):
+        self.frames = frames
+        self.model = model
+        self.camera = camera
+        self.t_s = np.asarray(t_s, float)
+        self.config = config
+        self.p = params
+        self.tp = params.tracker
+        self.mp = params.manager
+        self.checks = params.checks(camera)
+        self.obs = observer if observer is not None else NullObserver()
+        self.initializer = initializer
+        self.initiator = initiator or _default_initiator
+        self.inertia_prior = inertia_prior
+        self.mode = ModeState(Mode(mode))
+        self.chains: list[_Chain] = []
+        self.bank: _Hypotheses | None = None
+        self.monitor = TrackMonitor()
+        self.modes: list[tuple[int, str]] = []  # (step, mode after the frame)
+        self.acquired = False
+        self.since_init = 10**9
+        self.counts = dict.fromkeys(
+            (
+                "init_attempts", "init_failures", "initiations", "initiation_failures",
+                "lost_events", "hypothesis_sets", "hypotheses_resolved", "flips_resolved",
+                "switches", "reacquisitions",
+            ),
+            0,
+        )  # fmt: skip
+        self.resolutions: list[dict] = []
+        self._row = None
+        self._t_return = None
+
+    # ---- the source -----------------------------------------------------------------------
+    def __call__(self, k: int, geom: ServicerGeometry, state: FilterState | None):
+        t_call = time.perf_counter()
+        if self._row is not None and self._t_return is not None:
+            self._row["filter_ms"] = 1e3 * (t_call - self._t_return)
+        t = float(self.t_s[k])
+        row = self.obs.row(k=k, t_s=t, mode=self.mode.mode.value)
+        frame = self.frames(k)
+        row.update(illumination=frame.illumination, sun_angle_deg=frame.sun_angle_deg)
+        why = frame_condition(frame, self.checks)
+        det = None
+        if frame.image is not None:
+            row["render_ms"] = 1e3 * frame.timings_s.get("render", float("nan"))
+        if why is None:
+            try:
+                det = detect(frame.image, self.camera, self.tp)
+                row.update(detect_ms=1e3 * det.seconds, n_detected=len(det))
+            except (SpaceposeError, ValueError) as exc:
+                why = "vision_error"
+                row["init_result"] = type(exc).__name__
+        before = self.mode.mode
+        quality, segs = self._quality(k, t, geom, state, frame, why, det, row)
+        self.mode, action = step(self.mode, quality, self.mp)
+        self._after(k, t, geom, state, before, quality, action, row)
+        if frame.image is not None:
+            self.obs.image(k, frame.image, segs)
+        row["mode"] = self.mode.mode.value
+        row["status"] = (
+            "update"
+            if isinstance(action, Update)
+            else "reset"
+            if isinstance(action, Reset)
+            else action.reason
+        )
+        self.modes.append((k, self.mode.mode.value))
+        self._row = row if isinstance(action, Update) else None
+        self._t_return = time.perf_counter()
+        return action
+
+    def updated(self, t: float, stats: UpdateStats) -> None:
+        """The run's UpdateStats of an update this source asked for (the monitor's input)."""
+        monitor_update(self.monitor, t, stats.used, stats.n_rejected, stats.nis)
+
+    # ---- quality of the frame, by mode -----------------------------------------------------
+    def _quality(self, k, t, geom, state, frame, why, det, row):
+        m = self.mode.mode
+        if m in (Mode.ACQUIRE, Mode.LOST):
+            return self._acquire(k, t, geom, state, frame, why, det, row), None
+        if m is Mode.INITIATE:
+            return self._initiate(k, t, geom, state, why, det, row), None
+        return self._track(k, t, geom, state, why, det, row)
+
+    def _acquire(self, k, t, geom, state, frame, why, det, row) -> Quality:
+        self.chains = []
+        if why is not None:
+            return Quality(frame=why)
+        self.since_init += 1
+        hyps: list[PoseHypothesis] = []
+        if not self.acquired or self.since_init >= self.p.init_every:
+            self.since_init = 0
+            self.counts["init_attempts"] += 1
+            out = initialize(frame.image, self.camera, self.model, self.tp, det, self.initializer)
+            row.update(init_ms=1e3 * out.seconds, init_result=out.reason)
+            if not out.hypotheses:
+                self.counts["init_failures"] += 1
+            hyps = list(out.hypotheses)
+        chains = [_Chain([_pose_fix(t, h.q_c_t, h.t_c, h.cov, geom)], h.flip, h.rank) for h in hyps]
+        pred = self._prediction_fix(t, geom, state, det)
+        if pred is not None and not any(self._same(pred, c.fixes[0]) for c in chains):
+            chains.append(_Chain([pred], rank=len(chains), from_prediction=True))
+        if chains:
+            n_lines = [h.fit.n_associated for h in hyps if h.fit is not None]
+            row["n_associated"] = n_lines[0] if n_lines else ""
+        self.chains = chains
+        return Quality(hypotheses=len(chains))
+
+    def _prediction_fix(self, t, geom, state, det: Detections | None):
+        """The coasted prediction as a pose fix: tracked with its covariance capped at
+        reacquire_sigma_*, valid like a hypothesis."""
+        if state is None or det is None:
+            return None
+        q, tc = predicted_pose(state, geom)
+        P = pose_covariance_camera(state, geom)
+        sig = np.sqrt(np.clip(np.diag(P), 1e-30, None))
+        f = min(
+            1.0,
+            self.p.reacquire_sigma_pos_m / float(sig[:3].max()),
+            math.radians(self.p.reacquire_sigma_att_deg) / float(sig[3:].max()),
+        )
+        res = track(det, q, tc, P * f * f, self.camera, self.model, self.tp)
+        if not res.valid_fix(self.tp):
+            return None
+        return _pose_fix(t, res.q_c_t, res.t_c, res.cov, geom)
+
+    def _same(self, a, b) -> bool:
+        ang, d = pose_distance(a.q_c_t, a.t_c, b.q_c_t, b.t_c)
+        return ang < self.p.agree_deg and d < self.p.agree_m
+
+    def _fix_covariance(self) -> np.ndarray:
+        s = np.r_[[self.p.fix_sigma_pos_m] * 3, [math.radians(self.p.fix_sigma_att_deg)] * 3]
+        return np.diag(s * s)
+
+    def _initiate(self, k, t, geom, state, why, det, row) -> Quality:
+        if why is not None:
+            return Quality(frame=why, hypotheses=len(self.chains))
+        best = None
+        alive = []
+        for c in self.chains:
+            q, tc = _extrapolate(c.fixes)
+            P = self._fix_covariance() + np.asarray(c.fixes[-1].cov, float)
+            res = track(det, q, tc, P, self.camera, self.model, self.tp)
+            row["init_result"] = f"fix: {res.n_associated} lines, {res.refined_rms_px:.1f} px"
+            if not res.valid_fix(self.tp, self.p.fix_max_rms_px):
+                c.misses += 1
+                if c.misses < 2:
+                    alive.append(c)
+                continue
+            c.ll += res.log_likelihood
+            c.fixes.append(_pose_fix(t, res.q_c_t, res.t_c, res.fix_covariance(), geom))
+            alive.append(c)
+            row["n_associated"] = max(int(row.get("n_associated") or 0), res.n_associated)
+            if len(c.fixes) < self.p.initiate_fixes:
+                continue
+            prior = state if c.from_prediction else None
+            ini = self.initiator(
+                c.fixes[-self.p.initiate_fixes :], self.config, prior, self.inertia_prior
+            )
+            if ini.ok:
+                c.state = carry_inertia(ini.state, state)
+                if best is None or c.ll > best[0].ll:
+                    best = (c, ini)
+            else:
+                self.counts["initiation_failures"] += 1
+                self.obs.event("initiation_rejected", k, t, reason=ini.reason, chi2=ini.chi2)
+                c.fixes.pop(0)
+        self.chains = alive
+        if best is None:
+            return Quality(hypotheses=len(alive))
+        c, ini = best
+        ini = replace(ini, state=c.state)  # with the inertia carried over
+        row["init_result"] = f"initiated: chi2 {ini.chi2:.1f} / {ini.dof}"
+        return Quality(hypotheses=len(alive), initiation=ini)
+
+    def _track(self, k, t, geom, state, why, det, row):
+        q, tc = predicted_pose(state, geom)
+        P = pose_covariance_camera(state, geom)
+        sig = np.sqrt(np.clip(np.diag(P), 0, None))
+        sp, sa = float(sig[:3].max()), math.degrees(float(sig[3:].max()))
+        row.update(sigma_pos_m=sp, sigma_att_deg=sa)
+        uncertain = sp > self.p.max_sigma_pos_m or sa > self.p.max_sigma_att_deg
+        if why is not None:
+            self._coast_rivals(t, geom)
+            return Quality(frame=why, monitor_lost=self.monitor.lost), None
+        res = track(det, q, tc, P, self.camera, self.model, self.tp)
+        a = res.association
+        row.update(
+            n_model=a.n_model,
+            n_associated=len(a),
+            rms_px=a.rms_distance_px,
+            mean_nis=a.mean_nis,
+            associate_ms=1e3 * res.seconds,
+            **{f"rejected_{r}": c for r, c in a.rejected.items()},
+        )
+        switch = self._hypothesis_test(k, t, geom, det, res)
+        meas = res.measurements(det.camera, self.tp.track.sigma_px) if len(a) else None
+        quality = Quality(
+            lines=len(a),
+            mean_nis=a.mean_nis,
+            measurements=meas,
+            too_uncertain=uncertain,
+            monitor_lost=self.monitor.lost,
+            switch=switch,
+        )
+        return quality, (np.hstack([a.uv1, a.uv2]) if len(a) else None)
+
+    # ---- parallel filters ------------------------------------------------------------------
+    def _advance(self, c: _Chain, t: float, geom: ServicerGeometry):
+        if c.state.t < t - 1e-9:
+            c.state = predict(c.state, c.geom or geom, t - c.state.t, self.config)
+        c.geom = geom
+
+    def _coast_rivals(self, t, geom):
+        if self.bank is not None:
+            for c in self.bank.chains[1:]:
+                self._advance(c, t, geom)
+
+    def _hypothesis_test(self, k, t, geom, det, lead_res) -> FilterState | None:
+        """Update the rivals with their own track results, add the log-likelihoods and resolve
+        the set when one leads; returns the state of a rival that won (or None)."""
+        b = self.bank
+        if b is None:
+            return None
+        b.frames += 1
+        lead = b.chains[0]
+        lead.ll += lead_res.log_likelihood
+        for c in b.chains[1:]:
+            self._advance(c, t, geom)
+            q, tc = predicted_pose(c.state, geom)
+            P = pose_covariance_camera(c.state, geom)
+            res = track(det, q, tc, P, self.camera, self.model, self.tp)
+            c.ll += res.log_likelihood
+            c.few = c.few + 1 if len(res.association) < self.mp.min_lines else 0
+            if len(res.association) >= self.mp.min_lines:
+                try:
+                    meas = res.measurements(det.camera, self.tp.track.sigma_px)
+                    c.state, _ = update_lines(c.state, geom, meas, self.config, UpdateStats())
+                except InputError:
+                    c.few = self.mp.lost_after
+        b.chains = [lead] + [c for c in b.chains[1:] if c.few < self.mp.lost_after]
+        lls = sorted((c.ll for c in b.chains), reverse=True)
+        margin = lls[0] - lls[1] if len(lls) > 1 else math.inf
+        if margin < self.p.llr_threshold and b.frames < self.p.max_hypothesis_frames:
+            return None
+        win = max(b.chains, key=lambda c: c.ll)
+        self.counts["hypotheses_resolved"] += 1
+        self.counts["flips_resolved"] += int(b.had_flip)
+        info = dict(
+            hypotheses=self.bank_size,
+            after_s=t - b.t0,
+            frames=b.frames,
+            llr=float(margin),
+            flip_involved=b.had_flip,
+            winner_rank=win.rank,
+            winner_flip=win.flip,
+            switched=win is not lead,
+        )
+        self.resolutions.append({"t_s": t, "k": k, **info})
+        self.obs.event("hypotheses_resolved", k, t, **info)
+        self.bank = None
+        if win is lead:
+            return None
+        self.counts["switches"] += 1
+        return win.state
+
+    # ---- bookkeeping after the manager's step ----------------------------------------------
+    def _after(self, k, t, geom, state, before, quality, action, row):
+        m = self.mode.mode
+        if isinstance(action, Reset):
+            self.monitor = TrackMonitor()
+            if before is Mode.INITIATE:
+                self._start_bank(k, t, geom, quality)
+            else:
+                self.obs.event("switched", k, t)
+        if m is Mode.LOST and before is not Mode.LOST:
+            self.counts["lost_events"] += 1
+            reason = self.monitor.reason if quality.monitor_lost else action.reason
+            if quality.too_uncertain:
+                reason = f"predicted sigma {row.get('sigma_pos_m', 0):.2f} m"
+            elif not quality.monitor_lost and quality.lines < self.mp.min_lines:
+                reason = f"{self.mp.lost_after} frames with < {self.mp.min_lines} lines"
+            elif not quality.monitor_lost:
+                reason = f"{self.mp.nis_frames} frames with NIS > {self.mp.nis_threshold:g}"
+            self.obs.event("lost", k, t, reason=reason)
+            self.bank = None
+            self.chains = []
+            self.since_init = 10**9
+        if m is Mode.INITIATE and before in (Mode.ACQUIRE, Mode.LOST):
+            self.obs.event("acquired", k, t, hypotheses=len(self.chains))
+            self.acquired = True
+            if any(c.from_prediction for c in self.chains):
+                self.counts["reacquisitions"] += 1
+        if m is Mode.ACQUIRE and before is Mode.INITIATE:
+            self.chains = []
+
+    @property
+    def bank_size(self) -> int:
+        return 0 if self.bank is None else len(self.bank.chains)
+
+    def _start_bank(self, k, t, geom, quality):
+        """The initiated chains become parallel filters, the run's (the best) first."""
+        self.counts["initiations"] += 1
+        ok = [c for c in self.chains if c.state is not None]
+        lead_state = quality.initiation.state
+        ok.sort(key=lambda c: (c.state is not lead_state, -c.ll))
+        for c in ok:
+            c.ll, c.geom = 0.0, geom
+        self.obs.event(
+            "initiated",
+            k,
+            t,
+            chi2=float(quality.initiation.chi2),
+            dof=int(quality.initiation.dof),
+            hypotheses=len(ok),
+            flips=sum(c.flip for c in ok),
+        )
+        self.chains = []
+        if len(ok) > 1:
+            self.counts["hypothesis_sets"] += 1
+            self.bank = _Hypotheses(ok, t, 0, any(c.flip for c in ok) or ok[0].flip)
+        else:
+            self.bank = None

@@ -1,0 +1,180 @@
+"""The camera feed of the image loop: rendered frames of the truth and the frame conditions.
+
+World side (may use the truth): `TruthRenderer.frame(k)` renders the camera image of step k from
+the true pose, the true Sun direction (truth.sun_i rotated into the camera, R_c_i = R(q_i_s)^T),
+the true illumination of the target (eclipse: no image; penumbra: dimmed) and optionally the
+Earth (`EarthView` from truth.r_s_i and R_c_i). A `Frame` also carries the Sun's angle to the
+boresight and the illumination, which an onboard scheduler predicts from the servicer's own
+orbit, attitude and the Sun ephemeris.
+
+Onboard side (no truth): `frame_condition(frame, checks)` says why a frame cannot be used
+(Sun in the field of view, eclipse, blank or saturated image) or None.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import InputError
+from ..orbits import R_EARTH_WGS84, gmst_rad
+from ..render import EarthView, RenderSettings, render
+from ..rotations import dcm_from_quat
+
+__all__ = [
+    "FRAME_REASONS",
+    "Frame",
+    "FrameChecks",
+    "TruthRenderer",
+    "frame_check",
+    "frame_condition",
+    "half_fov_diagonal_deg",
+]
+
+FRAME_REASONS = ("sun_in_fov", "eclipse", "blank_frame", "saturated_frame")
+"""Why a frame cannot be used (`frame_condition`), in the order they are tested."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """What the camera delivers at one step: the image (None when not rendered: eclipse) and
+    the conditions an onboard scheduler knows (Sun angle to the boresight (deg), illumination
+    of the target in [0, 1]); timings_s: {"render": s}."""
+
+    image: np.ndarray | None
+    sun_angle_deg: float
+    illumination: float
+    timings_s: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FrameChecks:
+    """When a frame is unusable.
+
+    half_fov_deg: half the field-of-view diagonal (`half_fov_diagonal_deg`; None: not known
+    yet, `frame_condition` needs it); sun_margin_deg: the
+    Sun closer than half_fov + margin to the boresight -> sun_in_fov; blank_bright_dn /
+    blank_min_pixels: fewer pixels above bright_dn -> blank_frame; saturated_mean_dn: a mean
+    above it -> saturated_frame."""
+
+    half_fov_deg: float | None = 30.0
+    sun_margin_deg: float = 5.0
+    blank_bright_dn: float = 10.0
+    blank_min_pixels: int = 200
+    saturated_mean_dn: float = 250.0
+
+
+def half_fov_diagonal_deg(camera: Camera) -> float:
+    """Half the angle of the field-of-view diagonal (deg), from the principal point to the
+    farthest image corner."""
+    x = max(camera.K[0, 2] + 0.5, camera.width - 0.5 - camera.K[0, 2]) / camera.fx
+    y = max(camera.K[1, 2] + 0.5, camera.height - 0.5 - camera.K[1, 2]) / camera.fy
+    return math.degrees(math.atan(math.hypot(x, y)))
+
+
+def frame_check(image: np.ndarray, checks) -> str | None:
+    """'saturated_frame', 'blank_frame' or None (the image can be used). `checks`: any object
+    with the FrameChecks image fields."""
+    if float(image.mean()) > checks.saturated_mean_dn:
+        return "saturated_frame"
+    if int(np.count_nonzero(image > checks.blank_bright_dn)) < checks.blank_min_pixels:
+        return "blank_frame"
+    return None
+
+
+def frame_condition(frame: Frame, checks: FrameChecks) -> str | None:
+    """Why `frame` cannot be used (one of FRAME_REASONS) or None."""
+    if frame.sun_angle_deg < checks.half_fov_deg + checks.sun_margin_deg:
+        return "sun_in_fov"
+    if frame.image is None:
+        return "eclipse"
+    return frame_check(frame.image, checks)
+
+
+class TruthRenderer:
+    """World side of the loop: renders the camera image of step k from the truth.
+
+    earth: False (black sky), True (the Earth where it really is: with the default along-track
+    pointing it is below the field of view) or "background" (clutter stress test: an Earth limb
+    and textured ground placed behind the target, lit by the true Sun, never eclipsing it).
+    eclipses=False lights the target even in the Earth's shadow (the assumption of simulated
+    correspondences; with the physical Earth the renderer still darkens it).
+    """
+
+    def __init__(
+        self,
+        truth,
+        mesh,
+        camera: Camera,
+        earth: bool | str = False,
+        settings: RenderSettings = RenderSettings(),
+        backend: str = "auto",
+        seed: int = 0,
+        earth_tilt_deg: float = 3.0,
+        eclipses: bool = True,
+    ):
+        if earth not in (False, True, "physical", "background"):
+            raise InputError(f"earth must be True, False or 'background', got {earth!r}")
+        self._truth = truth
+        self._mesh = mesh
+        self.camera = camera
+        self.earth = "physical" if earth is True else (earth or None)
+        self.settings = settings
+        self.backend = backend
+        self.seed = int(seed)
+        self.earth_tilt_deg = float(earth_tilt_deg)
+        self.eclipses = bool(eclipses)
+        self.n = len(truth.t_s)
+
+    def sun_c(self, k: int) -> np.ndarray:
+        R_c_i = dcm_from_quat(self._truth.q_i_s[k]).T
+        return R_c_i @ self._truth.sun_i[k]
+
+    def conditions(self, k: int) -> tuple[float, float]:
+        """(Sun angle to the boresight (deg), illumination of the target in [0, 1])."""
+        s = self.sun_c(k)
+        ang = math.degrees(math.acos(float(np.clip(s[2], -1.0, 1.0))))
+        return ang, float(self._truth.illumination_t[k]) if self.eclipses else 1.0
+
+    def _earth_view(self, k: int, sun_c: np.ndarray) -> EarthView | None:
+        tr = self._truth
+        gmst = gmst_rad(getattr(tr, "epoch", ""), float(tr.t_s[k]))
+        if self.earth == "physical":
+            return EarthView(r_i=tr.r_s_i[k], R_c_i=dcm_from_quat(tr.q_i_s[k]).T, gmst_rad=gmst)
+        if self.earth == "background":
+            r = float(np.linalg.norm(tr.r_s_i[k]))
+            half = math.asin(R_EARTH_WGS84 / r)
+            a = half - math.radians(self.earth_tilt_deg)
+            sp = np.array([sun_c[0], sun_c[1], 0.0])
+            sp = sp / np.linalg.norm(sp) if np.linalg.norm(sp) > 1e-9 else np.array([0, -1.0, 0])
+            d = math.cos(a) * np.array([0.0, 0.0, 1.0]) - math.sin(a) * sp  # away from the Sun
+            return EarthView.from_camera_frame(d * r, gmst_rad=gmst)
+        return None
+
+    def frame(self, k: int) -> Frame:
+        """The image of step k (None in eclipse: the target is not lit, nothing to render)."""
+        ang, ill = self.conditions(k)
+        if ill <= 0.0:
+            return Frame(None, ang, ill)
+        tr = self._truth
+        sun_c = self.sun_c(k)
+        settings = self.settings
+        if ill < 1.0:  # penumbra: less sunlight (and ambient, negligible)
+            settings = replace(settings, exposure=settings.exposure * ill)
+        t0 = time.perf_counter()
+        res = render(
+            self._mesh,
+            self.camera,
+            tr.q_c_t[k],
+            tr.t_c[k],
+            sun_c,
+            earth=self._earth_view(k, sun_c),
+            settings=settings,
+            backend=self.backend,
+            rng=self.seed * 1_000_003 + k,
+        )
+        return Frame(res.image, ang, ill, {"render": time.perf_counter() - t0})

@@ -1,0 +1,324 @@
+"""The image tracker of the loop as two pure functions over the vision code.
+
+    det = detect(image, camera, params)                       # lines of one frame, once
+    res = track(det, q_c_t, t_c, P_pose, camera, model, params)   # -> TrackResult
+    hyps = initialize(image, camera, model, params)           # -> [PoseHypothesis], best first
+
+Pose covariances are (6, 6) over [t_c (m, camera axes), rotation error about the camera axes
+(rad)] with a LEFT perturbation, R_true = exp([dw]x) R_c_t, t_true = t_c + dt (the filter's
+`navigation.mekf.pose_covariance_camera` convention). `track` associates the detected lines with
+the model projected from the predicted pose (`vision.tracking.associate`, gates from P_pose),
+refines the pose from the matches and returns the residuals, the refined pose with its
+covariance (the prior P_pose plus the information of the matched lines) and the quality
+figures; `initialize` runs the single-image initialiser (`vision.initialize_pose`) and returns
+its answer and its distinct alternatives (flips flagged) validated by `track` at their pose.
+No state, no truth: the track manager (navigation.track_manager) decides what to do with them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..camera import Camera
+from ..errors import InputError, NoPoseFound, SpaceposeError, as_array
+from ..rotations import dcm_from_quat
+from .pose_init import COVARIANCE_CONVENTION, InitParams, initialize_pose
+from .tracking import Association, DetectParams, TrackParams, associate, detect_lines, model_lines
+
+__all__ = [
+    "Detections",
+    "InitOutcome",
+    "PoseHypothesis",
+    "TrackResult",
+    "TrackerParams",
+    "detect",
+    "initialize",
+    "pose_distance",
+    "track",
+]
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Tracker options.
+
+    detect / track / init: line detection, association and pose-initialisation parameters.
+    min_lines: fewer associated lines -> the frame gives no measurement.
+    init_min_lines / init_max_rms_px: a pose hypothesis is valid when `track` at its pose
+        associates at least that many lines with at most this RMS distance (refined pose).
+    init_sigma_pos_m / init_sigma_att_deg: 1-sigma of a hypothesis whose initialiser gives no
+        covariance (camera axes; the range is the third).
+    max_hypotheses: hypotheses returned by `initialize` (the answer and its best distinct
+        alternatives, flips included).
+    flip_deg: an alternative farther than this from the answer is a flip.
+    ll_gate_nis: per-line NIS cap of the log-likelihood; a visible model line without a match
+        costs the cap (see TrackResult.log_likelihood).
+    """
+
+    detect: DetectParams = DetectParams()
+    track: TrackParams = TrackParams()
+    init: InitParams = InitParams(
+        range_m=(1.5, 8.0), range_slack=0.1, max_outside_fraction=0.8, max_border_contact=1.0
+    )
+    min_lines: int = 2
+    init_min_lines: int = 5
+    init_max_rms_px: float = 1.5
+    init_sigma_pos_m: tuple = (0.02, 0.02, 0.10)
+    init_sigma_att_deg: tuple = (2.0, 2.0, 2.0)
+    max_hypotheses: int = 3
+    flip_deg: float = 120.0
+    ll_gate_nis: float = 9.0
+
+    def __post_init__(self):
+        if int(self.min_lines) < 1 or int(self.init_min_lines) < 1:
+            raise InputError("TrackerParams.min_lines and init_min_lines must be >= 1")
+        if int(self.max_hypotheses) < 1:
+            raise InputError("TrackerParams.max_hypotheses must be >= 1")
+        for name in ("init_sigma_pos_m", "init_sigma_att_deg"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (3,) or np.any(~np.isfinite(v)) or np.any(v <= 0):
+                raise InputError(f"TrackerParams.{name} must be 3 positive numbers")
+
+    @property
+    def init_covariance(self) -> np.ndarray:
+        """(6, 6) covariance of a hypothesis without its own."""
+        s = np.concatenate(
+            [np.asarray(self.init_sigma_pos_m, float), np.deg2rad(self.init_sigma_att_deg)]
+        )
+        return np.diag(s * s)
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    """Line segments (N, 4) [u1, v1, u2, v2] of one frame in the pixels of `camera` (the ideal
+    camera of a rectified image) and the time the detection took."""
+
+    segments: np.ndarray
+    camera: Camera
+    seconds: float = 0.0
+
+    def __len__(self) -> int:
+        return len(self.segments)
+
+
+def detect(image: np.ndarray, camera: Camera, params: TrackerParams = TrackerParams()):
+    """Detections of a uint8 image (`vision.tracking.detect_lines`)."""
+    t0 = time.perf_counter()
+    seg, cam = detect_lines(image, camera, params.detect)
+    return Detections(seg, cam, time.perf_counter() - t0)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackResult:
+    """What one frame says about a predicted pose.
+
+    association: the matches (vision.tracking.Association: residuals `distance_px`, `nis`
+    w.r.t. the prediction, rejections by reason); q_c_t, t_c, cov: the refined pose and its
+    covariance (left perturbation, see the module docstring); log_likelihood: sum over the
+    visible model lines of -0.5 min(nis, ll_gate_nis), an unmatched one counting
+    -0.5 ll_gate_nis (the hypothesis test of parallel filters); seconds: association time.
+    """
+
+    association: Association
+    q_c_t: np.ndarray
+    t_c: np.ndarray
+    cov: np.ndarray
+    log_likelihood: float
+    seconds: float = 0.0
+
+    @property
+    def n_associated(self) -> int:
+        return len(self.association)
+
+    @property
+    def n_model(self) -> int:
+        return self.association.n_model
+
+    @property
+    def residuals_px(self) -> np.ndarray:
+        return self.association.distance_px
+
+    @property
+    def rms_px(self) -> float:
+        return self.association.rms_distance_px
+
+    @property
+    def refined_rms_px(self) -> float:
+        return self.association.refined_rms_px
+
+    @property
+    def mean_nis(self) -> float:
+        return self.association.mean_nis
+
+    def measurements(self, camera: Camera, sigma_px: float | None = None):
+        """Line-normal measurements of the matches for the filter (Association.measurements)."""
+        return self.association.measurements(camera, sigma_px)
+
+    def valid_fix(self, params: TrackerParams, max_rms_px: float | None = None) -> bool:
+        """Enough lines (init_min_lines), well fitted at the refined pose (at most max_rms_px,
+        default init_max_rms_px): the refined pose is a pose fix."""
+        a = self.association
+        rms = params.init_max_rms_px if max_rms_px is None else max_rms_px
+        return len(a) >= params.init_min_lines and a.refined_rms_px <= rms
+
+    def fix_covariance(self) -> np.ndarray:
+        """`cov` scaled by the a-posteriori variance factor (refined RMS / sigma_px)^2 when the
+        lines fit worse than their noise (a pose fix's covariance)."""
+        f = self.refined_rms_px / self.association.sigma_px
+        return self.cov * max(1.0, f * f) if np.isfinite(f) else self.cov
+
+
+def _check_pose_cov(P) -> np.ndarray:
+    P = as_array(P, (6, 6), "P_pose")
+    if not np.allclose(P, P.T, atol=1e-12 * max(1.0, float(np.abs(P).max()))):
+        raise InputError("P_pose must be symmetric")
+    return P
+
+
+def _line_information(assoc: Association, model, camera: Camera, params: TrackParams):
+    """(6, 6) information of the matched lines' perpendicular distances at the refined pose
+    (end-points interpolated along the model line, end-point noise Association.line_sigma_px)."""
+    if len(assoc) == 0 or assoc.q_c_t_refined is None:
+        return np.zeros((6, 6))
+    R = dcm_from_quat(assoc.q_c_t_refined)
+    ml = model_lines(model, camera, R, assoc.t_c_refined, None, params)
+    key = {k: j for j, k in enumerate(zip(ml.edge_index.tolist(), ml.side.tolist(), strict=True))}
+    sig = assoc.line_sigma_px()
+    H = np.zeros((6, 6))
+    for i in range(len(assoc)):
+        j = key.get((int(assoc.edge_index[i]), int(assoc.side[i])))
+        if j is None:
+            continue
+        o, d = ml.uv1[j], ml.uv2[j] - ml.uv1[j]
+        L2 = max(float(d @ d), 1e-18)
+        for pt in (assoc.uv1[i], assoc.uv2[i]):
+            s = float((pt - o) @ d) / L2
+            Jrow = (1.0 - s) * ml.J1[j] + s * ml.J2[j]
+            H += np.outer(Jrow, Jrow) / sig[i] ** 2
+    return H
+
+
+def track(
+    frame,
+    q_c_t,
+    t_c,
+    P_pose,
+    camera: Camera,
+    model,
+    params: TrackerParams = TrackerParams(),
+) -> TrackResult:
+    """Associate the lines of `frame` (a uint8 image or its `Detections`) with `model` seen from
+    the predicted pose (q_c_t, t_c) with covariance P_pose (6, 6), and refine the pose.
+
+    Never raises for an image without lines (zero matches, the prediction and P_pose returned);
+    InputError for malformed inputs."""
+    det = frame if isinstance(frame, Detections) else detect(frame, camera, params)
+    q = as_array(q_c_t, (4,), "q_c_t")
+    t = as_array(t_c, (3,), "t_c")
+    P = _check_pose_cov(P_pose)
+    t0 = time.perf_counter()
+    a = associate(det.segments, model, det.camera, q, t, P, params.track)
+    if a.q_c_t_refined is not None and len(a):
+        H = _line_information(a, model, det.camera, params.track)
+        cov = np.linalg.inv(np.linalg.inv(P + 1e-15 * np.eye(6)) + H)
+        q_ref, t_ref = np.asarray(a.q_c_t_refined, float), np.asarray(a.t_c_refined, float)
+    else:
+        cov, q_ref, t_ref = P.copy(), q / np.linalg.norm(q), t.copy()
+    g = float(params.ll_gate_nis)
+    ll = -0.5 * float(np.minimum(a.nis, g).sum()) - 0.5 * g * max(a.n_model - len(a), 0)
+    return TrackResult(a, q_ref, t_ref, 0.5 * (cov + cov.T), ll, time.perf_counter() - t0)
+
+
+def pose_distance(q1, t1, q2, t2) -> tuple[float, float]:
+    """(rotation angle (deg), translation distance (m)) between two poses."""
+    R = dcm_from_quat(np.asarray(q1, float)) @ dcm_from_quat(np.asarray(q2, float)).T
+    ang = math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+    return ang, float(np.linalg.norm(np.asarray(t1, float) - np.asarray(t2, float)))
+
+
+@dataclass(frozen=True, eq=False)
+class PoseHypothesis:
+    """One pose of `initialize`: q_c_t, t_c, cov (6, 6, left perturbation), score (the
+    initialiser's; the answer's confidence when it has one), flip (farther than
+    TrackerParams.flip_deg from the answer), rank (0 = the answer), fit: its TrackResult."""
+
+    q_c_t: np.ndarray
+    t_c: np.ndarray
+    cov: np.ndarray
+    score: float
+    flip: bool = False
+    rank: int = 0
+    fit: TrackResult | None = field(default=None, repr=False)
+
+
+def _left_covariance(cov, q_c_t) -> np.ndarray | None:
+    """The initialiser's covariance in the left convention (it says its own convention)."""
+    if cov is None:
+        return None
+    P = np.asarray(cov, float)
+    if P.shape != (6, 6) or not np.all(np.isfinite(P)):
+        return None
+    if "right" in COVARIANCE_CONVENTION or "body-frame" in COVARIANCE_CONVENTION:
+        T = np.eye(6)
+        T[3:, 3:] = dcm_from_quat(np.asarray(q_c_t, float))  # w = R_c_t a
+        P = T @ P @ T.T
+    return 0.5 * (P + P.T)
+
+
+@dataclass(frozen=True)
+class InitOutcome:
+    """`initialize`'s hypotheses (best first, validated) and why there are none (or "ok")."""
+
+    hypotheses: tuple
+    reason: str
+    seconds: float
+
+
+def initialize(
+    image: np.ndarray,
+    camera: Camera,
+    model,
+    params: TrackerParams = TrackerParams(),
+    detections: Detections | None = None,
+    initializer: Callable | None = None,
+) -> InitOutcome:
+    """Pose hypotheses of one image: the initialiser's answer and its distinct alternatives
+    (up to `max_hypotheses`), each validated by `track` at its pose with its covariance
+    (`TrackResult.valid_fix`). `initializer(image, camera, model, init_params)` replaces
+    `vision.initialize_pose` (returns an object with q_c_t, t_c and optionally covariance,
+    confidence, alternatives; raises NoPoseFound)."""
+    t0 = time.perf_counter()
+    det = detections if detections is not None else detect(image, camera, params)
+    try:
+        est = (initializer or initialize_pose)(image, camera, model, params.init)
+    except NoPoseFound as exc:
+        return InitOutcome((), "no_pose: " + str(exc).split(":")[0][:40], time.perf_counter() - t0)
+    except (SpaceposeError, ValueError, np.linalg.LinAlgError, cv2.error) as exc:
+        return InitOutcome((), f"init_error: {type(exc).__name__}", time.perf_counter() - t0)
+    conf = float(getattr(est, "confidence", float("nan")))
+    cands = [(est, conf if np.isfinite(conf) else 1.0)]
+    cands += [(c, float(c.score)) for c in getattr(est, "alternatives", ())]
+    out, why = [], ""
+    for rank, (c, score) in enumerate(cands):
+        if len(out) >= params.max_hypotheses:
+            break
+        q = np.asarray(c.q_c_t, float)
+        cov = _left_covariance(getattr(c, "covariance", None), q)
+        cov = params.init_covariance if cov is None else cov
+        fit = track(det, q, c.t_c, cov, camera, model, params)
+        if not fit.valid_fix(params):
+            if rank == 0:
+                why = f"rejected: {fit.n_associated} lines, rms {fit.refined_rms_px:.1f} px"
+            continue
+        ang, _ = pose_distance(q, c.t_c, est.q_c_t, est.t_c)
+        flip = ang > params.flip_deg
+        out.append(PoseHypothesis(q, np.asarray(c.t_c, float), cov, score, flip, rank, fit))
+    if not out or out[0].rank != 0:  # the answer itself must be valid
+        return InitOutcome((), why or "rejected", time.perf_counter() - t0)
+    return InitOutcome(tuple(out), "ok", time.perf_counter() - t0)
