@@ -556,3 +556,63 @@ def test_spacepose_run_images_options_and_one_line_errors(tmp_path):
         lines = [ln for ln in r.output.strip().splitlines() if ln.strip()]
         assert r.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error:"), r.output
         assert word in lines[0] and not out.exists()
+
+
+def _flip_about_body_z(q_c_t):
+    """Tango's near-symmetry: 180 deg about its body z (the pose validates in most views)."""
+    return quat_multiply(q_c_t, quat_from_rotvec([0.0, 0.0, math.pi]))
+
+
+def test_a_flipped_answer_is_resolved_by_parallel_filters(roe3_window, model, cam, mesh):
+    """The initialiser's answer is the flip (180 deg about body z, a near-symmetry of Tango) and
+    the truth only its alternative (STAND-IN initialiser): both become parallel filters, the
+    likelihood test resolves the set (recorded with its time), the run switches to the truth."""
+    sc, truth = roe3_window
+    settings = settings_from_scenario(sc)
+    tr = slice_truth(truth, 0)
+    renderer = TruthRenderer(tr, mesh, cam, earth=False)
+    last = {}
+
+    def frames(k):
+        last["k"] = k
+        return renderer.frame(k)
+
+    @dataclass(frozen=True)
+    class _Alt:
+        q_c_t: np.ndarray
+        t_c: np.ndarray
+        score: float = 0.8
+
+    @dataclass(frozen=True)
+    class _Est:
+        q_c_t: np.ndarray
+        t_c: np.ndarray
+        alternatives: tuple
+        confidence: float = 0.9
+
+    def stand_in_initializer(image, camera, model_, params):  # STAND-IN: flip first
+        k = last["k"]
+        q, t = tr.q_c_t[k], tr.t_c[k]
+        return _Est(_flip_about_body_z(q), t, (_Alt(q, t),))
+
+    rec = FrameRecorder()
+    nav = ImageNavigator(
+        frames, model, cam, tr.t_s, settings.filter, ImageLoopParams(), rec,
+        stand_in_initializer, stand_in_initiator, settings.inertia_prior,
+    )  # fmt: skip
+    run = run_filter(tr, model, cam, settings, source=nav, acquire=True, monitor=False)
+    kinds = [e["event"] for e in rec.events]
+    assert "initiated" in kinds and "hypotheses_resolved" in kinds
+    ini = next(e for e in rec.events if e["event"] == "initiated")
+    assert ini["hypotheses"] == 2 and ini["flips"] == 1
+    assert nav.counts["hypothesis_sets"] == 1 and nav.counts["flips_resolved"] == 1
+    (res,) = nav.resolutions
+    # the truth is the alternative (rank 1), a flip of the answer (flags are relative to it)
+    assert res["flip_involved"] and res["winner_rank"] == 1 and res["winner_flip"]
+    assert 0 < res["after_s"] <= ImageLoopParams().max_hypothesis_frames * settings.interval_s
+    ea = np.rad2deg(np.linalg.norm(run.e_r, axis=1))
+    k_init = int(np.flatnonzero(np.isfinite(run.t_c[:, 0]))[0])
+    # the run started on whichever chain explained the initiation frames best, and ends on the
+    # truth: switched to it when it started on the flip
+    assert res["switched"] == (ea[k_init] > 90.0)
+    assert ea[-10:].max() < 3.0

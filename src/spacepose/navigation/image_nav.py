@@ -87,8 +87,9 @@ class ImageLoopParams:
     initiate_fixes: pose fixes per track initiation; fix_sigma_pos_m / fix_sigma_att_deg: added
         to the last fix's covariance for the fix-to-fix tracking prediction; fix_max_rms_px: a
         tracked fix is valid up to this RMS (its covariance scaled, TrackResult.fix_covariance).
-    llr_threshold / max_hypothesis_frames: parallel filters are resolved when the best leads the
-        next by this log-likelihood ratio, or after that many frames (the best is kept).
+    llr_threshold / min_hypothesis_frames / max_hypothesis_frames: parallel filters are resolved
+        when, after at least min frames, the best leads the next by this log-likelihood ratio
+        (or the others lost their track), or after max frames (the best is kept).
     agree_deg / agree_m: two hypotheses closer than both are the same.
     """
 
@@ -105,13 +106,16 @@ class ImageLoopParams:
     fix_sigma_att_deg: float = 3.0
     fix_max_rms_px: float = 3.0
     llr_threshold: float = math.log(100.0)
+    min_hypothesis_frames: int = 10
     max_hypothesis_frames: int = 60
     agree_deg: float = 8.0
     agree_m: float = 0.1
 
     def __post_init__(self):
-        if int(self.init_every) < 1 or int(self.max_hypothesis_frames) < 1:
-            raise InputError("ImageLoopParams.init_every and max_hypothesis_frames must be >= 1")
+        if int(self.init_every) < 1 or int(self.min_hypothesis_frames) < 1:
+            raise InputError("ImageLoopParams.init_every and min_hypothesis_frames must be >= 1")
+        if int(self.max_hypothesis_frames) < int(self.min_hypothesis_frames):
+            raise InputError("ImageLoopParams.max_hypothesis_frames must be >= the minimum")
         if int(self.initiate_fixes) < 2:
             raise InputError("ImageLoopParams.initiate_fixes must be >= 2")
 
@@ -450,7 +454,8 @@ class ImageNavigator:
         b.chains = [lead] + [c for c in b.chains[1:] if c.few < self.mp.lost_after]
         lls = sorted((c.ll for c in b.chains), reverse=True)
         margin = lls[0] - lls[1] if len(lls) > 1 else math.inf
-        if margin < self.p.llr_threshold and b.frames < self.p.max_hypothesis_frames:
+        early = b.frames < self.p.min_hypothesis_frames and len(b.chains) > 1
+        if early or (margin < self.p.llr_threshold and b.frames < self.p.max_hypothesis_frames):
             return None
         win = max(b.chains, key=lambda c: c.ll)
         self.counts["hypotheses_resolved"] += 1

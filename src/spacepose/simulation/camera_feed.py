@@ -88,6 +88,8 @@ def frame_check(image: np.ndarray, checks) -> str | None:
 
 def frame_condition(frame: Frame, checks: FrameChecks) -> str | None:
     """Why `frame` cannot be used (one of FRAME_REASONS) or None."""
+    if checks.half_fov_deg is None:
+        raise InputError("FrameChecks.half_fov_deg is not set (half_fov_diagonal_deg(camera))")
     if frame.sun_angle_deg < checks.half_fov_deg + checks.sun_margin_deg:
         return "sun_in_fov"
     if frame.image is None:

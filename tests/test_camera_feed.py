@@ -1,0 +1,120 @@
+"""The camera feed of the image loop (simulation.camera_feed) and the Earth constants in orbits."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from spacepose import orbits
+from spacepose.camera import load_camera
+from spacepose.errors import InputError
+from spacepose.models import load_mesh
+from spacepose.render import EARTH_RADIUS_M
+from spacepose.simulation.camera_feed import (
+    Frame,
+    FrameChecks,
+    TruthRenderer,
+    frame_check,
+    frame_condition,
+    half_fov_diagonal_deg,
+)
+
+Q_C_T = np.array([0.14182, -0.2032, -0.60846, -0.75391])
+Q_C_T = Q_C_T / np.linalg.norm(Q_C_T)
+T_C = np.array([0.0049, -0.0991, 2.9039])
+SUN_C = np.array([0.6373, 0.729, 0.2498])
+
+
+def _fake_truth(n=4, illumination=(1.0, 0.5, 0.0, 1.0)):
+    """The arrays TruthRenderer reads: servicer axes = camera = ECI (q_i_s identity), so the
+    Sun direction in the camera is sun_i."""
+    return SimpleNamespace(
+        t_s=np.arange(n, dtype=float),
+        q_i_s=np.tile([1.0, 0, 0, 0], (n, 1)),
+        sun_i=np.tile(SUN_C / np.linalg.norm(SUN_C), (n, 1)),
+        illumination_t=np.asarray(illumination, float),
+        q_c_t=np.tile(Q_C_T, (n, 1)),
+        t_c=np.tile(T_C, (n, 1)),
+        r_s_i=np.tile([orbits.R_EARTH_WGS84 + 700e3, 0, 0], (n, 1)),
+        epoch="2011-06-01T00:00:00Z",
+    )
+
+
+def test_gmst_at_j2000_and_after_one_sidereal_day():
+    assert math.degrees(orbits.gmst_rad("", 0.0)) == pytest.approx(orbits.GMST_J2000_DEG)
+    assert orbits.gmst_rad("2000-01-01T12:00:00Z", 0.0) == pytest.approx(orbits.gmst_rad("", 0))
+    sidereal_day = 86400.0 * 360.0 / orbits.GMST_RATE_DEG_PER_DAY
+    g0 = orbits.gmst_rad("2011-06-01T00:00:00Z", 100.0)
+    assert orbits.gmst_rad("2011-06-01T00:00:00Z", 100.0 + sidereal_day) == pytest.approx(g0)
+    # 6 h later the Earth has turned by ~90.25 deg
+    d = math.degrees(orbits.gmst_rad("2011-06-01T00:00:00Z", 21700.0) - g0) % 360.0
+    assert d == pytest.approx(90.0 * orbits.GMST_RATE_DEG_PER_DAY / 360.0, abs=1e-6)
+    # the naive epoch is UTC
+    assert orbits.gmst_rad("2011-06-01T00:00:00", 5.0) == orbits.gmst_rad("2011-06-01T00:00:00Z", 5)
+
+
+def test_earth_radius_constants_live_in_orbits():
+    assert EARTH_RADIUS_M is orbits.R_EARTH_WGS84 or EARTH_RADIUS_M == orbits.R_EARTH_WGS84
+    assert orbits.R_EARTH_WGS84 - orbits.R_EARTH == pytest.approx(0.7)  # WGS-84 vs EGM-96
+
+
+def test_frame_condition_reasons_in_order():
+    checks = FrameChecks(half_fov_deg=20.0, sun_margin_deg=5.0)
+    lit = np.zeros((580, 752), np.uint8)
+    lit[100:300, 100:300] = 120
+    assert frame_condition(Frame(lit, 90.0, 1.0), checks) is None
+    assert frame_condition(Frame(lit, 24.9, 1.0), checks) == "sun_in_fov"
+    assert frame_condition(Frame(lit, 25.1, 1.0), checks) is None
+    assert frame_condition(Frame(None, 10.0, 0.0), checks) == "sun_in_fov"  # the Sun first
+    assert frame_condition(Frame(None, 90.0, 0.0), checks) == "eclipse"
+    assert frame_condition(Frame(np.zeros_like(lit), 90.0, 1.0), checks) == "blank_frame"
+    assert frame_condition(Frame(np.full_like(lit, 255), 90.0, 1.0), checks) == "saturated_frame"
+    few = np.zeros_like(lit)
+    few[0, :199] = 200  # 199 bright pixels: still blank
+    assert frame_check(few, checks) == "blank_frame"
+    few[0, 199] = 200
+    assert frame_check(few, checks) is None
+    with pytest.raises(InputError):
+        frame_condition(Frame(lit, 90.0, 1.0), FrameChecks(half_fov_deg=None))
+
+
+def test_half_fov_is_the_angle_to_the_farthest_corner():
+    cam = load_camera("prisma")
+    half = half_fov_diagonal_deg(cam)
+    corners = np.array([[-0.5, -0.5], [cam.width - 0.5, -0.5], [-0.5, cam.height - 0.5]])
+    corners = np.vstack([corners, [[cam.width - 0.5, cam.height - 0.5]]])
+    rays = np.column_stack([(corners - cam.K[:2, 2]) / [cam.fx, cam.fy], np.ones(4)])
+    ang = np.degrees(np.arccos(rays[:, 2] / np.linalg.norm(rays, axis=1)))
+    assert half == pytest.approx(ang.max())
+    assert 5.0 < half < 60.0
+
+
+def test_truth_renderer_frames_follow_illumination():
+    cam = load_camera("prisma")
+    truth = _fake_truth()
+    r = TruthRenderer(truth, load_mesh("tango"), cam, earth=False, seed=2)
+    ang, ill = r.conditions(1)
+    assert ang == pytest.approx(math.degrees(math.acos(SUN_C[2] / np.linalg.norm(SUN_C))))
+    assert ill == 0.5
+    full, half, dark = r.frame(0), r.frame(1), r.frame(2)
+    assert dark.image is None and dark.illumination == 0.0  # eclipse: nothing rendered
+    assert full.image.shape == (cam.height, cam.width) and full.image.dtype == np.uint8
+    assert frame_condition(full, FrameChecks(half_fov_deg=half_fov_diagonal_deg(cam))) is None
+    assert half.image.mean() < full.image.mean()  # penumbra: dimmer
+    assert full.timings_s["render"] > 0
+    assert np.array_equal(r.frame(0).image, full.image)  # the noise is seeded per step
+    lit = TruthRenderer(truth, load_mesh("tango"), cam, eclipses=False)
+    assert lit.conditions(2)[1] == 1.0 and lit.frame(2).image is not None
+    with pytest.raises(InputError):
+        TruthRenderer(truth, load_mesh("tango"), cam, earth="mars")
+
+
+def test_background_earth_fills_the_frame_behind_the_target():
+    cam = load_camera("prisma")
+    truth = _fake_truth()
+    black = TruthRenderer(truth, load_mesh("tango"), cam, earth=False).frame(0).image
+    bg = TruthRenderer(truth, load_mesh("tango"), cam, earth="background").frame(0).image
+    assert (bg > 10).mean() > 2 * (black > 10).mean()

@@ -1,0 +1,154 @@
+"""The tracker surface (vision.tracker): track() and initialize() on a rendered image."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pytest
+
+from spacepose.camera import load_camera
+from spacepose.errors import InputError, NoPoseFound
+from spacepose.models import load_mesh, load_wireframe
+from spacepose.render import render
+from spacepose.rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
+from spacepose.vision.tracker import (
+    Detections,
+    TrackerParams,
+    detect,
+    initialize,
+    pose_distance,
+    track,
+)
+
+Q_C_T = np.array([0.14182, -0.2032, -0.60846, -0.75391])
+Q_C_T = Q_C_T / np.linalg.norm(Q_C_T)
+T_C = np.array([0.0049, -0.0991, 2.9039])
+SUN_C = np.array([0.6373, 0.729, 0.2498])
+P_PRIOR = np.diag([0.03**2] * 3 + [np.deg2rad(1.5) ** 2] * 3)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cam, model = load_camera("prisma"), load_wireframe("tango")
+    image = render(load_mesh("tango"), cam, Q_C_T, T_C, SUN_C, rng=3).image
+    return cam, model, image, detect(image, cam)
+
+
+def _perturbed(deg=1.5, m=0.03):
+    dq = quat_from_rotvec(np.deg2rad(deg) * np.array([0.6, -0.48, 0.64]))
+    return quat_multiply(dq, Q_C_T), T_C + m * np.array([0.6, 0.8, 0.0])
+
+
+def test_track_refines_a_perturbed_prediction(scene):
+    cam, model, image, det = scene
+    q, t = _perturbed()
+    res = track(det, q, t, P_PRIOR, cam, model)
+    assert res.n_associated >= 6 and res.n_model >= res.n_associated
+    ang0, d0 = pose_distance(q, t, Q_C_T, T_C)
+    ang1, d1 = pose_distance(res.q_c_t, res.t_c, Q_C_T, T_C)
+    assert ang1 < 0.5 * ang0 and d1 < d0
+    assert np.allclose(res.cov, res.cov.T) and np.all(np.linalg.eigvalsh(res.cov) > 0)
+    assert np.trace(res.cov[3:, 3:]) < 0.5 * np.trace(P_PRIOR[3:, 3:])  # the lines informed it
+    assert len(res.residuals_px) == res.n_associated and res.rms_px > res.refined_rms_px
+    assert res.valid_fix(TrackerParams())
+    meas = res.measurements(det.camera)
+    assert len(meas) == res.n_associated
+    # an image given directly is detected the same way
+    assert track(image, q, t, P_PRIOR, cam, model).n_associated == res.n_associated
+
+
+def test_track_covariance_is_left_camera_axes(scene):
+    """The refined attitude covariance is about camera axes: the attitude sigma about the
+    boresight (the range axis is weakest for lines at 3 m) maps into target axes by R_c_t."""
+    cam, model, _, det = scene
+    res = track(det, Q_C_T, T_C, P_PRIOR, cam, model)
+    R = dcm_from_quat(res.q_c_t)
+    P_body = R.T @ res.cov[3:, 3:] @ R  # the right (body-frame) convention of the MEKF error
+    assert not np.allclose(P_body, res.cov[3:, 3:], rtol=0.05)  # the two really differ here
+    # the covariance shrinks most along directions the pixel Jacobians constrain: position
+    # along the boresight (range) stays the least certain
+    sig_t = np.sqrt(np.diag(res.cov[:3, :3]))
+    assert sig_t[2] == sig_t.max()
+
+
+def test_log_likelihood_prefers_the_true_pose(scene):
+    cam, model, _, det = scene
+    true = track(det, Q_C_T, T_C, P_PRIOR, cam, model)
+    q_far = quat_multiply(Q_C_T, quat_from_rotvec([0.0, 0.0, 0.5]))
+    far = track(det, q_far, T_C, P_PRIOR, cam, model)
+    assert true.log_likelihood > far.log_likelihood
+    g = TrackerParams().ll_gate_nis
+    assert true.log_likelihood >= -0.5 * g * true.n_model
+
+
+def test_track_on_an_empty_image_returns_the_prediction(scene):
+    cam, model, image, _ = scene
+    empty = Detections(np.zeros((0, 4)), cam)
+    res = track(empty, Q_C_T, T_C, P_PRIOR, cam, model)
+    assert res.n_associated == 0 and np.array_equal(res.cov, P_PRIOR)
+    assert np.allclose(res.t_c, T_C) and res.log_likelihood == -0.5 * 9.0 * res.n_model
+    assert not res.valid_fix(TrackerParams())
+    with pytest.raises(InputError):
+        track(empty, Q_C_T, T_C, np.eye(5), cam, model)
+    with pytest.raises(InputError):
+        track(empty, Q_C_T, T_C, np.triu(np.ones((6, 6))), cam, model)
+
+
+@dataclass(frozen=True)
+class _Cand:
+    q_c_t: np.ndarray
+    t_c: np.ndarray
+    score: float = 0.5
+    covariance: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class _Est(_Cand):
+    alternatives: tuple = ()
+    confidence: float = 0.9
+
+
+def test_initialize_returns_validated_hypotheses_with_flips_flagged(scene):
+    cam, model, image, det = scene
+    flip = quat_multiply(Q_C_T, quat_from_rotvec([0.0, 0.0, np.pi]))  # Tango's near-symmetry
+    near = _perturbed(2.0, 0.0)[0]
+    junk = quat_multiply(Q_C_T, quat_from_rotvec([1.2, 0.0, 0.0]))
+    alts = (_Cand(junk, T_C + [0.5, 0, 0], 0.7), _Cand(flip, T_C, 0.6), _Cand(near, T_C, 0.4))
+    P_right = np.diag([1e-4] * 3 + [1e-2, 1e-6, 1e-6])  # body-frame, as initialize_pose says
+
+    def stand_in(image_, camera, model_, params):  # STAND-IN for initialize_pose
+        return _Est(Q_C_T, T_C, 1.0, P_right, alts)
+
+    out = initialize(image, cam, model, TrackerParams(max_hypotheses=3), det, stand_in)
+    assert out.reason == "ok"
+    ranks = [h.rank for h in out.hypotheses]
+    assert ranks == [0, 2, 3]  # the answer first; the junk pose rejected
+    assert [h.flip for h in out.hypotheses] == [False, True, False]
+    by_rank = {h.rank: h for h in out.hypotheses}
+    assert by_rank[0].score == 0.9 and by_rank[2].score == 0.6  # confidence, then scores
+    assert all(h.fit.valid_fix(TrackerParams()) for h in out.hypotheses)
+    # the body-frame covariance arrives in camera axes (left): R P R^T
+    R = dcm_from_quat(Q_C_T)
+    assert np.allclose(by_rank[0].cov[3:, 3:], R @ P_right[3:, 3:] @ R.T)
+    # at most max_hypotheses
+    one = initialize(image, cam, model, TrackerParams(max_hypotheses=1), det, stand_in)
+    assert len(one.hypotheses) == 1
+
+
+def test_initialize_failures_say_why(scene):
+    cam, model, image, det = scene
+
+    def fails(*_):
+        raise NoPoseFound("too few segments: 2")
+
+    out = initialize(image, cam, model, TrackerParams(), det, fails)
+    assert out.hypotheses == () and out.reason.startswith("no_pose: too few segments")
+
+    def wrong(*_):  # a pose that does not explain the image
+        return _Est(quat_multiply(Q_C_T, quat_from_rotvec([1.0, 0, 0])), T_C + [0.3, 0, 0])
+
+    out = initialize(image, cam, model, TrackerParams(), det, wrong)
+    assert out.hypotheses == () and out.reason.startswith("rejected")
+    with pytest.raises(InputError):
+        replace(TrackerParams(), max_hypotheses=0)
