@@ -112,11 +112,21 @@ def montecarlo(
         "(filter.inertia_ratio_sigma, inertia_axes_sigma_deg; needs the estimated-inertia model)",
     ),
     set_: list[str] = typer.Option([], "--set", help="override a scenario field, repeatable"),
+    images: bool = typer.Option(
+        False, "--images", help="image-in-the-loop runs (rendered frames, seeds of the noise)"
+    ),
+    earth: bool = typer.Option(False, "--earth", help="with --images: the physical Earth"),
+    clutter: bool = typer.Option(False, "--clutter", help="with --images: Earth behind target"),
 ):
-    """Monte Carlo over noise seeds and a-priori errors: error statistics and NEES consistency."""
+    """Monte Carlo over noise seeds and a-priori errors: error statistics and NEES consistency.
+    With --images: the image loop per seed (first track, flips resolved, losses, steady state)."""
     from .analysis.montecarlo import montecarlo as run_mc
     from .cli import parse_sets
 
+    if images:
+        return _image_campaign(
+            scenario, seeds, workers, scheduler, out, window, set_, earth, clutter
+        )
     try:
         _positive("seeds", seeds)
         overrides = parse_sets(set_)
@@ -149,6 +159,36 @@ def montecarlo(
             f"ANEES (prior, 6 dof, converged runs) steady state {c['anees_mean_ss']:.2f}, "
             f"95 % bounds {c['bounds_95'][0]:.2f}-{c['bounds_95'][1]:.2f}"
         )
+    typer.echo(f"report: {res.files['md']}")
+
+
+def _image_campaign(scenario, seeds, workers, scheduler, out, window, set_, earth, clutter):
+    """`montecarlo --images`: analysis.image_campaign with a progress bar."""
+    from .analysis.image_campaign import image_campaign
+    from .cli import parse_sets
+
+    sky = "background" if clutter else bool(earth)
+    if out == Path("runs/montecarlo"):
+        out = Path(
+            f"runs/montecarlo-images-{'clutter' if clutter else 'earth' if earth else 'black'}"
+        )
+    try:
+        _positive("seeds", seeds)
+        overrides = parse_sets(set_)
+        with _Bar("image-loop campaign") as bar:
+            res = image_campaign(
+                scenario, seeds, out, sky, workers, scheduler, window, overrides or None, bar
+            )
+    except CampaignError as exc:
+        _fail(exc, 1)
+    except SpaceposeError as exc:
+        _fail(exc)
+    s = res.summary
+    fl = s["flips_resolved"]
+    typer.echo(
+        f"{s['n_tracked']}/{s['n_runs']} tracked, {s['n_converged']} converged; flips resolved "
+        f"{fl['count']}; runs with track losses {s['runs_with_losses']}"
+    )
     typer.echo(f"report: {res.files['md']}")
 
 

@@ -1,0 +1,224 @@
+"""Image-loop campaigns: the image loop over seeds on Dask, resumable (analysis.campaign).
+
+    res = image_campaign("roe3", seeds=10, out_dir="runs/mc-images", earth=False)
+
+Each run i renders the truth with sensor-noise seed ``measurements.seed + i`` and runs the image
+loop (`analysis.image_run.run_images`, without the simulated comparison) as one campaign job
+(`run_image_job`, the campaign's `task`): its run file ``runs/<run_id>.json`` holds the first
+tracked step relative to the first lit frame, the hypothesis sets and how they were resolved
+(flips: count and time), the track losses, the modes, the steady-state errors over the last
+``window_s`` and the run time. A re-run skips the runs on disk. ``image_campaign.json`` /
+``image_campaign.md`` aggregate them.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FilterDiverged, InputError, NoPoseFound
+from ..io_atomic import staged_files
+from .campaign import Job, _plain, cached_truth, code_version, run_campaign
+
+__all__ = ["ImageCampaignResult", "image_campaign", "image_jobs", "run_image_job"]
+
+
+def image_jobs(scenario, seeds: int, earth=False, window_s: float = 1000.0, overrides=None):
+    """One Job per seed (run ids ``images-<earth>-s<seed>``); `earth` as run_images."""
+    from ..simulation.scenario import load_scenario
+
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise InputError(f"seeds must be an integer >= 1, got {seeds!r}")
+    sc = load_scenario(scenario) if isinstance(scenario, str | Path) else scenario
+    sky = {True: "earth", False: "black", "background": "clutter"}.get(earth, str(earth))
+    base = sc.measurements.seed
+    return [
+        Job(
+            f"images-{sky}-s{base + i}",
+            dict(overrides or {}),
+            base + i,
+            sc,
+            window_s,
+            meta={"earth": earth, "kind": "images"},
+        )
+        for i in range(seeds)
+    ]
+
+
+def run_image_job(
+    job: Job, initializer: Callable | None = None, initiator: Callable | None = None
+) -> dict:
+    """Worker function: one image-loop run -> its record (JSON-able). `initializer` /
+    `initiator` replace the vision / initiation functions (tests)."""
+    from ..simulation.scenario import with_overrides
+    from .image_run import run_images
+    from .run import settings_from_scenario
+
+    t0 = time.perf_counter()
+    sc = with_overrides(job.scenario, job.overrides) if job.overrides else job.scenario
+    truth, t_truth, _ = cached_truth(sc)
+    earth = job.meta.get("earth", False)
+    rec = {"run_id": job.run_id, "job": job.spec(), "scenario": sc.name, "seed": job.seed}
+    rec["earth"] = earth
+    try:
+        with np.errstate(all="ignore"):
+            res = run_images(
+                sc, None, earth=earth, seed=job.seed, truth=truth, contact_sheet=False,
+                compare_simulated=False, initializer=initializer, initiator=initiator,
+            )  # fmt: skip
+    except (NoPoseFound, FilterDiverged, np.linalg.LinAlgError) as exc:
+        rec.update(status="no_track", error=f"{type(exc).__name__}: {exc}", converged=False)
+        rec["runtime_s"] = {"total": time.perf_counter() - t0, "truth": t_truth}
+        return _plain(rec)
+    s, img = res.summary, res.summary["images"]
+    settings = settings_from_scenario(sc, job.seed)
+    window = float(job.window_s)
+    t = res.run.t_s
+    tail = t >= t[-1] - window
+    rec.update(
+        status=s["status"],
+        acquisition=img["acquisition"],
+        hypotheses=img["hypotheses"],
+        tracking=img["tracking"] | {"events": img["tracking"]["events"][:40]},
+        modes=img["modes"],
+        tracking_fraction_window=float(np.mean(res.run.tracking[tail])),
+        position_error_m=s["position_error_m"],
+        attitude_error_deg=s["attitude_error_deg"],
+        steady_state_window_s=s["steady_state_window_s"],
+        updates=img["updates"],
+        duration_s=float(truth.t_s[-1] - truth.t_s[0]),
+        interval_s=settings.interval_s,
+        converged=bool(s["position_error_m"]["rms_3d"] < 0.1),
+        runtime_s={**s["runtime_s"], "truth": t_truth, "total": time.perf_counter() - t0},
+        code=code_version(),
+        finished_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    )
+    return _plain(rec)
+
+
+def _stats(v) -> dict | None:
+    v = np.asarray([x for x in v if x is not None and np.isfinite(x)], float)
+    if not len(v):
+        return None
+    return {
+        "median": float(np.median(v)),
+        "p90": float(np.percentile(v, 90)),
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "n": int(len(v)),
+    }
+
+
+def aggregate(records: list[dict]) -> dict:
+    """The campaign's figures over its runs."""
+    ok = [r for r in records if r.get("acquisition")]
+    res = [h for r in ok for h in r.get("hypotheses") or []]
+    flips = [h for h in res if h.get("flip_involved")]
+    per_orbit = [
+        r["runtime_s"]["total"] * 5926.0 / max(r["duration_s"], 1.0) for r in ok if "runtime_s" in r
+    ]
+    return {
+        "n_runs": len(records),
+        "n_tracked": len(ok),
+        "n_converged": sum(bool(r.get("converged")) for r in records),
+        "frames_from_first_lit_to_track": _stats(
+            [r["acquisition"]["frames_from_first_lit_to_track"] for r in ok]
+        ),
+        "hypothesis_sets": len(res),
+        "flips_resolved": {
+            "count": len(flips),
+            "after_s": _stats([h["after_s"] for h in flips]),
+            "switched_to_rival": sum(bool(h.get("switched")) for h in flips),
+        },
+        "track_losses": _stats([r["tracking"]["lost_events"] for r in ok]),
+        "runs_with_losses": sum(r["tracking"]["lost_events"] > 0 for r in ok),
+        "position_rms_3d_m": _stats([r["position_error_m"]["rms_3d"] for r in ok]),
+        "attitude_rms_3d_deg": _stats([r["attitude_error_deg"]["rms_3d"] for r in ok]),
+        "tracking_fraction_window": _stats([r["tracking_fraction_window"] for r in ok]),
+        "runtime_per_orbit_s": _stats(per_orbit),
+    }
+
+
+def _markdown(agg: dict, records: list[dict], title: str) -> str:
+    def f(st, d=3):
+        return "-" if not st else f"{st['median']:.{d}f} (p90 {st['p90']:.{d}f}, n {st['n']})"
+
+    lines = [
+        f"# {title}",
+        "",
+        f"{agg['n_tracked']} of {agg['n_runs']} runs tracked, {agg['n_converged']} converged "
+        "(3D rms position < 0.1 m over the steady-state window).",
+        "",
+        "| figure | median (p90, n) |",
+        "|---|---|",
+        f"| frames from the first lit frame to the first track | "
+        f"{f(agg['frames_from_first_lit_to_track'], 0)} |",
+        f"| flips resolved (count {agg['flips_resolved']['count']}): after [s] | "
+        f"{f(agg['flips_resolved']['after_s'], 0)} |",
+        f"| track losses per run ({agg['runs_with_losses']} runs with any) | "
+        f"{f(agg['track_losses'], 1)} |",
+        f"| steady-state 3D rms position [m] | {f(agg['position_rms_3d_m'], 4)} |",
+        f"| steady-state 3D rms attitude [deg] | {f(agg['attitude_rms_3d_deg'], 2)} |",
+        f"| tracking fraction, steady-state window | {f(agg['tracking_fraction_window'], 2)} |",
+        f"| run time per orbit (5926 s) [s] | {f(agg['runtime_per_orbit_s'], 0)} |",
+        "",
+        "| run | status | first track (frames after first lit) | flips resolved [s] | losses | "
+        "rms pos [m] | rms att [deg] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        if not r.get("acquisition"):
+            lines.append(f"| {r['run_id']} | {r.get('status')} | - | - | - | - | - |")
+            continue
+        fl = [f"{h['after_s']:.0f}" for h in r.get("hypotheses") or [] if h.get("flip_involved")]
+        lines.append(
+            f"| {r['run_id']} | {r['status']} | "
+            f"{r['acquisition']['frames_from_first_lit_to_track']} | {', '.join(fl) or '-'} | "
+            f"{r['tracking']['lost_events']} | {r['position_error_m']['rms_3d']:.4f} | "
+            f"{r['attitude_error_deg']['rms_3d']:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+@dataclass
+class ImageCampaignResult:
+    records: list
+    summary: dict
+    files: dict
+
+
+def image_campaign(
+    scenario="roe3",
+    seeds: int = 10,
+    out_dir="runs/montecarlo-images",
+    earth=False,
+    workers: int = 2,
+    scheduler_address: str | None = None,
+    window_s: float = 1000.0,
+    overrides: dict | None = None,
+    progress=None,
+    task: Callable | None = None,
+) -> ImageCampaignResult:
+    """Run (or resume) `seeds` image-loop runs of `scenario` and write the aggregate
+    (image_campaign.json, image_campaign.md) in `out_dir`. `task` replaces `run_image_job`
+    (e.g. a partial with stand-ins, serial `workers=0` only)."""
+    jobs = image_jobs(scenario, seeds, earth, window_s, overrides)
+    records = run_campaign(
+        jobs, out_dir, workers, scheduler_address, progress, task=task or run_image_job
+    )
+    agg = aggregate(records)
+    out = Path(out_dir)
+    sky = jobs[0].run_id.split("-")[1]
+    title = f"Image-loop campaign: {jobs[0].scenario.name}, {sky} sky, {len(jobs)} seeds"
+    files = {"json": out / "image_campaign.json", "md": out / "image_campaign.md"}
+    with staged_files(out) as tmp:  # both files replaced together
+        (tmp / files["json"].name).write_text(
+            json.dumps(_plain({"summary": agg, "runs": records}), indent=1)
+        )
+        (tmp / files["md"].name).write_text(_markdown(agg, records, title))
+    return ImageCampaignResult(records, agg, files)

@@ -1,0 +1,87 @@
+"""Image-loop campaigns (analysis.image_campaign): records, aggregate, resume."""
+
+from __future__ import annotations
+
+import json
+from functools import partial
+
+import numpy as np
+import pytest
+
+from spacepose.analysis.campaign import cached_truth
+from spacepose.analysis.image_campaign import image_campaign, image_jobs, run_image_job
+from spacepose.errors import InputError
+from spacepose.models import load_wireframe
+from spacepose.simulation import load_scenario, with_overrides
+from spacepose.vision.tracking import associate, detect_lines
+from test_images_loop import stand_in_initiator
+
+
+def _scenario():
+    # eclipse until ~92 s, then ~40 lit frames
+    return with_overrides(load_scenario("roe3"), {"duration_s": 130.0})
+
+
+def _stand_in_initializer(image, camera, model_, params):
+    """STAND-IN for initialize_pose: the truth sample that best explains the image."""
+    truth = cached_truth(_scenario())[0]
+    model = load_wireframe("tango")
+    seg, c = detect_lines(image, camera)
+    score = [
+        (len(a), -a.rms_distance_px)
+        for a in (
+            associate(seg, model, c, q, t, None)
+            for q, t in zip(truth.q_c_t, truth.t_c, strict=True)
+        )
+    ]
+    k = max(range(len(score)), key=score.__getitem__)
+    return type("P", (), {"q_c_t": truth.q_c_t[k], "t_c": truth.t_c[k]})()
+
+
+def test_image_campaign_records_aggregates_and_resumes(tmp_path):
+    task = partial(run_image_job, initializer=_stand_in_initializer, initiator=stand_in_initiator)
+    calls = []
+
+    def counted(job):
+        calls.append(job.run_id)
+        return task(job)
+
+    base = _scenario().measurements.seed
+    res = image_campaign(_scenario(), 2, tmp_path, False, 0, window_s=30.0, task=counted)
+    assert calls == [f"images-black-s{base}", f"images-black-s{base + 1}"]
+    for r in res.records:
+        acq = r["acquisition"]
+        assert acq["first_lit_k"] >= 90 and 4 <= acq["frames_from_first_lit_to_track"] <= 30
+        assert r["tracking"]["lost_events"] == 0 and r["modes"]["track"] > 0.2
+        assert r["position_error_m"]["rms_3d"] < 0.1 and r["runtime_s"]["total"] > 0
+    s = res.summary
+    assert s["n_runs"] == s["n_tracked"] == 2 and s["track_losses"]["max"] == 0
+    assert s["frames_from_first_lit_to_track"]["n"] == 2
+    assert s["flips_resolved"]["count"] == 0  # the stand-in gives no alternatives
+    data = json.loads((tmp_path / "image_campaign.json").read_text())
+    assert data["summary"]["n_runs"] == 2 and len(data["runs"]) == 2
+    md = (tmp_path / "image_campaign.md").read_text()
+    assert "flips resolved" in md and f"images-black-s{base + 1}" in md
+    # resumable: a second call runs nothing and gives the same figures
+    again = image_campaign(_scenario(), 2, tmp_path, False, 0, window_s=30.0, task=counted)
+    assert len(calls) == 2 and all(r["resumed"] for r in again.records)
+    assert np.isclose(
+        again.summary["position_rms_3d_m"]["median"], s["position_rms_3d_m"]["median"]
+    )
+
+
+def test_image_jobs_and_a_run_that_never_tracks(tmp_path):
+    jobs = image_jobs(_scenario(), 3, earth="background")
+    base = _scenario().measurements.seed
+    assert [j.run_id for j in jobs] == [f"images-clutter-s{base + i}" for i in range(3)]
+    assert jobs[0].meta["earth"] == "background"
+    with pytest.raises(InputError):
+        image_jobs(_scenario(), 0)
+
+    def never(*_):
+        from spacepose.errors import NoPoseFound
+
+        raise NoPoseFound("stand-in failure")
+
+    rec = run_image_job(image_jobs(_scenario(), 1, window_s=30.0)[0], initializer=never)
+    assert rec["status"] == "no_track" and not rec["converged"]
