@@ -146,7 +146,7 @@ class _Chain:
     fixes: list
     flip: bool = False
     rank: int = 0
-    from_prediction: bool = False
+    prior: FilterState | None = None  # the coasted state at the first fix (a re-acquisition)
     ll: float = 0.0
     misses: int = 0
     state: FilterState | None = None  # rivals only: the lead's state is the run's
@@ -312,7 +312,7 @@ class ImageNavigator:
         chains = [_Chain([_pose_fix(t, h.q_c_t, h.t_c, h.cov, geom)], h.flip, h.rank) for h in hyps]
         pred = self._prediction_fix(t, geom, state, det)
         if pred is not None and not any(self._same(pred, c.fixes[0]) for c in chains):
-            chains.append(_Chain([pred], rank=len(chains), from_prediction=True))
+            chains.append(_Chain([pred], rank=len(chains), prior=state))
         if chains:
             n_lines = [h.fit.n_associated for h in hyps if h.fit is not None]
             row["n_associated"] = n_lines[0] if n_lines else ""
@@ -366,10 +366,9 @@ class ImageNavigator:
             row["n_associated"] = max(int(row.get("n_associated") or 0), res.n_associated)
             if len(c.fixes) < self.p.initiate_fixes:
                 continue
-            prior = state if c.from_prediction else None
-            ini = self.initiator(
-                c.fixes[-self.p.initiate_fixes :], self.config, prior, self.inertia_prior
-            )
+            fixes = c.fixes[-self.p.initiate_fixes :]
+            prior = c.prior if c.prior is not None and c.prior.t <= fixes[0].t else None
+            ini = self.initiator(fixes, self.config, prior, self.inertia_prior)
             if ini.ok:
                 c.state = carry_inertia(ini.state, state)
                 if best is None or c.ll > best[0].ll:
@@ -483,6 +482,7 @@ class ImageNavigator:
         m = self.mode.mode
         if isinstance(action, Reset):
             self.monitor = TrackMonitor()
+            self.acquired = True
             if before is Mode.INITIATE:
                 self._start_bank(k, t, geom, quality)
             else:
@@ -502,8 +502,7 @@ class ImageNavigator:
             self.since_init = 10**9
         if m is Mode.INITIATE and before in (Mode.ACQUIRE, Mode.LOST):
             self.obs.event("acquired", k, t, hypotheses=len(self.chains))
-            self.acquired = True
-            if any(c.from_prediction for c in self.chains):
+            if any(c.prior is not None for c in self.chains):
                 self.counts["reacquisitions"] += 1
         if m is Mode.ACQUIRE and before is Mode.INITIATE:
             self.chains = []
