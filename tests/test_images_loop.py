@@ -176,6 +176,12 @@ def stand_in_initiator(fixes, config, prior=None, inertia_prior=None):
     return _Initiation(state, True, 1.0, 6 * len(fixes) - 12)
 
 
+def _image_loop_settings(sc):
+    """The image navigator is the source and runs its own acquisition and initiation, as
+    `run_images` does: no batch initiation and no simulated re-acquisition in the filter loop."""
+    return replace(settings_from_scenario(sc), initiation=None, reacquire=False)
+
+
 # ---------------------------------------------------------------------------------------------
 def test_association_recovers_model_edges_with_earth_clutter(cam, model, mesh):
     res = render(mesh, cam, Q_C_T, T_C, SUN_C, earth=_background_earth(SUN_C), rng=3)
@@ -250,7 +256,7 @@ def test_frame_check_and_gap_intervals():
 
 def test_a_reset_action_replaces_the_run_state_without_mutating_it(roe3_window, model, cam):
     sc, truth = roe3_window
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     seen, new_t = {}, {}
 
     def source(k, geom, state):  # no measurements; reset at step 5
@@ -279,7 +285,7 @@ def test_a_reset_action_replaces_the_run_state_without_mutating_it(roe3_window, 
 
 def test_acquire_run_starts_without_a_state(roe3_window, model, cam):
     sc, truth = roe3_window
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     tr = slice_truth(truth, 100)
     states = []
 
@@ -287,18 +293,19 @@ def test_acquire_run_starts_without_a_state(roe3_window, model, cam):
         states.append(state)
         return Reset(_stand_in_state(tr, k)) if k == 4 else (None, "nothing")
 
-    run = run_filter(tr, model, cam, settings, source=source, acquire=True, monitor=False)
+    run = run_filter(tr, model, cam, settings, source=source, start_by_source=True, monitor=False)
     assert states[:3] == [None, None, None] and states[4] is not None
     assert np.all(np.isnan(run.t_c[:4])) and np.all(np.isfinite(run.t_c[4:]))
     assert not run.tracking[:4].any() and run.tracking[4:].all()
     with pytest.raises(InputError, match="without a state"):
-        run_filter(tr, model, cam, settings, source=lambda k, g, s: (object(), None), acquire=True)
+        bad = lambda k, g, s: (object(), None)  # noqa: E731
+        run_filter(tr, model, cam, settings, source=bad, start_by_source=True)
 
 
 def test_blank_saturated_eclipse_and_sun_frames_are_skipped(roe3_window, model, cam, mesh):
     sc, truth = roe3_window
     tr = slice_truth(truth, 80)
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     renderer = TruthRenderer(tr, mesh, cam, earth=False)
 
     def frames(k):  # the frame provider cycles through the failure cases
@@ -332,7 +339,7 @@ def test_closed_loop_with_images_converges_and_coasts_an_outage(roe3_window, mod
     STAND-IN initialisation (truth + 3 cm / 1.5 deg) and must converge from images only."""
     sc, truth = roe3_window
     sc = with_overrides(sc, {"outages.intervals_s": [[400.0, 420.0]], "measurements.interval_s": 2})
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     rec = FrameRecorder()
     factory = image_source_factory(earth=False, record=rec, mode="track")
     source = factory(truth, model, cam, settings)
@@ -374,7 +381,7 @@ def test_lost_track_is_reinitialized_with_a_stand_in_initializer(roe3_window, mo
     small errors), so the test checks the track logic, not the initialiser."""
     sc, truth = roe3_window
     tr = slice_truth(truth, 60)
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     renderer = TruthRenderer(tr, mesh, cam, earth=False)
     last = {}
 
@@ -413,7 +420,7 @@ def test_acquisition_skips_unusable_frames_and_counts_failures(roe3_window, mode
     """Acquisition is the first mode of the navigator: eclipse frames are skipped, failed
     initialisations counted, then N fixes initiate the track (Reset) and it tracks."""
     sc, truth = roe3_window
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     tr = truth
     tr = Truth(
         **{k: v[:20] for k, v in vars(tr).items() if isinstance(v, np.ndarray)},
@@ -441,7 +448,7 @@ def test_acquisition_skips_unusable_frames_and_counts_failures(roe3_window, mode
         frames, model, cam, tr.t_s, settings.filter, p, rec, stand_in_initializer,
         stand_in_initiator, settings.inertia_prior,
     )  # fmt: skip
-    run = run_filter(tr, model, cam, settings, source=nav, acquire=True, monitor=False)
+    run = run_filter(tr, model, cam, settings, source=nav, start_by_source=True, monitor=False)
     assert nav.counts["init_attempts"] == 3 and nav.counts["init_failures"] == 2
     status = [r["status"] for r in rec.rows]
     # k = 1, 2 eclipse; 3, 4 failed; 5 hypotheses -> initiate; 6, 7 fixes; 8: 4th fix -> reset
@@ -568,7 +575,7 @@ def test_a_flipped_answer_is_resolved_by_parallel_filters(roe3_window, model, ca
     the truth only its alternative (STAND-IN initialiser): both become parallel filters, the
     likelihood test resolves the set (recorded with its time), the run switches to the truth."""
     sc, truth = roe3_window
-    settings = settings_from_scenario(sc)
+    settings = _image_loop_settings(sc)
     tr = slice_truth(truth, 0)
     renderer = TruthRenderer(tr, mesh, cam, earth=False)
     last = {}
@@ -600,7 +607,7 @@ def test_a_flipped_answer_is_resolved_by_parallel_filters(roe3_window, model, ca
         frames, model, cam, tr.t_s, settings.filter, ImageLoopParams(), rec,
         stand_in_initializer, stand_in_initiator, settings.inertia_prior,
     )  # fmt: skip
-    run = run_filter(tr, model, cam, settings, source=nav, acquire=True, monitor=False)
+    run = run_filter(tr, model, cam, settings, source=nav, start_by_source=True, monitor=False)
     kinds = [e["event"] for e in rec.events]
     assert "initiated" in kinds and "hypotheses_resolved" in kinds
     ini = next(e for e in rec.events if e["event"] == "initiated")

@@ -4,7 +4,7 @@
     res = run_images(load_scenario("roe3"), "runs/roe3-images", earth=True)
 
 `run_images` renders the truth (`simulation.camera_feed.TruthRenderer`), runs the filter from
-the first step (`analysis.run.run_filter(acquire=True)`) with the `navigation.image_nav`
+the first step (`analysis.run.run_filter(start_by_source=True)`) with the `navigation.image_nav`
 navigator as its measurement source (acquisition, track initiation, tracking, coasting and
 lost tracks are the modes of one machine, `navigation.track_manager`), and writes the same
 files as `spacepose run` (truth.csv, estimate.csv with the `mode` column, errors.csv,
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +51,7 @@ __all__ = [
     "run_images",
     "slice_run",
     "slice_truth",
+    "track_events",
 ]
 
 
@@ -100,6 +101,35 @@ def mode_series(t_s, calls, outages=(), first: str = Mode.ACQUIRE.value) -> np.n
     return out.astype(str)
 
 
+_EVENT_KINDS = {
+    "initiated": "track",
+    "lost": "lost",
+    "initiation_rejected": "initiation_failed",
+    "hypotheses_resolved": "hypotheses_resolved",
+    "switched": "switched",
+}
+
+
+def track_events(events) -> list[tuple]:
+    """The navigator's events as the run's track events (t, kind, detail): initiated ->
+    "track", lost, initiation_rejected -> "initiation_failed", an acquisition after a loss ->
+    "reacquired", hypotheses_resolved, switched (FilterRun.track_summary counts them)."""
+    out, lost = [], False
+    for e in events:
+        kind = e["event"]
+        detail = ", ".join(
+            f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+            for k, v in e.items()
+            if k not in ("event", "k", "t_s")
+        )
+        if kind == "acquired" and lost:
+            out.append((e["t_s"], "reacquired", detail))
+        elif kind in _EVENT_KINDS:
+            out.append((e["t_s"], _EVENT_KINDS[kind], detail))
+        lost = lost or kind == "lost"
+    return out
+
+
 def _mesh_name(model) -> str:
     name = getattr(model, "name", "tango") or "tango"
     return name if name in ("tango", "tango-speed") else "tango"
@@ -120,7 +150,7 @@ def image_source_factory(
     """A `source_factory(truth, model, camera, settings)` for `run_scenario` / `run_filter`:
     renders the truth (TruthRenderer) and navigates on the images (ImageNavigator, which sees
     the renderer's `frame(k)` only). `mode`: the navigator's first mode ("track" for a run
-    started from a trusted state, "acquire" for `run_filter(acquire=True)`)."""
+    started from a trusted state, "acquire" for `run_filter(start_by_source=True)`)."""
     from ..models import load_mesh
 
     def factory(truth, model, camera, settings: RunSettings):
@@ -198,7 +228,10 @@ def _run_images(
     if truth is None:
         truth = simulate_truth(scenario, progress=prog("truth"))
     timings["truth"] = time.perf_counter() - t_start
-    settings = settings_from_scenario(scenario, seed, model)
+    # the navigator runs its own acquisition, initiation and re-acquisition: none in the loop
+    settings = replace(
+        settings_from_scenario(scenario, seed, model), initiation=None, reacquire=False
+    )
     out = None if out_dir is None else Path(out_dir)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -226,7 +259,7 @@ def _run_images(
         source=nav,
         progress=prog("filter"),
         monitor=False,
-        acquire=True,
+        start_by_source=True,
     )
     timings["filter_loop"] = time.perf_counter() - t0
     timings.update({f"loop_{k}": v for k, v in full.timings_s.items()})
@@ -240,6 +273,10 @@ def _run_images(
     k0 = int(started[0])
     full.mode = mode_series(truth.t_s, nav.modes, settings.outages_s)
     full.tracking = np.isin(full.mode, (Mode.TRACK.value, Mode.COAST.value))
+    full.track_events = track_events(record.events if hasattr(record, "events") else [])
+    lost = [e for e in full.track_events if e[1] == "lost"]
+    if lost:  # the first loss (the evidence status says whether the track came back)
+        full.track_lost_at_s, full.track_lost_reason = float(lost[0][0]), lost[0][2]
     run = slice_run(full, k0)
     tr = slice_truth(truth, k0) if k0 > 0 else truth
 

@@ -10,7 +10,7 @@ images, as a pipeline of small parts (docs/images_loop.md).
 - track manager, `navigation.track_manager`: `step(mode, quality) -> (mode, action)`;
 - navigator, `navigation.image_nav`: the filter's measurement source (frames -> tracker ->
   manager), track initiation and parallel hypothesis filters;
-- run, `analysis.image_run`: `run_filter(acquire=True)` with the navigator, and the outputs;
+- run, `analysis.image_run`: `run_filter(start_by_source=True)` with the navigator, and the outputs;
 - recorder, `analysis.frame_record`: the observer (frames.csv rows, events, kept frames);
 - summary and plots, `analysis.image_summary`, `analysis.image_plots`.
 

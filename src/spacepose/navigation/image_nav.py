@@ -1,7 +1,8 @@
 """Navigation from images: the measurement source of the filter run in the image loop.
 
     nav = ImageNavigator(frames, model, camera, t_s, config, params, observer)
-    run = run_filter(truth, model, camera, settings, source=nav, acquire=True, monitor=False)
+    run = run_filter(truth, model, camera, settings, source=nav, start_by_source=True,
+                     monitor=False)
 
 `nav(k, geom, state)` sees only the frame of step k (`frames(k) -> Frame`: an image and the
 onboard-predictable Sun angle and illumination), the servicer's own geometry and the filter
@@ -54,6 +55,7 @@ from ..vision.tracker import (
     pose_distance,
     track,
 )
+from .initiation import PoseFix, initiate
 from .mekf import (
     FilterConfig,
     FilterState,
@@ -164,19 +166,9 @@ class _Hypotheses:
     had_flip: bool = False
 
 
-def _pose_fix(t, q_c_t, t_c, cov, geom):
-    try:
-        from .initiation import PoseFix
-    except ImportError:  # TEMPORARY until navigation.initiation lands: same fields
-        from types import SimpleNamespace as PoseFix
-    return PoseFix(t=float(t), q_c_t=np.asarray(q_c_t, float), t_c=np.asarray(t_c, float),
-                   cov=np.asarray(cov, float), geom=geom)  # fmt: skip
-
-
-def _default_initiator(fixes, config, prior=None, inertia_prior=None):
-    from .initiation import initiate
-
-    return initiate(fixes, config, prior=prior, inertia_prior=inertia_prior)
+def _pose_fix(t, q_c_t, t_c, cov, geom) -> PoseFix:
+    return PoseFix(float(t), np.asarray(q_c_t, float), np.asarray(t_c, float),
+                   np.asarray(cov, float), geom)  # fmt: skip
 
 
 def _extrapolate(fixes) -> tuple[np.ndarray, np.ndarray]:
@@ -222,7 +214,7 @@ class ImageNavigator:
         self.checks = params.checks(camera)
         self.obs = observer if observer is not None else NullObserver()
         self.initializer = initializer
-        self.initiator = initiator or _default_initiator
+        self.initiator = initiator or initiate
         self.inertia_prior = inertia_prior
         self.mode = ModeState(Mode(mode))
         self.chains: list[_Chain] = []
