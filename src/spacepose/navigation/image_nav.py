@@ -15,9 +15,11 @@ the tracker's figures, the divergence monitor's verdict, the initiation outcome)
   pose hypotheses (the answer and its alternatives, flips included) start hypothesis chains.
 - INITIATE: each chain tracks its last fix (constant-rate extrapolation, broad covariance) and
   gains a pose fix per usable frame; after `initiate_fixes` fixes it calls
-  `navigation.initiation.initiate` (the owner's batch fit of ROE, attitude and rate); ok ->
-  a parallel filter; inconsistent -> the oldest fix is dropped; a chain that misses twice is
-  dropped. The first successful initiation resets the run to its chain's state (TRACK).
+  `navigation.initiation.initiate` (the batch fit of ROE, attitude and rate through the
+  filter's dynamics); ok -> a parallel filter; inconsistent -> the oldest fix is dropped; a
+  chain whose lines do not fit two frames in a row (or with too few lines for more than
+  `max_initiate_gap` frames) is dropped. The first successful initiation resets the
+  run to its chain's state (TRACK).
 - TRACK with several filters: every filter is propagated and updated with its own `track`
   result; their cumulative log-likelihoods (TrackResult.log_likelihood) are compared and when
   the best leads by `llr_threshold` (or the others lose their track, or after
@@ -44,7 +46,13 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import InputError, SpaceposeError
-from ..rotations import quat_conj, quat_multiply, quat_normalize
+from ..rotations import (
+    quat_conj,
+    quat_from_rotvec,
+    quat_multiply,
+    quat_normalize,
+    rotvec_from_quat,
+)
 from ..simulation.camera_feed import FrameChecks, frame_condition, half_fov_diagonal_deg
 from ..vision.tracker import (
     Detections,
@@ -88,7 +96,9 @@ class ImageLoopParams:
         frames (the first acquisition: every usable frame).
     initiate_fixes: pose fixes per track initiation; fix_sigma_pos_m / fix_sigma_att_deg: added
         to the last fix's covariance for the fix-to-fix tracking prediction; fix_max_rms_px: a
-        tracked fix is valid up to this RMS (its covariance scaled, TrackResult.fix_covariance).
+        tracked fix is valid up to this RMS (its covariance scaled, TrackResult.fix_covariance);
+        fix_floor_sigma_pos_m / fix_floor_sigma_att_deg: added to every fix's covariance (biases
+        of the model and the detector that the line noise does not describe).
     llr_threshold / min_hypothesis_frames / max_hypothesis_frames: parallel filters are resolved
         when, after at least min frames, the best leads the next by this log-likelihood ratio
         (or the others lost their track), or after max frames (the best is kept).
@@ -107,6 +117,8 @@ class ImageLoopParams:
     fix_sigma_pos_m: float = 0.02
     fix_sigma_att_deg: float = 3.0
     fix_max_rms_px: float = 3.0
+    fix_floor_sigma_pos_m: float = 0.01
+    fix_floor_sigma_att_deg: float = 1.0
     llr_threshold: float = math.log(100.0)
     min_hypothesis_frames: int = 10
     max_hypothesis_frames: int = 60
@@ -151,6 +163,7 @@ class _Chain:
     prior: FilterState | None = None  # the coasted state at the first fix (a re-acquisition)
     ll: float = 0.0
     misses: int = 0
+    poor: int = 0
     state: FilterState | None = None  # rivals only: the lead's state is the run's
     geom: ServicerGeometry | None = None
     few: int = 0
@@ -171,16 +184,17 @@ def _pose_fix(t, q_c_t, t_c, cov, geom) -> PoseFix:
                    np.asarray(cov, float), geom)  # fmt: skip
 
 
-def _extrapolate(fixes) -> tuple[np.ndarray, np.ndarray]:
-    """(q_c_t, t_c) of a constant-rate step from the last two fixes to the next one at the
-    same spacing (the last fix when there is one): R_next = (R1 R0^T) R1."""
+def _extrapolate(fixes, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """(q_c_t, t_c) at time t at the constant rates of the last two fixes (the last fix when
+    there is one): R(t) = exp(f log(R1 R0^T)) R1 with f = (t - t1) / (t1 - t0)."""
     last = fixes[-1]
     if len(fixes) < 2:
         return np.asarray(last.q_c_t, float), np.asarray(last.t_c, float)
     prev = fixes[-2]
-    dq = quat_multiply(last.q_c_t, quat_conj(prev.q_c_t))  # left step, camera axes
-    q = quat_normalize(quat_multiply(dq, last.q_c_t))
-    return q, 2 * np.asarray(last.t_c, float) - np.asarray(prev.t_c, float)
+    f = (t - last.t) / max(last.t - prev.t, 1e-9)
+    w = rotvec_from_quat(quat_multiply(last.q_c_t, quat_conj(prev.q_c_t)))  # left, camera axes
+    q = quat_normalize(quat_multiply(quat_from_rotvec(f * w), last.q_c_t))
+    return q, np.asarray(last.t_c, float) + f * (np.asarray(last.t_c) - np.asarray(prev.t_c))
 
 
 class ImageNavigator:
@@ -327,7 +341,15 @@ class ImageNavigator:
         res = track(det, q, tc, P * f * f, self.camera, self.model, self.tp)
         if not res.valid_fix(self.tp):
             return None
-        return _pose_fix(t, res.q_c_t, res.t_c, res.cov, geom)
+        return self._fix(t, res, geom)
+
+    def _fix(self, t, res, geom):
+        """A pose fix from a track result: its refined pose, its covariance scaled by the fit
+        (TrackResult.fix_covariance) plus the floor fix_floor_sigma_* (model and detection
+        biases the line noise does not describe)."""
+        s = np.r_[[self.p.fix_floor_sigma_pos_m] * 3, [self.p.fix_floor_sigma_att_deg] * 3]
+        s[3:] = np.deg2rad(s[3:])
+        return _pose_fix(t, res.q_c_t, res.t_c, res.fix_covariance() + np.diag(s * s), geom)
 
     def _same(self, a, b) -> bool:
         ang, d = pose_distance(a.q_c_t, a.t_c, b.q_c_t, b.t_c)
@@ -341,19 +363,29 @@ class ImageNavigator:
         if why is not None:
             return Quality(frame=why, hypotheses=len(self.chains))
         best = None
-        alive = []
+        alive, notes = [], []
+        results = []
         for c in self.chains:
-            q, tc = _extrapolate(c.fixes)
+            q, tc = _extrapolate(c.fixes, t)
             P = self._fix_covariance() + np.asarray(c.fixes[-1].cov, float)
-            res = track(det, q, tc, P, self.camera, self.model, self.tp)
-            row["init_result"] = f"fix: {res.n_associated} lines, {res.refined_rms_px:.1f} px"
-            if not res.valid_fix(self.tp, self.p.fix_max_rms_px):
-                c.misses += 1
-                if c.misses < 2:
+            results.append(track(det, q, tc, P, self.camera, self.model, self.tp))
+        valid = [r.valid_fix(self.tp, self.p.fix_max_rms_px) for r in results]
+        for c, res, ok in zip(self.chains, results, valid, strict=True):
+            notes.append(f"{res.n_associated}/{res.refined_rms_px:.1f}px")
+            row["init_result"] = "fixes (lines/rms): " + " ".join(notes)
+            c.ll += res.log_likelihood  # every chain, every usable frame: a fair comparison
+            if not ok:
+                # a frame no chain explains says nothing about them: a poor frame (at most
+                # max_initiate_gap in a row); one that another chain explains is a miss (two
+                # in a row drop the chain)
+                poor = not any(valid) or res.n_associated < self.tp.init_min_lines
+                c.poor = c.poor + 1 if poor else 0
+                c.misses = 0 if poor else c.misses + 1
+                if c.misses < 2 and c.poor <= self.mp.max_initiate_gap:
                     alive.append(c)
                 continue
-            c.ll += res.log_likelihood
-            c.fixes.append(_pose_fix(t, res.q_c_t, res.t_c, res.fix_covariance(), geom))
+            c.misses = c.poor = 0
+            c.fixes.append(self._fix(t, res, geom))
             alive.append(c)
             row["n_associated"] = max(int(row.get("n_associated") or 0), res.n_associated)
             if len(c.fixes) < self.p.initiate_fixes:
@@ -372,6 +404,10 @@ class ImageNavigator:
         self.chains = alive
         if best is None:
             return Quality(hypotheses=len(alive))
+        for o in alive:  # the others join the parallel filters with the fixes they have
+            if o.state is None and len(o.fixes) >= 3:
+                r = self.initiator(o.fixes, self.config, None, self.inertia_prior)
+                o.state = carry_inertia(r.state, state) if r.ok else None
         c, ini = best
         ini = replace(ini, state=c.state)  # with the inertia carried over
         row["init_result"] = f"initiated: chi2 {ini.chi2:.1f} / {ini.dof}"
