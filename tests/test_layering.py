@@ -63,3 +63,30 @@ def test_no_module_imports_a_higher_layer():
             if dep in LAYER and LAYER[dep] > LAYER[top]:
                 bad.append(f"{path.relative_to(PKG)} imports {dep}")
     assert not bad, "layering violations:\n" + "\n".join(bad)
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """spacepose modules (dotted, relative to the package) imported by the file."""
+    tree = ast.parse(path.read_text())
+    pkg_parts = path.relative_to(PKG).parts[:-1]
+    mods = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level:
+            base = list(pkg_parts[: len(pkg_parts) - (node.level - 1)])
+            mods.add(".".join(base + (node.module.split(".") if node.module else [])))
+    return mods
+
+
+def test_image_loop_parts_import_only_their_inputs():
+    """The pipeline of the image loop (issue 13): the track manager is pure (errors only), the
+    tracker sees no simulation (no truth) and no navigation, the camera feed no vision."""
+    allowed = {
+        "navigation/track_manager.py": {"errors"},
+        "vision/tracker.py": {"camera", "errors", "rotations"}
+        | {"vision.pose_init", "vision.tracking"},
+        "simulation/camera_feed.py": {"camera", "errors", "orbits", "render", "rotations"},
+    }
+    for rel, ok in allowed.items():
+        got = _imported_modules(PKG / rel)
+        assert got <= ok, f"{rel} imports {sorted(got - ok)}"
+    assert LAYER["simulation"] < LAYER["navigation"] < LAYER["analysis"]
