@@ -1,6 +1,6 @@
 """Track initiation (navigation.initiation): a batch fit of the first fixes, checked against
 simulated truth: its state is right, its covariance is honest (NEES), and it refuses fixes
-that do not belong to one trajectory."""
+that do not belong to one trajectory. Its Jacobians are in tests/test_jacobians.py."""
 
 from __future__ import annotations
 
@@ -18,12 +18,11 @@ from spacepose.navigation.initiation import (
     InitiationConfig,
     LineFix,
     PoseFix,
-    _trajectory,
     initiate,
     perturb_pose,
     pose_fix_from_lines,
 )
-from spacepose.navigation.mekf import N_ERR, pose_covariance_camera, predicted_pose
+from spacepose.navigation.mekf import pose_covariance_camera, predicted_pose
 from spacepose.rotations import dcm_from_quat, quat_conj, quat_multiply, rotvec_from_quat
 from spacepose.simulation.scenario import load_scenario, with_overrides
 from spacepose.simulation.truth import simulate_truth
@@ -126,31 +125,6 @@ def test_line_epochs_with_the_papers_prior_converge_where_the_mekf_start_is_frag
         assert np.linalg.norm(e[:3]) < 0.5 and np.rad2deg(np.abs(e[3:])).max() < 3.0
 
 
-def test_the_batch_jacobian_matches_finite_differences(case):
-    """The fit's Jacobian (residual pose Jacobian x pose map x chained transition) against
-    central differences of the residuals through `predict`'s dynamics."""
-    sc, truth, model, cam = case
-    st = settings_from_scenario(sc, seed=2)
-    prior = prior_state(truth, 0, st)
-    fixes = _noisy_fixes(truth, range(0, 10, 3), np.random.default_rng(0))
-    W = [np.linalg.cholesky(np.linalg.inv(f.cov)).T for f in fixes]
-    x0 = np.random.default_rng(1).normal(0, 1e-3, N_ERR)
-    _, J = _trajectory(prior, x0, fixes, W, st.filter, 1.0, True)
-    steps = np.array([1e-3] * 6 + [1e-5] * 3 + [1e-6] * 3)
-    Jfd = np.column_stack(
-        [
-            (
-                _trajectory(prior, x0 + e, fixes, W, st.filter, 1.0, False)[0]
-                - _trajectory(prior, x0 - e, fixes, W, st.filter, 1.0, False)[0]
-            )
-            / (2 * h)
-            for e, h in zip(np.diag(steps), steps, strict=True)
-        ]
-    )
-    scale = np.abs(Jfd).max(axis=0) + 1e-12
-    assert np.max(np.abs(J - Jfd) / scale) < 2e-3
-
-
 def test_a_pose_from_one_epochs_lines(case):
     """12 noisy lines of one image give a pose within 4 sigma of the truth from a guess 5 deg
     and 5 cm off; 2 lines (4 scalars for 6 unknowns) give none."""
@@ -197,24 +171,3 @@ def test_bad_fixes_are_named(case):
     assert not res.ok and "too few" in res.reason
     with pytest.raises(InputError, match="n_fixes"):
         InitiationConfig(n_fixes=2)
-
-
-@pytest.mark.parametrize("angle", [0.0, 1e-7, 0.3, 1.5, 2.8])
-def test_right_jacobian_inverse_against_finite_differences(angle):
-    from spacepose.rotations import quat_from_rotvec, right_jacobian_inv
-
-    rng = np.random.default_rng(int(angle * 10))
-    axis = rng.normal(size=3)
-    phi = angle * axis / np.linalg.norm(axis)
-    h = 1e-6
-    J = np.column_stack(
-        [
-            (
-                rotvec_from_quat(quat_multiply(quat_from_rotvec(phi), quat_from_rotvec(h * e)))
-                - rotvec_from_quat(quat_multiply(quat_from_rotvec(phi), quat_from_rotvec(-h * e)))
-            )
-            / (2 * h)
-            for e in np.eye(3)
-        ]
-    )
-    np.testing.assert_allclose(right_jacobian_inv(phi), J, atol=1e-6)

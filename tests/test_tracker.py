@@ -115,10 +115,10 @@ def test_initialize_returns_validated_hypotheses_with_flips_flagged(scene):
     near = _perturbed(2.0, 0.0)[0]
     junk = quat_multiply(Q_C_T, quat_from_rotvec([1.2, 0.0, 0.0]))
     alts = (_Cand(junk, T_C + [0.5, 0, 0], 0.7), _Cand(flip, T_C, 0.6), _Cand(near, T_C, 0.4))
-    P_right = np.diag([1e-4] * 3 + [1e-2, 1e-6, 1e-6])  # body-frame, as initialize_pose says
+    P_left = np.diag([1e-4] * 3 + [1e-2, 1e-6, 1e-6])  # [dt, dw], as initialize_pose gives
 
     def stand_in(image_, camera, model_, params):  # STAND-IN for initialize_pose
-        return _Est(Q_C_T, T_C, 1.0, P_right, alts)
+        return _Est(Q_C_T, T_C, 1.0, P_left, alts)
 
     out = initialize(image, cam, model, TrackerParams(max_hypotheses=3), det, stand_in)
     assert out.reason == "ok"
@@ -128,9 +128,9 @@ def test_initialize_returns_validated_hypotheses_with_flips_flagged(scene):
     by_rank = {h.rank: h for h in out.hypotheses}
     assert by_rank[0].score == 0.9 and by_rank[2].score == 0.6  # confidence, then scores
     assert all(h.fit.valid_fix(TrackerParams()) for h in out.hypotheses)
-    # the body-frame covariance arrives in camera axes (left): R P R^T
-    R = dcm_from_quat(Q_C_T)
-    assert np.allclose(by_rank[0].cov[3:, 3:], R @ P_right[3:, 3:] @ R.T)
+    # the initialiser's covariance is in the tracker's convention already: passed on as is
+    assert np.allclose(by_rank[0].cov, P_left)
+    assert np.allclose(by_rank[2].cov, TrackerParams().init_covariance)  # none given
     # at most max_hypotheses
     one = initialize(image, cam, model, TrackerParams(max_hypotheses=1), det, stand_in)
     assert len(one.hypotheses) == 1

@@ -187,30 +187,42 @@ class _GLState:
         self.meshes: dict[int, tuple] = {}
         self.max_samples = int(ctx.max_samples)
         self.renderer = str(ctx.info.get("GL_RENDERER", "?"))
+        self.earth = None  # gl_earth's programs and textures, made on first use
 
     def framebuffers(self, w: int, h: int, samples: int):
-        key = (w, h, samples)
-        f = self.fbos.get(key)
-        if f is None:
-            ctx = self.ctx
-            if len(self.fbos) > 12:
-                for fb in self.fbos.values():
-                    for obj in fb[2]:
-                        obj.release()
-                self.fbos.clear()
-            color = ctx.renderbuffer((w, h), 4, samples=samples, dtype="f4")
-            depth = ctx.depth_renderbuffer((w, h), samples=samples)
-            fbo = ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
-            objs = [color, depth, fbo]
-            if samples > 1:
-                rcolor = ctx.renderbuffer((w, h), 4, dtype="f4")
-                rfbo = ctx.framebuffer(color_attachments=[rcolor])
-                objs += [rcolor, rfbo]
-            else:
-                rfbo = fbo
-            f = (fbo, rfbo, objs)
-            self.fbos[key] = f
+        """(multisample fbo, resolved fbo) of at least w x h: a cached one that fits with at
+        most 25 % more pixels (resolving costs per pixel), else a new one of w x h; the least
+        recently used beyond 8 is released. Render and read a (0, 0, w, h) viewport of it."""
+        fits = [
+            k
+            for k in self.fbos
+            if k[2] == samples and k[0] >= w and k[1] >= h and k[0] * k[1] <= 1.25 * w * h
+        ]
+        if fits:
+            key = min(fits, key=lambda k: k[0] * k[1])
+            f = self.fbos.pop(key)
+        else:
+            key = (w, h, samples)
+            f = self._new_framebuffers(*key)
+            while len(self.fbos) >= 8:
+                for obj in self.fbos.pop(next(iter(self.fbos)))[2]:
+                    obj.release()
+        self.fbos[key] = f  # most recently used last
         return f[0], f[1]
+
+    def _new_framebuffers(self, w: int, h: int, samples: int):
+        ctx = self.ctx
+        color = ctx.renderbuffer((w, h), 4, samples=samples, dtype="f4")
+        depth = ctx.depth_renderbuffer((w, h), samples=samples)
+        fbo = ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+        objs = [color, depth, fbo]
+        if samples > 1:
+            rcolor = ctx.renderbuffer((w, h), 4, dtype="f4")
+            rfbo = ctx.framebuffer(color_attachments=[rcolor])
+            objs += [rcolor, rfbo]
+        else:
+            rfbo = fbo
+        return fbo, rfbo, objs
 
     def shadow_map(self, size: int):
         s = self.shadow.get(size)
@@ -268,13 +280,18 @@ def _state() -> _GLState:
     return st
 
 
-def available() -> bool:
-    """True when an EGL OpenGL 3.3 context can be created in this process/thread."""
+def succeeds(make) -> bool:
+    """True when `make()` does not raise RuntimeError (how the GL parts say "not here")."""
     try:
-        _state()
+        make()
         return True
     except RuntimeError:
         return False
+
+
+def available() -> bool:
+    """True when an EGL OpenGL 3.3 context can be created in this process/thread."""
+    return succeeds(_state)
 
 
 def unavailable_reason() -> str | None:
@@ -290,7 +307,7 @@ def renderer_name() -> str:
     return _state().renderer
 
 
-def _m3(A: np.ndarray) -> bytes:
+def mat3_bytes(A: np.ndarray) -> bytes:
     """Bytes of A for a GLSL mat3 uniform M such that M * v == A @ v."""
     return np.ascontiguousarray(np.asarray(A, dtype="f4").T).tobytes()
 
@@ -320,7 +337,7 @@ def render_target(
     far = 2.0 * zmax + 1.0
 
     prog = st.prog
-    prog["R"].write(_m3(R_c_t))
+    prog["R"].write(mat3_bytes(R_c_t))
     prog["t"].value = tuple(float(x) for x in t_c)
     prog["nf"].value = (near, far)
     prog["sun"].value = tuple(float(x) for x in lighting.sun_c)
@@ -338,7 +355,7 @@ def render_target(
     prog["mats"].write(mats.tobytes())
     prog["noise_n"].value = float(NOISE_N)
     prog["crease_mean"].value = float(CREASE_MEAN)
-    prog["crot"].write(_m3(CRINKLE_ROT))
+    prog["crot"].write(mat3_bytes(CRINKLE_ROT))
     prog["octaves"].write(np.array(CRINKLE_OCTAVES, dtype="f4").tobytes())
     st.noise.use(location=0)
     prog["noise"].value = 0
@@ -348,9 +365,9 @@ def render_target(
     basis, centre, r = shadow_setup(mesh, R_c_t, t_c, lighting.sun_c)
     if settings.shadows:
         sp = st.sprog
-        sp["R"].write(_m3(R_c_t))
+        sp["R"].write(mat3_bytes(R_c_t))
         sp["t"].value = tuple(float(x) for x in t_c)
-        sp["lbasis"].write(_m3(basis))
+        sp["lbasis"].write(mat3_bytes(basis))
         sp["lcentre"].value = tuple(float(x) for x in centre)
         sp["lr"].value = float(r)
         sfbo.use()
@@ -360,7 +377,7 @@ def render_target(
         sfbo.clear(depth=1.0)
         svao.render(moderngl.TRIANGLES)
     prog["use_shadow"].value = 1 if settings.shadows else 0
-    prog["lbasis"].write(_m3(basis))
+    prog["lbasis"].write(mat3_bytes(basis))
     prog["lcentre"].value = tuple(float(x) for x in centre)
     prog["lr"].value = float(r)
     prog["lsize"].value = float(S)
@@ -393,11 +410,12 @@ def render_target(
     fbo.viewport = (0, 0, w, h)
     ctx.enable(moderngl.DEPTH_TEST)
     ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
-    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=(0, 0, w, h))
     vao.render(moderngl.TRIANGLES)
     if rfbo is not fbo:
         ctx.copy_framebuffer(rfbo, fbo)
-    buf = np.frombuffer(rfbo.read(components=4, dtype="f4"), dtype=np.float32).reshape(h, w, 4)
+    buf = rfbo.read(viewport=(0, 0, w, h), components=4, dtype="f4")
+    buf = np.frombuffer(buf, dtype=np.float32).reshape(h, w, 4)
     a = np.clip(buf[..., 3], 0.0, 1.0)
     radiance[v0 : v0 + h, u0 : u0 + w] = buf[..., 0]
     alpha[v0 : v0 + h, u0 : u0 + w] = a

@@ -28,7 +28,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import InputError, NoPoseFound, SpaceposeError, as_array
 from ..rotations import dcm_from_quat
-from .pose_init import COVARIANCE_CONVENTION, InitParams, initialize_pose
+from .pose_init import InitParams, initialize_pose
 from .tracking import Association, DetectParams, TrackParams, associate, detect_lines, model_lines
 
 __all__ = [
@@ -257,17 +257,14 @@ class PoseHypothesis:
     fit: TrackResult | None = field(default=None, repr=False)
 
 
-def _left_covariance(cov, q_c_t) -> np.ndarray | None:
-    """The initialiser's covariance in the left convention (it says its own convention)."""
+def _pose_covariance(cov) -> np.ndarray | None:
+    """The initialiser's covariance (already in the left camera-axes convention, see
+    `vision.pose_init.COVARIANCE_CONVENTION`), or None when absent or malformed."""
     if cov is None:
         return None
     P = np.asarray(cov, float)
     if P.shape != (6, 6) or not np.all(np.isfinite(P)):
         return None
-    if "right" in COVARIANCE_CONVENTION or "body-frame" in COVARIANCE_CONVENTION:
-        T = np.eye(6)
-        T[3:, 3:] = dcm_from_quat(np.asarray(q_c_t, float))  # w = R_c_t a
-        P = T @ P @ T.T
     return 0.5 * (P + P.T)
 
 
@@ -309,7 +306,7 @@ def initialize(
         if len(out) >= params.max_hypotheses:
             break
         q = np.asarray(c.q_c_t, float)
-        cov = _left_covariance(getattr(c, "covariance", None), q)
+        cov = _pose_covariance(getattr(c, "covariance", None))
         cov = params.init_covariance if cov is None else cov
         fit = track(det, q, c.t_c, cov, camera, model, params)
         if not fit.valid_fix(params):
