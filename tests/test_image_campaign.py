@@ -54,6 +54,7 @@ def test_image_campaign_records_aggregates_and_resumes(tmp_path):
         assert acq["first_lit_k"] >= 90 and 4 <= acq["frames_from_first_lit_to_track"] <= 30
         assert r["tracking"]["lost_events"] == 0 and r["modes"]["track"] > 0.2
         assert r["position_error_m"]["rms_3d"] < 0.1 and r["runtime_s"]["total"] > 0
+        assert r["steady_state_window_s"] == 30.0  # the campaign's window, not the scenario's
     s = res.summary
     assert s["n_runs"] == s["n_tracked"] == 2 and s["track_losses"]["max"] == 0
     assert s["frames_from_first_lit_to_track"]["n"] == 2

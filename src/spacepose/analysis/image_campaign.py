@@ -24,6 +24,7 @@ import numpy as np
 from ..errors import FilterDiverged, InputError, NoPoseFound
 from ..io_atomic import staged_files
 from .campaign import Job, _plain, cached_truth, code_version, run_campaign
+from .errors import steady_state_stats
 
 __all__ = ["ImageCampaignResult", "image_campaign", "image_jobs", "run_image_job"]
 
@@ -80,6 +81,7 @@ def run_image_job(
     window = float(job.window_s)
     t = res.run.t_s
     tail = t >= t[-1] - window
+    ss = steady_state_stats(t, res.run.e_t, np.rad2deg(res.run.e_r), window)  # the job's window
     rec.update(
         status=s["status"],
         acquisition=img["acquisition"],
@@ -87,13 +89,13 @@ def run_image_job(
         tracking=img["tracking"] | {"events": img["tracking"]["events"][:40]},
         modes=img["modes"],
         tracking_fraction_window=float(np.mean(res.run.tracking[tail])),
-        position_error_m=s["position_error_m"],
-        attitude_error_deg=s["attitude_error_deg"],
-        steady_state_window_s=s["steady_state_window_s"],
+        position_error_m=ss["position_error_m"],
+        attitude_error_deg=ss["attitude_error_deg"],
+        steady_state_window_s=window,
         updates=img["updates"],
         duration_s=float(truth.t_s[-1] - truth.t_s[0]),
         interval_s=settings.interval_s,
-        converged=bool(s["position_error_m"]["rms_3d"] < 0.1),
+        converged=bool(ss["position_error_m"]["rms_3d"] < 0.1),
         runtime_s={**s["runtime_s"], "truth": t_truth, "total": time.perf_counter() - t0},
         code=code_version(),
         finished_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
