@@ -32,6 +32,7 @@ from ..navigation.inertia import InertiaPrior, moment_ratios
 from ..navigation.initiation import InitiationConfig, LineFix, initiate
 from ..navigation.mekf import REJECT_REASONS, carry_inertia, relative_rate
 from ..navigation.monitor import TrackMonitor, monitor_covariance, monitor_update
+from ..navigation.track_manager import Reset, Skip, Update
 from ..orbits import KeplerianElements
 from ..rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
 from ..simulation.measurements import simulate_lines
@@ -45,8 +46,23 @@ from ..validation import (
 from .errors import fraction_within, pose_errors, steady_state_stats
 from .evidence import evidence_status, steady_state_window, window_tracking_fraction
 
-# A measurement source returns the associated lines at step k (or None and a reason to skip).
-MeasurementSource = Callable[[int, ServicerGeometry, FilterState], tuple]
+# A measurement source `source(k, geom, state)` returns what the filter does at step k: an
+# action (navigation.track_manager: Update(measurements), Reset(state), Skip(reason)) or the
+# tuple (measurements, None) / (None, reason). `state` is None before the first Reset of a run
+# started with `start_by_source=True`. A source with an `updated(t, stats)` method is told the
+# UpdateStats of each update it asked for.
+MeasurementSource = Callable[[int, ServicerGeometry, FilterState | None], object]
+
+
+def as_action(ret) -> Update | Reset | Skip:
+    """A source's return value as an action (the (measurements, reason) tuple of simple
+    sources becomes Update or Skip)."""
+    if isinstance(ret, Update | Reset | Skip):
+        return ret
+    meas, reason = ret
+    return Skip(str(reason)) if meas is None else Update(meas)
+
+
 # An acquisition gives the a-priori state at step k (pose initialization) after a lost track.
 Acquisition = Callable[[int], FilterState]
 
@@ -130,7 +146,8 @@ class FilterRun:
     euler_active: np.ndarray = None  # (N,) bool: the Euler model (and inertia updates) ran
     final_state: FilterState = None
     tracking: np.ndarray = None  # (N,) bool: the MEKF was tracking (not initiating, not lost)
-    mode: np.ndarray = None  # (N,) str: "initiate", "track" or "lost"
+    mode: np.ndarray = None  # (N,) str: "initiate", "track", "lost" (image loop: the
+    # track manager's modes, also "acquire" and "coast")
     track_events: list = field(default_factory=list)  # (t, kind, detail)
     track_lost_at_s: float | None = None  # the first loss
     track_lost_reason: str | None = None
@@ -376,13 +393,20 @@ def _run_filter(
     state0: FilterState | None = None,
     monitor: bool = True,
     acquire: Acquisition | None = None,
+    start_by_source: bool = False,
 ) -> FilterRun:
+    """The loop. `start_by_source=True`: the run starts without a state (the source acquires
+    the target and starts the filter with a Reset; the samples before it are NaN, mode
+    "acquire"); otherwise from `state0` or the a-priori state (`initial_state`), with the
+    track initiation of `settings.initiation`. `acquire(k)`: the a-priori state of a
+    re-acquisition after a lost track (default: simulated, `simulated_acquisition`)."""
     source = source or simulated_source(truth, model, camera, settings)
     acquire = acquire or simulated_acquisition(truth, settings)
+    updated = getattr(source, "updated", None)
     watch = monitor
     n = len(truth.t_s)
     cfg = settings.filter
-    state = state0 or initial_state(truth, settings)
+    state = None if start_by_source else (state0 or initial_state(truth, settings))
     track = _TrackStart(settings, state, geometry_at(truth, 0))
     out = dict(
         q=np.zeros((n, 4)),
@@ -408,16 +432,20 @@ def _run_filter(
     next_update = truth.t_s[0] + settings.interval_s
     eps = 1e-9
     geom_prev = None
+
+    def diverged(k, exc):
+        return FilterDiverged(f"filter diverged at t = {truth.t_s[k]:g} s: {exc}")
+
     for k in range(n):
         geom = geometry_at(truth, k)
-        if k > 0:
+        if k > 0 and state is not None:
             t0 = time.perf_counter()
             try:
                 state = predict(state, geom_prev, truth.t_s[k] - truth.t_s[k - 1], cfg)
             except InputError as exc:  # the filter's own state: divergence, not bad input
-                raise FilterDiverged(f"filter diverged at t = {truth.t_s[k]:g} s: {exc}") from exc
+                raise diverged(k, exc) from exc
             t_filter += time.perf_counter() - t0
-        if track.mode == "lost" and settings.reacquire:
+        if track.mode == "lost" and settings.reacquire and state is not None:
             state = carry_inertia(acquire(k), state)  # a new pose initialization
             track.restart(state, truth.t_s[k], geom)
             monitor = TrackMonitor()
@@ -427,22 +455,35 @@ def _run_filter(
                 skipped["outage"] = skipped.get("outage", 0) + 1
             else:
                 t0 = time.perf_counter()
-                meas, reason = source(k, geom, state)
+                action = as_action(source(k, geom, state))
                 t1 = time.perf_counter()
                 t_meas += t1 - t0
-                if meas is None:
-                    skipped[reason] = skipped.get(reason, 0) + 1
+                if isinstance(action, Skip):
+                    skipped[action.reason] = skipped.get(action.reason, 0) + 1
+                elif isinstance(action, Reset):
+                    if abs(action.state.t - truth.t_s[k]) > 1e-6:
+                        raise InputError(
+                            f"Reset state at t = {action.state.t:g} s applied at "
+                            f"t = {truth.t_s[k]:g} s"
+                        )
+                    state = action.state
+                    skipped["reset"] = skipped.get("reset", 0) + 1
+                    track.reset(float(truth.t_s[k]))
+                    monitor = TrackMonitor()
+                elif state is None:
+                    raise InputError("the measurement source updated a run without a state")
                 elif track.mode == "initiate":
-                    started = track.add(LineFix(float(truth.t_s[k]), meas, geom), cfg)
+                    fix = LineFix(float(truth.t_s[k]), action.measurements, geom)
+                    started = track.add(fix, cfg)
                     if started is not None:
                         state = carry_inertia(started, state)
                 elif track.mode == "track":
                     try:
-                        state, stats = update_lines(state, geom, meas, cfg, UpdateStats())
+                        state, stats = update_lines(
+                            state, geom, action.measurements, cfg, UpdateStats()
+                        )
                     except InputError as exc:
-                        raise FilterDiverged(
-                            f"filter diverged at t = {truth.t_s[k]:g} s: {exc}"
-                        ) from exc
+                        raise diverged(k, exc) from exc
                     used[k], rejected[k] = stats.used, stats.n_rejected
                     for r, c in stats.rejected.items():
                         by_reason[r] += c
@@ -456,7 +497,17 @@ def _run_filter(
                         monitor_covariance(monitor, truth.t_s[k], sp3, np.linalg.norm(t_pred))
                         if monitor.lost:
                             track.lose(monitor.lost_at_s, monitor.reason)
+                    if updated is not None:
+                        updated(truth.t_s[k], stats)
                 t_filter += time.perf_counter() - t1
+        geom_prev = geom
+        if progress is not None and (k % 200 == 0 or k == n - 1):
+            progress((k + 1) / n)
+        mode[k] = track.mode
+        if state is None:
+            for key in ("q", "t", "sp", "sa", "roe", "w"):
+                out[key][k] = np.nan
+            continue
         q, t = predicted_pose(state, geom)
         sp, sa = pose_sigma_camera(state, geom)
         out["q"][k], out["t"][k], out["sp"][k], out["sa"][k] = q, t, sp, sa
@@ -466,10 +517,6 @@ def _run_filter(
         if state.adapt is not None:
             out["lam"][k] = state.adapt.scale
         out["ea"][k] = state.euler_active
-        mode[k] = track.mode
-        geom_prev = geom
-        if progress is not None and (k % 200 == 0 or k == n - 1):
-            progress((k + 1) / n)
     run = FilterRun(
         t_s=np.asarray(truth.t_s),
         q_c_t=out["q"],
@@ -506,13 +553,21 @@ class _TrackStart:
     verdict; a new pose initialization restarts the initiation when the run re-acquires).
     Every change is an event (t, kind, detail)."""
 
-    def __init__(self, settings: RunSettings, prior: FilterState, geom: ServicerGeometry):
+    def __init__(self, settings: RunSettings, prior: FilterState | None, geom: ServicerGeometry):
         self.config = settings.initiation
         self.inertia_prior = settings.inertia_prior
         self.events: list = []
         self.first_lost_at_s = self.first_lost_reason = None
         self.failures = 0
-        self.restart(prior, prior.t, geom, initial=True)
+        if prior is None:  # the source starts the run (a Reset): acquiring until then
+            self.prior, self.prior_geom, self.fixes, self.mode = None, None, [], "acquire"
+        else:
+            self.restart(prior, prior.t, geom, initial=True)
+
+    def reset(self, t: float) -> None:
+        """The measurement source reset the filter (its own track initiation): tracking."""
+        self.fixes, self.failures, self.mode = [], 0, "track"
+        self.events.append((float(t), "track", "reset by the measurement source"))
 
     def restart(
         self, prior: FilterState, t: float, geom: ServicerGeometry, initial: bool = False
@@ -639,6 +694,25 @@ def truth_model_label(scenario) -> str:
     return ", ".join(parts)
 
 
+def run_facts(scenario, truth, settings: RunSettings, run: FilterRun, lines, pixel_noise_px):
+    """The summary keys of every run besides the statistics: duration, interval, measurement
+    kind (`lines`, `pixel_noise_px`), seed and models, and the inertia estimate if any."""
+    facts = {
+        "duration_s": float(truth.t_s[-1] - truth.t_s[0]),
+        "interval_s": settings.interval_s,
+        "lines": lines,
+        "pixel_noise_px": pixel_noise_px,
+        "seed": settings.seed,
+        "dynamics": settings.filter.dynamics,
+        "attitude_model": attitude_model_label(settings.filter),
+        "truth_model": truth_model_label(scenario),
+    }
+    inertia = inertia_summary(run, scenario.target.spacecraft.inertia, settings.inertia_prior)
+    if inertia is not None:
+        facts["inertia"] = inertia
+    return facts
+
+
 @dataclass
 class ScenarioResult:
     scenario: object
@@ -690,18 +764,8 @@ def run_scenario(
         "scenario": scenario.name,
         **evidence_status(run, settings.interval_s, settings.outages_s, window, notes),
         **run.summary(window),
-        "duration_s": float(truth.t_s[-1] - truth.t_s[0]),
-        "interval_s": settings.interval_s,
-        "lines": settings.lines,
-        "pixel_noise_px": settings.pixel_noise_px,
-        "seed": settings.seed,
-        "dynamics": settings.filter.dynamics,
-        "attitude_model": attitude_model_label(settings.filter),
-        "truth_model": truth_model_label(scenario),
+        **run_facts(scenario, truth, settings, run, settings.lines, settings.pixel_noise_px),
     }
-    inertia = inertia_summary(run, scenario.target.spacecraft.inertia, settings.inertia_prior)
-    if inertia is not None:
-        summary["inertia"] = inertia
     if run.final_state is not None and run.final_state.adapt is not None:
         from ..navigation.adaptive import SOURCES
 
