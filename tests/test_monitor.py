@@ -35,11 +35,15 @@ def test_large_accepted_innovations_declare_it_lost_and_it_stays_lost():
 
 
 def test_a_covariance_that_no_longer_knows_where_the_target_is_declares_it_lost():
-    mon = monitor_covariance(TrackMonitor(), 5.0, 0.5, 3.75)  # 13 % of the range: tracking
+    young = monitor_covariance(TrackMonitor(), 1.0, 1.0, 3.75)
+    assert not young.lost  # the start's transient (the window is not full): no verdict
+    mon = _feed(TrackMonitor(MonitorConfig(window_epochs=10)), [(4, 0, [1.0] * 8)] * 10)
+    monitor_covariance(mon, 5.0, 0.5, 3.75)  # 13 % of the range: tracking
     assert not mon.lost
     monitor_covariance(mon, 6.0, 1.2, 3.75)  # 32 %
     assert mon.lost and mon.lost_at_s == 6.0 and "1-sigma" in mon.reason
-    assert monitor_covariance(TrackMonitor(), 1.0, float("nan"), 3.75).lost
+    full = _feed(TrackMonitor(MonitorConfig(window_epochs=10)), [(4, 0, [1.0] * 8)] * 10)
+    assert monitor_covariance(full, 1.0, float("nan"), 3.75).lost
 
 
 def test_a_healthy_window_is_not_lost():
