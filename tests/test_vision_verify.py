@@ -225,3 +225,53 @@ def test_lightbox_photographs_report(record_property):
         assert est.covariance.shape == (6, 6) and 0.0 <= est.confidence <= 1.0
         s = speed_score(est.q_c_t, est.t_c, q, t)
         record_property(name, f"SPEED+ {s[2]:.4f} confidence {est.confidence:.2f}")
+
+
+def test_shadowed_model_edges_do_not_count_against_the_pose(scene):
+    """Half of the target in shadow against the black sky: its model edges cannot show, so the
+    lit-edge score leaves them out (the plain score loses their weight), and wrong poses still
+    score well below the true one."""
+    cam, model, img, _ = scene
+    R = dcm_from_quat(Q)
+    uc = int(round(cam.K[0, 0] * T[0] / T[2] + cam.K[0, 2]))
+    dark = img.copy()
+    dark[:, :uc] = np.minimum(dark[:, :uc], 3)  # left half unlit
+    seg = detect_segments(dark, cam)
+    crop = (max(0, seg.roi[0] - 60), max(0, seg.roi[1] - 60), 752, 580)
+    lit = build_evidence(seg.debug["smooth"], cam.K, crop, 1.0)
+    from spacepose.vision.verify import VerifyParams
+
+    plain_p = VerifyParams(dark_fraction=0.0)
+    plain = build_evidence(seg.debug["smooth"], cam.K, crop, 1.0, plain_p)
+    v_lit, parts = verification_score(model, cam, lit, R, T)
+    v_plain, _ = verification_score(model, cam, plain, R, T, plain_p)
+    assert parts["observable"] < 0.85 and v_lit > v_plain + 0.1 and v_lit > 0.5
+    for wrong in ([10, 0, 0], [0, 0, 12], [0, 180, 0]):
+        v, _ = verification_score(model, cam, lit, _rot(wrong) @ R, T)
+        assert v < v_lit - 0.1, wrong
+
+
+def test_discriminative_evidence_separates_the_true_pose_from_its_flips(scene):
+    """On the edges where the true pose and a symmetric alternative (model symmetry or the
+    weak-perspective mirror) differ, the true pose has the net evidence; the same-pose pair
+    has no distinguishing edges at all."""
+    from spacepose.vision.groups import model_features
+    from spacepose.vision.verify import discriminative_scores
+
+    cam, model, _, ev = scene
+    R = dcm_from_quat(Q)
+    feats = model_features(model)
+    c_t = feats.symmetry_centre_m
+    centre = R @ c_t + T
+    v = centre / np.linalg.norm(centre)
+    F = np.eye(3) - 2.0 * np.outer(v, v)
+    assert feats.symmetries
+    for A, proper in feats.symmetries:
+        Ra = R @ A if proper else F @ R @ A
+        ta = centre - Ra @ c_t
+        sa, sb, wa, wb = discriminative_scores(model, cam, ev, (R, T), (Ra, ta))
+        assert wa + wb > 20.0
+        net_a, net_b = wa * (2 * sa - 1), wb * (2 * sb - 1)
+        assert (net_a - net_b) / (wa + wb) > 0.2, (sa, sb, wa, wb)
+    same = discriminative_scores(model, cam, ev, (R, T), (R, T))
+    assert same[2] == 0.0 and same[3] == 0.0

@@ -73,7 +73,14 @@ from .groups import (
     model_features,
     orderings,
 )
-from .verify import VerifyParams, build_evidence, refine_dense, verification_score
+from .verify import (
+    EdgeEvidence,
+    VerifyParams,
+    build_evidence,
+    discriminative_scores,
+    refine_dense,
+    verification_score,
+)
 
 __all__ = [
     "ImageSizeError",
@@ -141,6 +148,13 @@ class InitParams:
         median, compactly) makes a low-contrast frame not "blank".
     min_score_final / min_verification / min_confidence: the answer is refused below any of
         them; confidence_coefficients: (b0, b1, b2) of `confidence`.
+    n_pairwise / pairwise_within / pairwise_margin / pairwise_min_px / pairwise_weight: the
+        winner is compared with up to n_pairwise distinct alternatives scoring >=
+        pairwise_within of its score on the edges where the two differ
+        (`_discriminative_margin`, >= pairwise_min_px of such edges together); an
+        alternative ahead there by pairwise_margin takes its place; the margin over the rival in
+        `confidence` is then the larger of the score margin and pairwise_weight times the
+        discriminative one (n_pairwise = 0: off).
     """
 
     edges: EdgeParams = EdgeParams()
@@ -199,6 +213,11 @@ class InitParams:
     min_score_final: float = 0.3
     min_confidence: float = 0.7
     confidence_coefficients: tuple[float, float, float] = (-4.6, 5.4, 15.7)
+    n_pairwise: int = 0
+    pairwise_within: float = 0.8
+    pairwise_margin: float = 0.1
+    pairwise_min_px: float = 20.0
+    pairwise_weight: float = 1.0
 
     def __post_init__(self):
         lo, hi = self.range_m
@@ -1100,6 +1119,7 @@ class _Search:
     candidates: list  # refined PoseCandidates (best first)
     hypotheses_tried: int
     timings: dict
+    evidence: EdgeEvidence | None = None  # dense edge evidence of the verification
 
 
 def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParams) -> _Search:
@@ -1227,6 +1247,7 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
                     extra.append(score_pose(model, camera, imd, Rr, tr, params, cand.kind + "+sym"))
         cands = sorted(cands + extra, key=lambda c: (-c.score, c.reprojection_error_px))
     t_ref = time.perf_counter()
+    ev = None
     if params.n_verify > 0 and cands:
         smooth = segments.debug["smooth"]
         ev = build_evidence(
@@ -1253,7 +1274,7 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
     }
     kinds = [blocks[b][0] for b in kind_of]
     return _Search(
-        segments, groups, imd, R, t, kinds, cheap, top, comb, chosen, cands, tried, timings
+        segments, groups, imd, R, t, kinds, cheap, top, comb, chosen, cands, tried, timings, ev
     )
 
 
@@ -1431,6 +1452,9 @@ def initialize_pose(
             "no candidate left after refinement (diverged or outside the range prior "
             f"{params.range_m} m)"
         )
+    pair_margin = None
+    if sr.evidence is not None and params.n_pairwise > 0:
+        cands, pair_margin = _pairwise_resolve(model, camera, sr.evidence, cands, params)
     best = cands[0]
     alts = _distinct_alternatives(cands, params.n_alternatives_out)
     runner = alts[0] if alts else None
@@ -1441,7 +1465,7 @@ def initialize_pose(
         )
     verified = np.isfinite(best.verification)
     rival = _rival(best, alts)
-    conf = confidence(best, rival, params) if verified else float("nan")
+    conf = confidence(best, rival, params, pair_margin) if verified else float("nan")
     problems = []
     if verified:
         if best.score < params.min_score_final:
@@ -1527,12 +1551,54 @@ def _rival(best: PoseCandidate, alts) -> PoseCandidate | None:
     return None
 
 
-def confidence(best: PoseCandidate, runner: PoseCandidate | None, params: InitParams) -> float:
+def _discriminative_margin(model, camera, ev, a: PoseCandidate, b: PoseCandidate, params):
+    """Margin (-1..1) of pose a over pose b on the edges where they differ: each pose's net
+    evidence there (matched minus unmatched observable length, `verify.discriminative_scores`)
+    over the two poses' discriminative length; None when the poses have fewer than
+    `pairwise_min_px` of such edges together (they look the same). An edge that one pose
+    predicts and the image shows, and that the other pose lacks, decides a flip."""
+    sa, sb, wa, wb = discriminative_scores(
+        model, camera, ev, (a.R_c_t, a.t_c), (b.R_c_t, b.t_c), params.verify
+    )
+    if wa + wb < params.pairwise_min_px * ev.scale:
+        return None
+    return (wa * (2.0 * sa - 1.0) - wb * (2.0 * sb - 1.0)) / (wa + wb)
+
+
+def _pairwise_resolve(model, camera, ev, cands, params: InitParams):
+    """Winner by pairwise comparison on the distinguishing edges (`InitParams.n_pairwise`):
+    returns the candidates with the winner first and the discriminative margin of the winner
+    over its rival (None if not measurable)."""
+    best = cands[0]
+    for c in _distinct_alternatives(cands, params.n_pairwise):
+        if c.score < params.pairwise_within * best.score:
+            break
+        m = _discriminative_margin(model, camera, ev, best, c, params)
+        if m is not None and m < -params.pairwise_margin:
+            best = c
+    if best is not cands[0]:
+        cands = [best] + [c for c in cands if c is not best]
+    rival = _rival(best, _distinct_alternatives(cands, params.n_alternatives_out))
+    if rival is None:
+        return cands, None
+    return cands, _discriminative_margin(model, camera, ev, best, rival, params)
+
+
+def confidence(
+    best: PoseCandidate,
+    runner: PoseCandidate | None,
+    params: InitParams,
+    pair_margin: float | None = None,
+) -> float:
     """Confidence (0..1) of the winner: a logistic function of its whole-image score and of its
     margin over the best distinct alternative (`InitParams.confidence_coefficients`: bias,
-    score and margin-ratio weights; fitted on rendered images, see docs/pose_init.md)."""
+    score and margin-ratio weights; fitted on rendered images, see docs/pose_init.md); the
+    margin is at least `pairwise_weight` times `pair_margin`, the discriminative margin of
+    `_pairwise_resolve`, when given."""
     b0, b1, b2 = params.confidence_coefficients
     s2 = runner.score if runner is not None else 0.0
     ratio = (best.score - s2) / max(best.score, 1e-9)
+    if pair_margin is not None:
+        ratio = max(ratio, params.pairwise_weight * pair_margin)
     z = b0 + b1 * best.score + b2 * ratio
     return float(1.0 / (1.0 + np.exp(-z)))

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..camera import Camera, line_pose_jacobian, project_ideal
 from ..models import Wireframe, visible_segments
@@ -50,6 +51,7 @@ __all__ = [
     "EdgeEvidence",
     "VerifyParams",
     "build_evidence",
+    "discriminative_scores",
     "refine_dense",
     "verification_score",
 ]
@@ -69,6 +71,12 @@ class VerifyParams:
     steps per range; tukey_c: Tukey constant in MAD-sigmas; min_sigma_px: floor of the robust
     scale; correlation_px: residual correlation length along an edge (the covariance is inflated
     by correlation_px / spacing_px, as neighbouring samples are not independent);
+    dark_fraction / observe_probe_factor / min_observable: edges that cannot show (see
+    `observable`) are left out of the score; a sample is observable when the brighter of two
+    probes at +-observe_probe_factor * tau along its normal is above the dark level
+    (`EdgeEvidence.dark`: dark_fraction of the way from the crop's 2nd to its 99.5th intensity
+    percentile); dark_fraction = 0 scores every visible edge. The score's denominator is at
+    least min_observable of the visible length, so a pose lying on the dark sky scores low.
     model_error_inflation: a further factor for what the residuals do not show (wireframe vs.
     real shape, edge biases of shading and blur): with 1 the NEES of the 6-D pose error on 18
     correct answers of the development renders was 35 on average (median 10.5, 6 expected);
@@ -88,6 +96,9 @@ class VerifyParams:
     min_sigma_px: float = 0.5
     correlation_px: float = 6.0
     model_error_inflation: float = 4.0
+    dark_fraction: float = 0.08
+    observe_probe_factor: float = 2.0
+    min_observable: float = 0.5
 
 
 @dataclass
@@ -103,6 +114,8 @@ class EdgeEvidence:
     scale: float
     width: int
     height: int
+    gray: np.ndarray | None = None  # (h, w) uint8 smoothed intensity of the crop
+    dark: float = -1.0  # intensity at or below which neither side of an edge is lit
 
     def tau(self, params: VerifyParams) -> float:
         return params.tau_px * self.scale
@@ -167,15 +180,44 @@ def build_evidence(
     # edge direction is perpendicular to the gradient
     eb = _bin_of(-gy.astype(np.float32), gx.astype(np.float32), B)
     h, w = sub.shape
+    dark = dark_level(sub, params.dark_fraction)
     if not with_dt:
         return EdgeEvidence(K, (u0, v0, u1, v1), e, eb, np.zeros((B, 0, 0), np.float32), B,
-                            scale, W, H)  # fmt: skip
+                            scale, W, H, sub, dark)  # fmt: skip
     dt = np.empty((B, h, w), np.float32)
     for b in range(B):
         near = e & ((eb == b) | (eb == (b + 1) % B) | (eb == (b - 1) % B))
         canv = np.where(near, 0, 255).astype(np.uint8)
         dt[b] = cv2.distanceTransform(canv, cv2.DIST_L2, 3)
-    return EdgeEvidence(K, (u0, v0, u1, v1), e, eb, dt, B, scale, W, H)
+    return EdgeEvidence(K, (u0, v0, u1, v1), e, eb, dt, B, scale, W, H, sub, dark)
+
+
+def dark_level(gray: np.ndarray, fraction: float) -> float:
+    """Dark level of an image crop: `fraction` of the way from its 2nd to its 99.5th intensity
+    percentile (-1 when `fraction` <= 0 or the crop is empty: nothing is dark)."""
+    if fraction <= 0 or gray.size == 0:
+        return -1.0
+    lo, hi = np.percentile(gray[::2, ::2], (2.0, 99.5))
+    return float(lo + fraction * (hi - lo))
+
+
+def observable(ev: EdgeEvidence, uv: np.ndarray, nrm: np.ndarray, probe_px: float) -> np.ndarray:
+    """(P,) bool: could an image edge show at the projected samples uv (P, 2)? False where
+    both sides (probes at +-probe_px along the normals nrm) are dark: a model edge between a
+    shadowed face and the black sky (or two shadowed faces) leaves no trace in any image, so
+    its absence says nothing about the pose (lit-edge scoring, cf. the shadow-aware edge
+    selection of model-based spacecraft trackers, Petit, Marchand & Kanani 2012)."""
+    if ev.gray is None or ev.dark < 0 or ev.gray.size == 0:
+        return np.ones(len(uv), bool)
+    h, w = ev.gray.shape
+
+    def at(p):
+        u = np.clip(np.rint(p[:, 0]).astype(np.int64) - ev.crop[0], 0, w - 1)
+        v = np.clip(np.rint(p[:, 1]).astype(np.int64) - ev.crop[1], 0, h - 1)
+        return ev.gray[v, u]
+
+    side = np.maximum(at(uv + probe_px * nrm), at(uv - probe_px * nrm))
+    return side > ev.dark
 
 
 @dataclass(frozen=True)
@@ -248,27 +290,26 @@ def _dt_at(ev: EdgeEvidence, uv, b, cap):
     return np.minimum(out, cap)
 
 
-def verification_score(
-    model: Wireframe,
-    camera: Camera,
-    ev: EdgeEvidence,
-    R,
-    t,
-    params: VerifyParams = VerifyParams(),
-    samples: _Samples | None = None,
-) -> tuple[float, dict]:
-    """Whole-image score (0..1) of pose (R, t) and its parts (see the module docstring):
-    {"evidence": the score, "matched": fraction of the visible length within tau,
-    "clutter": mean match at the offset probes, "outline": score of the outline alone}."""
-    s = ev.scale
+@dataclass(frozen=True)
+class _SampleEvidence:
+    S: _Samples
+    uv: np.ndarray  # (P, 2) projected samples (evidence pixels)
+    evid: np.ndarray  # (P,) clutter-discounted match (0..1)
+    obs: np.ndarray  # (P,) bool observable
+    d0: np.ndarray  # (P,) oriented distance (px, capped)
+    clutter: np.ndarray  # (P,) match at the clutter probes
+
+
+def _sample_evidence(model, camera, ev: EdgeEvidence, R, t, params: VerifyParams, samples=None):
+    """Per-sample evidence of pose (R, t) (module docstring); None when nothing is visible."""
     S = samples or _samples(
-        model, camera, R, t, params.spacing_px * s, params.silhouette_weight, ev.K
+        model, camera, R, t, params.spacing_px * ev.scale, params.silhouette_weight, ev.K
     )
     if len(S.X) < 4:
-        return 0.0, {"evidence": 0.0, "matched": 0.0, "clutter": 0.0, "outline": 0.0}
+        return None
     Xc, uv, tg, nrm = _image_geometry(ev.K, R, t, S)
     if np.any(Xc[:, 2] <= 1e-3):
-        return 0.0, {"evidence": 0.0, "matched": 0.0, "clutter": 0.0, "outline": 0.0}
+        return None
     tau = ev.tau(params)
     b = _bin_of(tg[:, 0], tg[:, 1], ev.bins)
     cap = 3.0 * tau
@@ -279,17 +320,66 @@ def verification_score(
 
     m0, d0 = match(uv)
     off = params.offset_factor * tau
-    mp, _ = match(uv + off * nrm)
-    mm, _ = match(uv - off * nrm)
-    clutter = np.minimum(mp, mm)
+    clutter = np.minimum(match(uv + off * nrm)[0], match(uv - off * nrm)[0])
     evid = np.maximum(0.0, m0 - clutter)
-    w = S.w
-    W = max(float(w.sum()), 1e-12)
+    obs = observable(ev, uv, nrm, params.observe_probe_factor * tau)
+    return _SampleEvidence(S, uv, evid, obs, d0, clutter)
+
+
+def discriminative_scores(model, camera, ev: EdgeEvidence, pose_a, pose_b, params=VerifyParams()):
+    """Evidence of two poses (R, t) on the edges where they differ: each pose's observable
+    samples farther than `offset_factor * tau` from every sample of the other pose, scored as
+    in `verification_score` (length-weighted mean). Two poses of a near-symmetric body (a flip)
+    share most edges, which then say nothing; the antennae and the few asymmetric edges decide.
+    Returns (score_a, score_b, weight_a, weight_b), weights the discriminative length in
+    pixels (0 where the poses look the same). Cf. the pairwise disambiguation of symmetric
+    objects by their distinguishing features (e.g. Ulrich, Wiedemann & Steger, PAMI 2012).
+    """
+    ea = _sample_evidence(model, camera, ev, *pose_a, params)
+    eb = _sample_evidence(model, camera, ev, *pose_b, params)
+    if ea is None or eb is None:
+        return 0.0, 0.0, 0.0, 0.0
+    gap = params.offset_factor * ev.tau(params)
+    out = []
+    for x, y in ((ea, eb), (eb, ea)):
+        d, _ = cKDTree(y.uv).query(x.uv, k=1)
+        w = x.S.w * x.obs * (d > gap)
+        W = float(w.sum())
+        out.append((float((w * x.evid).sum() / W) if W > 0 else 0.0, W))
+    return out[0][0], out[1][0], out[0][1], out[1][1]
+
+
+_NO_PARTS = {"evidence": 0.0, "observable": 0.0, "matched": 0.0, "clutter": 0.0, "outline": 0.0}
+
+
+def verification_score(
+    model: Wireframe,
+    camera: Camera,
+    ev: EdgeEvidence,
+    R,
+    t,
+    params: VerifyParams = VerifyParams(),
+    samples: _Samples | None = None,
+) -> tuple[float, dict]:
+    """Whole-image score (0..1) of pose (R, t) and its parts (see the module docstring):
+    {"evidence": the score, "observable": fraction of the visible length that could show
+    (`observable`), "matched": fraction of the observable length within tau,
+    "clutter": mean match at the offset probes, "outline": score of the outline alone}."""
+    se = _sample_evidence(model, camera, ev, R, t, params, samples)
+    if se is None:
+        return 0.0, dict(_NO_PARTS)
+    S, evid, obs, d0, clutter = se.S, se.evid, se.obs, se.d0, se.clutter
+    tau = ev.tau(params)
+    w_all = S.w
+    W_all = max(float(w_all.sum()), 1e-12)
+    w = w_all * obs
+    W = max(float(w.sum()), params.min_observable * W_all, 1e-12)
     score = float((w * evid).sum() / W)
     o = S.outline
     wo = float(w[o].sum())
     parts = {
         "evidence": score,
+        "observable": float(w.sum() / W_all),
         "matched": float((w * (d0 < tau)).sum() / W),
         "clutter": float((w * clutter).sum() / W),
         "outline": float((w[o] * evid[o]).sum() / wo) if wo > 0 else 0.0,
