@@ -147,14 +147,12 @@ class InitParams:
     dim_sigma / dim_min_pixels: a dim target (that many pixels dim_sigma noise sigmas above the
         median, compactly) makes a low-contrast frame not "blank".
     min_score_final / min_verification / min_confidence: the answer is refused below any of
-        them; confidence_coefficients: (b0, b1, b2) of `confidence`.
-    n_pairwise / pairwise_within / pairwise_margin / pairwise_min_px / pairwise_weight: the
-        winner is compared with up to n_pairwise distinct alternatives scoring >=
-        pairwise_within of its score on the edges where the two differ
-        (`_discriminative_margin`, >= pairwise_min_px of such edges together); an
-        alternative ahead there by pairwise_margin takes its place; the margin over the rival in
-        `confidence` is then the larger of the score margin and pairwise_weight times the
-        discriminative one (n_pairwise = 0: off).
+        them; confidence_coefficients: (b0, b1, b2[, b3]) of `confidence`.
+    n_pairwise / pairwise_within / pairwise_margin / pairwise_min_px: the winner is compared
+        with up to n_pairwise distinct alternatives scoring >= pairwise_within of its score on
+        the edges where the two differ (`_discriminative_margin`, >= pairwise_min_px of such
+        edges together); the one furthest ahead there, by more than pairwise_margin, takes its
+        place (n_pairwise = 0: off).
     """
 
     edges: EdgeParams = EdgeParams()
@@ -212,12 +210,11 @@ class InitParams:
     dim_min_pixels: float = 40.0
     min_score_final: float = 0.3
     min_confidence: float = 0.7
-    confidence_coefficients: tuple[float, float, float] = (-4.6, 5.4, 15.7)
-    n_pairwise: int = 0
+    confidence_coefficients: tuple[float, ...] = (-7.25, 7.88, 27.22, 4.54)
+    n_pairwise: int = 3
     pairwise_within: float = 0.8
-    pairwise_margin: float = 0.1
-    pairwise_min_px: float = 20.0
-    pairwise_weight: float = 1.0
+    pairwise_margin: float = 0.2
+    pairwise_min_px: float = 60.0
 
     def __post_init__(self):
         lo, hi = self.range_m
@@ -1569,13 +1566,13 @@ def _pairwise_resolve(model, camera, ev, cands, params: InitParams):
     """Winner by pairwise comparison on the distinguishing edges (`InitParams.n_pairwise`):
     returns the candidates with the winner first and the discriminative margin of the winner
     over its rival (None if not measurable)."""
-    best = cands[0]
+    best, lead = cands[0], -params.pairwise_margin
     for c in _distinct_alternatives(cands, params.n_pairwise):
-        if c.score < params.pairwise_within * best.score:
+        if c.score < params.pairwise_within * cands[0].score:
             break
-        m = _discriminative_margin(model, camera, ev, best, c, params)
-        if m is not None and m < -params.pairwise_margin:
-            best = c
+        m = _discriminative_margin(model, camera, ev, cands[0], c, params)
+        if m is not None and m < lead:
+            best, lead = c, m
     if best is not cands[0]:
         cands = [best] + [c for c in cands if c is not best]
     rival = _rival(best, _distinct_alternatives(cands, params.n_alternatives_out))
@@ -1592,13 +1589,13 @@ def confidence(
 ) -> float:
     """Confidence (0..1) of the winner: a logistic function of its whole-image score and of its
     margin over the best distinct alternative (`InitParams.confidence_coefficients`: bias,
-    score and margin-ratio weights; fitted on rendered images, see docs/pose_init.md); the
-    margin is at least `pairwise_weight` times `pair_margin`, the discriminative margin of
-    `_pairwise_resolve`, when given."""
-    b0, b1, b2 = params.confidence_coefficients
+    score and margin-ratio weights, and b3 that of `pair_margin`, the discriminative margin
+    over the rival of `_pairwise_resolve` (0 when not measured); fitted on rendered images, see
+    docs/pose_init.md)."""
+    b0, b1, b2, *b3 = params.confidence_coefficients
     s2 = runner.score if runner is not None else 0.0
     ratio = (best.score - s2) / max(best.score, 1e-9)
-    if pair_margin is not None:
-        ratio = max(ratio, params.pairwise_weight * pair_margin)
     z = b0 + b1 * best.score + b2 * ratio
+    if b3 and pair_margin is not None:
+        z += b3[0] * pair_margin
     return float(1.0 / (1.0 + np.exp(-z)))

@@ -23,6 +23,10 @@ module looks at the image itself:
   that the model lacks (cables, bolts) cost nothing. The score is the length-weighted mean
   over the visible samples (0..1), with the silhouette (outline) samples weighted
   `silhouette_weight` times: the outline is seen against the background where a face is unlit.
+  Samples that cannot show (both sides dark: a shadowed face against the black sky, `observable`)
+  are left out of the mean, which is taken over at least `min_observable` of the visible length.
+- `discriminative_scores`: the same evidence of two poses on the edges where they differ only
+  (a pose and its flip share most edges, which then say nothing).
 - `refine_dense`: a robust Gauss-Newton / Levenberg-Marquardt fit of the pose to *all* edge
   pixels near the projected model (ViSP's moving-edges idea: for each visible sample, search
   along the projected normal for the nearest edge pixel of compatible orientation), Tukey
