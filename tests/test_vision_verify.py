@@ -275,3 +275,30 @@ def test_discriminative_evidence_separates_the_true_pose_from_its_flips(scene):
         assert (net_a - net_b) / (wa + wb) > 0.2, (sa, sb, wa, wb)
     same = discriminative_scores(model, cam, ev, (R, T), (R, T))
     assert same[2] == 0.0 and same[3] == 0.0
+
+
+def test_pairwise_test_puts_the_true_pose_ahead_of_a_higher_scoring_flip(scene):
+    """A flip that scores a little higher on the whole image loses to the true pose on the
+    edges where they differ (`_pairwise_resolve`), and the discriminative margin raises the
+    confidence; a 3-coefficient confidence ignores it (as before issue 12)."""
+    from dataclasses import replace
+
+    from spacepose.vision.groups import model_features
+    from spacepose.vision.pose_init import PoseCandidate, _pairwise_resolve, confidence
+
+    cam, model, _, ev = scene
+    R = dcm_from_quat(Q)
+    feats = model_features(model)
+    A, proper = feats.symmetries[0]
+    c_t = feats.symmetry_centre_m
+    centre = R @ c_t + T
+    v = centre / np.linalg.norm(centre)
+    Ra = R @ A if proper else (np.eye(3) - 2.0 * np.outer(v, v)) @ R @ A
+    flip = PoseCandidate(quat_from_dcm(Ra), centre - Ra @ c_t, 1.0, 0.6, 0.6, 0.55, "x")
+    true = replace(flip, q_c_t=Q, t_c=T, score=0.5)
+    params = InitParams()
+    cands, margin = _pairwise_resolve(model, cam, ev, [flip, true], params)
+    assert cands[0] is true and margin is not None and margin > 0.2
+    assert confidence(true, flip, params, margin) > 10.0 * confidence(true, flip, params)
+    old = replace(params, confidence_coefficients=(-4.6, 5.4, 15.7))
+    assert confidence(true, flip, old, margin) == confidence(true, flip, old)
