@@ -73,7 +73,14 @@ from .groups import (
     model_features,
     orderings,
 )
-from .verify import VerifyParams, build_evidence, refine_dense, verification_score
+from .verify import (
+    EdgeEvidence,
+    VerifyParams,
+    build_evidence,
+    discriminative_scores,
+    refine_dense,
+    verification_score,
+)
 
 __all__ = [
     "ImageSizeError",
@@ -140,7 +147,12 @@ class InitParams:
     dim_sigma / dim_min_pixels: a dim target (that many pixels dim_sigma noise sigmas above the
         median, compactly) makes a low-contrast frame not "blank".
     min_score_final / min_verification / min_confidence: the answer is refused below any of
-        them; confidence_coefficients: (b0, b1, b2) of `confidence`.
+        them; confidence_coefficients: (b0, b1, b2[, b3]) of `confidence`.
+    n_pairwise / pairwise_within / pairwise_margin / pairwise_min_px: the winner is compared
+        with up to n_pairwise distinct alternatives scoring >= pairwise_within of its score on
+        the edges where the two differ (`_discriminative_margin`, >= pairwise_min_px of such
+        edges together); the one furthest ahead there, by more than pairwise_margin, takes its
+        place (n_pairwise = 0: off).
     """
 
     edges: EdgeParams = EdgeParams()
@@ -198,7 +210,11 @@ class InitParams:
     dim_min_pixels: float = 40.0
     min_score_final: float = 0.3
     min_confidence: float = 0.7
-    confidence_coefficients: tuple[float, float, float] = (-4.6, 5.4, 15.7)
+    confidence_coefficients: tuple[float, ...] = (-7.25, 7.88, 27.22, 4.54)
+    n_pairwise: int = 3
+    pairwise_within: float = 0.8
+    pairwise_margin: float = 0.2
+    pairwise_min_px: float = 60.0
 
     def __post_init__(self):
         lo, hi = self.range_m
@@ -1100,6 +1116,7 @@ class _Search:
     candidates: list  # refined PoseCandidates (best first)
     hypotheses_tried: int
     timings: dict
+    evidence: EdgeEvidence | None = None  # dense edge evidence of the verification
 
 
 def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParams) -> _Search:
@@ -1227,6 +1244,7 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
                     extra.append(score_pose(model, camera, imd, Rr, tr, params, cand.kind + "+sym"))
         cands = sorted(cands + extra, key=lambda c: (-c.score, c.reprojection_error_px))
     t_ref = time.perf_counter()
+    ev = None
     if params.n_verify > 0 and cands:
         smooth = segments.debug["smooth"]
         ev = build_evidence(
@@ -1253,7 +1271,7 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
     }
     kinds = [blocks[b][0] for b in kind_of]
     return _Search(
-        segments, groups, imd, R, t, kinds, cheap, top, comb, chosen, cands, tried, timings
+        segments, groups, imd, R, t, kinds, cheap, top, comb, chosen, cands, tried, timings, ev
     )
 
 
@@ -1431,6 +1449,9 @@ def initialize_pose(
             "no candidate left after refinement (diverged or outside the range prior "
             f"{params.range_m} m)"
         )
+    pair_margin = None
+    if sr.evidence is not None and params.n_pairwise > 0:
+        cands, pair_margin = _pairwise_resolve(model, camera, sr.evidence, cands, params)
     best = cands[0]
     alts = _distinct_alternatives(cands, params.n_alternatives_out)
     runner = alts[0] if alts else None
@@ -1441,7 +1462,7 @@ def initialize_pose(
         )
     verified = np.isfinite(best.verification)
     rival = _rival(best, alts)
-    conf = confidence(best, rival, params) if verified else float("nan")
+    conf = confidence(best, rival, params, pair_margin) if verified else float("nan")
     problems = []
     if verified:
         if best.score < params.min_score_final:
@@ -1527,12 +1548,54 @@ def _rival(best: PoseCandidate, alts) -> PoseCandidate | None:
     return None
 
 
-def confidence(best: PoseCandidate, runner: PoseCandidate | None, params: InitParams) -> float:
+def _discriminative_margin(model, camera, ev, a: PoseCandidate, b: PoseCandidate, params):
+    """Margin (-1..1) of pose a over pose b on the edges where they differ: each pose's net
+    evidence there (matched minus unmatched observable length, `verify.discriminative_scores`)
+    over the two poses' discriminative length; None when the poses have fewer than
+    `pairwise_min_px` of such edges together (they look the same). An edge that one pose
+    predicts and the image shows, and that the other pose lacks, decides a flip."""
+    sa, sb, wa, wb = discriminative_scores(
+        model, camera, ev, (a.R_c_t, a.t_c), (b.R_c_t, b.t_c), params.verify
+    )
+    if wa + wb < params.pairwise_min_px * ev.scale:
+        return None
+    return (wa * (2.0 * sa - 1.0) - wb * (2.0 * sb - 1.0)) / (wa + wb)
+
+
+def _pairwise_resolve(model, camera, ev, cands, params: InitParams):
+    """Winner by pairwise comparison on the distinguishing edges (`InitParams.n_pairwise`):
+    returns the candidates with the winner first and the discriminative margin of the winner
+    over its rival (None if not measurable)."""
+    best, lead = cands[0], -params.pairwise_margin
+    for c in _distinct_alternatives(cands, params.n_pairwise):
+        if c.score < params.pairwise_within * cands[0].score:
+            break
+        m = _discriminative_margin(model, camera, ev, cands[0], c, params)
+        if m is not None and m < lead:
+            best, lead = c, m
+    if best is not cands[0]:
+        cands = [best] + [c for c in cands if c is not best]
+    rival = _rival(best, _distinct_alternatives(cands, params.n_alternatives_out))
+    if rival is None:
+        return cands, None
+    return cands, _discriminative_margin(model, camera, ev, best, rival, params)
+
+
+def confidence(
+    best: PoseCandidate,
+    runner: PoseCandidate | None,
+    params: InitParams,
+    pair_margin: float | None = None,
+) -> float:
     """Confidence (0..1) of the winner: a logistic function of its whole-image score and of its
     margin over the best distinct alternative (`InitParams.confidence_coefficients`: bias,
-    score and margin-ratio weights; fitted on rendered images, see docs/pose_init.md)."""
-    b0, b1, b2 = params.confidence_coefficients
+    score and margin-ratio weights, and b3 that of `pair_margin`, the discriminative margin
+    over the rival of `_pairwise_resolve` (0 when not measured); fitted on rendered images, see
+    docs/pose_init.md)."""
+    b0, b1, b2, *b3 = params.confidence_coefficients
     s2 = runner.score if runner is not None else 0.0
     ratio = (best.score - s2) / max(best.score, 1e-9)
     z = b0 + b1 * best.score + b2 * ratio
+    if b3 and pair_margin is not None:
+        z += b3[0] * pair_margin
     return float(1.0 / (1.0 + np.exp(-z)))
