@@ -12,18 +12,15 @@ from scipy.stats import chi2
 
 from spacepose.analysis.run import geometry_at, prior_state, settings_from_scenario
 from spacepose.errors import InputError
-from spacepose.lines import line_normals_from_pixels
 from spacepose.models import load_wireframe
 from spacepose.navigation.initiation import (
     InitiationConfig,
     LineFix,
     PoseFix,
     initiate,
-    perturb_pose,
-    pose_fix_from_lines,
 )
 from spacepose.navigation.mekf import pose_covariance_camera, predicted_pose
-from spacepose.rotations import dcm_from_quat, quat_conj, quat_multiply, rotvec_from_quat
+from spacepose.rotations import quat_conj, quat_from_rotvec, quat_multiply, rotvec_from_quat
 from spacepose.simulation.scenario import load_scenario, with_overrides
 from spacepose.simulation.truth import simulate_truth
 
@@ -46,6 +43,11 @@ def _pose_error(state, truth, k):
     q, t = predicted_pose(state, geometry_at(truth, k))
     dw = rotvec_from_quat(quat_multiply(q, quat_conj(truth.q_c_t[k])))
     return np.concatenate([t - truth.t_c[k], dw])
+
+
+def perturb_pose(q_c_t, t_c, dw, dt):
+    """(q, t) after the left camera-axes perturbation [dt, dw] (the fixes' convention)."""
+    return quat_multiply(quat_from_rotvec(dw), q_c_t), np.asarray(t_c, float) + dt
 
 
 def _noisy_fixes(truth, ks, rng, sig_t=0.01, sig_w=np.deg2rad(0.5)):
@@ -123,35 +125,6 @@ def test_line_epochs_with_the_papers_prior_converge_where_the_mekf_start_is_frag
         C = pose_covariance_camera(res.state, geometry_at(truth, 5))
         assert e @ np.linalg.solve(C, e) < bound
         assert np.linalg.norm(e[:3]) < 0.5 and np.rad2deg(np.abs(e[3:])).max() < 3.0
-
-
-def test_a_pose_from_one_epochs_lines(case):
-    """12 noisy lines of one image give a pose within 4 sigma of the truth from a guess 5 deg
-    and 5 cm off; 2 lines (4 scalars for 6 unknowns) give none."""
-    sc, truth, model, cam = case
-    from spacepose.simulation.measurements import simulate_lines
-
-    rng = np.random.default_rng(5)
-    k = 10
-    R, t = dcm_from_quat(truth.q_c_t[k]), truth.t_c[k]
-    meas = simulate_lines(model, cam, R, t, 12, 1.0, rng, 20.0)
-    assert len(meas) >= 8
-    guess = perturb_pose(
-        truth.q_c_t[k], t, np.deg2rad([3.0, -3.0, 2.0]), np.array([0.03, -0.02, 0.03])
-    )
-    fix = pose_fix_from_lines(meas, geometry_at(truth, k), truth.t_s[k], [guess])
-    assert fix is not None
-    e = np.concatenate(
-        [fix.t_c - t, rotvec_from_quat(quat_multiply(fix.q_c_t, quat_conj(truth.q_c_t[k])))]
-    )
-    assert np.all(np.abs(e) < 4 * np.sqrt(np.diag(fix.cov)))
-    two = line_normals_from_pixels(
-        np.zeros((2, 2)) + [[100, 100], [300, 200]],
-        np.zeros((2, 2)) + [[400, 100], [300, 500]],
-        cam,
-        1.0,
-    )
-    assert pose_fix_from_lines(two, geometry_at(truth, k), truth.t_s[k], [guess]) is None
 
 
 def test_bad_fixes_are_named(case):

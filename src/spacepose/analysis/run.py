@@ -432,6 +432,7 @@ def _run_filter(
     next_update = truth.t_s[0] + settings.interval_s
     eps = 1e-9
     geom_prev = None
+    watch_covariance = False
 
     def diverged(k, exc):
         return FilterDiverged(f"filter diverged at t = {truth.t_s[k]:g} s: {exc}")
@@ -492,24 +493,26 @@ def _run_filter(
                         monitor_update(
                             monitor, truth.t_s[k], stats.used, stats.n_rejected, stats.nis
                         )
-                        _q, t_pred = predicted_pose(state, geom)
-                        sp3 = float(np.linalg.norm(pose_sigma_camera(state, geom)[0]))
-                        monitor_covariance(monitor, truth.t_s[k], sp3, np.linalg.norm(t_pred))
-                        if monitor.lost:
-                            track.lose(monitor.lost_at_s, monitor.reason)
+                        watch_covariance = True  # with the pose below, once per step
                     if updated is not None:
                         updated(truth.t_s[k], stats)
                 t_filter += time.perf_counter() - t1
         geom_prev = geom
         if progress is not None and (k % 200 == 0 or k == n - 1):
             progress((k + 1) / n)
-        mode[k] = track.mode
         if state is None:
+            mode[k] = track.mode
             for key in ("q", "t", "sp", "sa", "roe", "w"):
                 out[key][k] = np.nan
             continue
         q, t = predicted_pose(state, geom)
         sp, sa = pose_sigma_camera(state, geom)
+        if watch_covariance:
+            monitor_covariance(monitor, truth.t_s[k], float(np.linalg.norm(sp)), np.linalg.norm(t))
+            watch_covariance = False
+        if monitor.lost and track.mode == "track":
+            track.lose(monitor.lost_at_s, monitor.reason)
+        mode[k] = track.mode
         out["q"][k], out["t"][k], out["sp"][k], out["sa"][k] = q, t, sp, sa
         out["roe"][k], out["w"][k] = state.roe, relative_rate(state, geom)
         if state.inertia_l is not None:

@@ -9,9 +9,6 @@ Kirubarajan 2001, section 3.7 "two-point differencing" generalised to a batch le
 
 Here:
 
-- `pose_fix_from_lines`: a pose from one epoch's associated lines alone (Gauss-Newton on the
-  line-normal residuals of the filter's own measurement model, Eq. 24-29), with its covariance
-  (J^T R^-1 J)^-1; several start guesses, the lowest cost wins.
 - `initiate`: a batch maximum a-posteriori fit of the 12-D error state at the first fix
   (ROE, attitude, rate; `navigation.mekf` conventions) to N pose fixes, through the filter's
   own prediction (`predict`, so the fit and the filter share one dynamics model), by damped
@@ -35,11 +32,8 @@ from ..camera import pose_jacobian
 from ..errors import InputError
 from ..rotations import (
     dcm_from_quat,
-    quat_from_dcm,
-    quat_from_rotvec,
     quat_multiply,
     right_jacobian_inv,
-    rot_exp,
     rotvec_from_quat,
 )
 from .inertia import InertiaPrior
@@ -62,7 +56,6 @@ __all__ = [
     "InitiationConfig",
     "PoseFix",
     "initiate",
-    "pose_fix_from_lines",
 ]
 
 
@@ -77,8 +70,6 @@ class PoseFix:
     t_c: np.ndarray
     cov: np.ndarray
     geom: ServicerGeometry
-    cost: float = float("nan")  # chi-square of the fix's own residuals (nan: unknown)
-    dof: int = 0
 
 
 @dataclass(frozen=True)
@@ -97,32 +88,25 @@ class LineFix:
 class InitiationConfig:
     """n_fixes: pose fixes per batch (>= 3: two give the velocity, the third checks it).
     max_step_s: longest single prediction between fixes. confidence: of the chi-square test of
-    the batch residuals. fix_confidence: of the test of each fix's own residuals (a fix whose
-    lines disagree with any pose is discarded). sigma_vel_m_s, sigma_omega_deg_s: 1-sigma of the
-    weak prior on the relative velocity and rate when no a-priori state is given.
-    max_range_sigma: a fix whose 1-sigma position exceeds this fraction of the range is too
-    weak to use (e.g. lines nearly through the camera centre)."""
+    the batch residuals. sigma_vel_m_s, sigma_omega_deg_s: 1-sigma of the
+    weak prior on the relative velocity and rate when no a-priori state is given."""
 
     n_fixes: int = 5
     max_step_s: float = 1.0
     confidence: float = 0.999
-    fix_confidence: float = 0.999
     sigma_vel_m_s: float = 10.0
     sigma_omega_deg_s: float = 10.0
-    max_range_sigma: float = 0.25
     iterations: int = 15
 
     def __post_init__(self):
         if not (isinstance(self.n_fixes, int) and self.n_fixes >= 3):
             raise InputError(f"initiation n_fixes must be an integer >= 3, got {self.n_fixes!r}")
-        for name in ("max_step_s", "sigma_vel_m_s", "sigma_omega_deg_s", "max_range_sigma"):
+        for name in ("max_step_s", "sigma_vel_m_s", "sigma_omega_deg_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise InputError(f"initiation {name} must be > 0, got {v!r}")
-        for name in ("confidence", "fix_confidence"):
-            v = getattr(self, name)
-            if not 0.5 <= v < 1.0:
-                raise InputError(f"initiation {name} must be in [0.5, 1), got {v!r}")
+        if not 0.5 <= self.confidence < 1.0:
+            raise InputError(f"initiation confidence must be in [0.5, 1), got {self.confidence!r}")
 
 
 @dataclass(frozen=True)
@@ -183,62 +167,6 @@ def levenberg_marquardt(evaluate, retract, p0, iterations: int, lam_max: float =
             if lam > lam_max:
                 break
     return p, cost, J
-
-
-def _gauss_newton_pose(R, t, meas: LineMeasurements, iterations: int = 30):
-    """The pose (R, t) minimising the whitened line residuals, from (R, t). Returns
-    (R, t, cost, J at the solution)."""
-
-    def evaluate(pose, jac):
-        return _line_residuals(pose[0], pose[1], meas, want_jacobian=jac)
-
-    def retract(pose, dx):  # left perturbation in camera axes: [dt, dw]
-        return rot_exp(dx[3:]) @ pose[0], pose[1] + dx[:3]
-
-    (R, t), cost, J = levenberg_marquardt(evaluate, retract, (R, t), iterations, 1e6)
-    return R, t, cost, J
-
-
-def pose_fix_from_lines(
-    meas: LineMeasurements,
-    geom: ServicerGeometry,
-    t: float,
-    guesses: Sequence[tuple[np.ndarray, np.ndarray]],
-    config: InitiationConfig | None = None,
-) -> PoseFix | None:
-    """The pose that best explains one epoch's associated lines, from each (q_c_t, t_c) guess
-    (lowest cost wins), with covariance (J^T J)^-1 of the whitened residuals. None when fewer
-    than 4 lines, the geometry leaves the pose unobservable, the residuals fail their
-    chi-square test at `fix_confidence`, or the position is too uncertain (`max_range_sigma`)."""
-    config = config or InitiationConfig()
-    if len(meas) < 3:
-        return None  # 2 scalars per line: 3 lines = 6 scalars for 6 unknowns, no redundancy
-    ok = np.isfinite(meas.variances).all(axis=1) & np.isfinite(meas.normals_c).all(axis=1)
-    if ok.sum() < 3:
-        return None
-    if not ok.all():
-        meas = LineMeasurements(*(getattr(meas, f)[ok] for f in meas.__dataclass_fields__))
-    best = None
-    for q0, t0 in guesses:
-        sol = _gauss_newton_pose(dcm_from_quat(q0), np.asarray(t0, float), meas)
-        if best is None or sol[2] < best[2]:
-            best = sol
-    if best is None:
-        return None
-    R, tc, cost, J = best
-    dof = J.shape[0] - 6
-    A = J.T @ J
-    if np.linalg.cond(A) > 1e12:
-        return None
-    cov = np.linalg.inv(A)
-    cov = 0.5 * (cov + cov.T)
-    if dof > 0 and cost > chi2_dist.ppf(config.fix_confidence, dof):
-        return None
-    if np.sqrt(np.trace(cov[:3, :3])) > config.max_range_sigma * np.linalg.norm(tc):
-        return None
-    return PoseFix(
-        t=float(t), q_c_t=quat_from_dcm(R), t_c=tc, cov=cov, geom=geom, cost=cost, dof=dof
-    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -450,8 +378,3 @@ def initiate(
     for i in range(1, len(fixes)):
         s = _propagate(s, fixes[i - 1].geom, fixes[i].t, config, ini.max_step_s)
     return Initiation(s, True, cost, dof)
-
-
-def perturb_pose(q_c_t, t_c, dw, dt):
-    """(q, t) with the left camera-axes perturbation [dt, dw] applied (the fixes' convention)."""
-    return quat_multiply(quat_from_rotvec(dw), q_c_t), np.asarray(t_c, float) + dt
