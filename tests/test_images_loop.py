@@ -623,3 +623,9 @@ def test_a_flipped_answer_is_resolved_by_parallel_filters(roe3_window, model, ca
     # truth: switched to it when it started on the flip
     assert res["switched"] == (ea[k_init] > 90.0)
     assert ea[-10:].max() < 3.0
+    # until the set is resolved the track is not confirmed: "confirm" (not tracking), then track
+    assert res["by"] in ("lines", "edges", "alone")
+    k_ini = next(e["k"] for e in rec.events if e["event"] == "initiated")
+    modes = dict(nav.modes)
+    assert all(modes[k] == "confirm" for k in range(k_ini, res["k"]) if k in modes)
+    assert modes[res["k"]] == "track"

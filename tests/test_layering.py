@@ -83,7 +83,7 @@ def test_image_loop_parts_import_only_their_inputs():
     allowed = {
         "navigation/track_manager.py": {"errors"},
         "vision/tracker.py": {"camera", "errors", "rotations"}
-        | {"vision.pose_init", "vision.tracking"},
+        | {"vision.edges", "vision.pose_init", "vision.tracking", "vision.verify"},
         "simulation/camera_feed.py": {"camera", "errors", "orbits", "render", "rotations"},
     }
     for rel, ok in allowed.items():

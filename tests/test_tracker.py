@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -11,11 +12,12 @@ from spacepose.camera import load_camera
 from spacepose.errors import InputError, NoPoseFound
 from spacepose.models import load_mesh, load_wireframe
 from spacepose.render import render
-from spacepose.rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
+from spacepose.rotations import dcm_from_quat, quat_from_dcm, quat_from_rotvec, quat_multiply
 from spacepose.vision.tracker import (
     Detections,
     TrackerParams,
     detect,
+    discriminate,
     initialize,
     pose_distance,
     track,
@@ -78,8 +80,28 @@ def test_log_likelihood_prefers_the_true_pose(scene):
     q_far = quat_multiply(Q_C_T, quat_from_rotvec([0.0, 0.0, 0.5]))
     far = track(det, q_far, T_C, P_PRIOR, cam, model)
     assert true.log_likelihood > far.log_likelihood
-    g = TrackerParams().ll_gate_nis
-    assert true.log_likelihood >= -0.5 * g * true.n_model
+    # the track score: matched lines gain 0.5 (g - nis), misses cost log(1 - P_d)
+    p = TrackerParams()
+    a = true.association
+    expect = 0.5 * float((p.ll_gate_nis - np.minimum(a.nis, p.ll_gate_nis)).sum())
+    expect += math.log1p(-p.detection_probability) * (a.n_model - len(a))
+    assert true.log_likelihood == pytest.approx(expect) and true.log_likelihood > 0
+
+
+def test_log_likelihood_does_not_favour_fewer_visible_lines(scene):
+    """A pose that explains part of the detections with fewer visible model lines must not
+    outscore the true pose (the bias of a score that charges every visible line a miss)."""
+    cam, model, _, det = scene
+    true = track(det, Q_C_T, T_C, P_PRIOR, cam, model)
+    keep = np.arange(len(det.segments)) % 2 == 0  # half of the detections lost (shadow, glint)
+    half = Detections(det.segments[keep], cam)
+    res = track(half, Q_C_T, T_C, P_PRIOR, cam, model)
+    assert res.n_associated < true.n_associated
+    # every matched line adds, every miss costs little: the true pose still scores above a
+    # pose that saw nothing
+    assert res.log_likelihood > math.log1p(-TrackerParams().detection_probability) * res.n_model
+    with pytest.raises(InputError, match="detection_probability"):
+        TrackerParams(detection_probability=1.0)
 
 
 def test_track_on_an_empty_image_returns_the_prediction(scene):
@@ -87,7 +109,9 @@ def test_track_on_an_empty_image_returns_the_prediction(scene):
     empty = Detections(np.zeros((0, 4)), cam)
     res = track(empty, Q_C_T, T_C, P_PRIOR, cam, model)
     assert res.n_associated == 0 and np.array_equal(res.cov, P_PRIOR)
-    assert np.allclose(res.t_c, T_C) and res.log_likelihood == -0.5 * 9.0 * res.n_model
+    assert np.allclose(res.t_c, T_C) and res.log_likelihood == pytest.approx(
+        math.log(0.5) * res.n_model
+    )
     assert not res.valid_fix(TrackerParams())
     with pytest.raises(InputError):
         track(empty, Q_C_T, T_C, np.eye(5), cam, model)
@@ -152,3 +176,42 @@ def test_initialize_failures_say_why(scene):
     assert out.hypotheses == () and out.reason.startswith("rejected")
     with pytest.raises(InputError):
         replace(TrackerParams(), max_hypotheses=0)
+
+
+def _flip(q, t, model, axis):
+    """The pose rotated 180 deg about body axis `axis` through the model's box centre."""
+    v = np.asarray(model.vertices, float)
+    c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    R = dcm_from_quat(q)
+    F = -np.eye(3)
+    F[axis, axis] = 1.0
+    return quat_from_dcm(R @ F), t + R @ c - R @ F @ c
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_discriminate_prefers_the_true_pose_over_its_flips(scene, axis):
+    """On the edges where a pose and its flip differ the image decides for the truth, both
+    ways round, with and without the Sun direction; a pose against itself weighs nothing."""
+    cam, model, image, _ = scene
+    q, t = _perturbed(1.0, 0.01)
+    flip = _flip(q, t, model, axis)
+    for sun in (None, SUN_C):
+        d = discriminate(image, cam, model, (q, t), flip, sun_c=sun)
+        assert d.weight > 100 and d.margin > 0.2, (sun, d)
+        r = discriminate(image, cam, model, flip, (q, t), sun_c=sun)
+        assert r.margin < -0.2
+    same = discriminate(image, cam, model, (q, t), (q, t))
+    assert same.weight == 0.0 and same.margin == 0.0
+
+
+def test_discriminate_with_the_sun_charges_lit_edges_on_the_dark_sky(scene):
+    """A pose whose lit model lies on the black sky: without the Sun its edges cannot show
+    (both sides dark: not observable, no cost); with the Sun they are predicted lit and cost."""
+    cam, model, image, _ = scene
+    far = (Q_C_T, T_C + np.array([-0.8, 0.0, 0.0]))  # beside the target, on the black sky
+    d0 = discriminate(image, cam, model, (Q_C_T, T_C), far, refine=False)
+    d1 = discriminate(image, cam, model, (Q_C_T, T_C), far, refine=False, sun_c=SUN_C)
+    assert d1.net_b < d0.net_b - 50.0  # the lit edges on nothing now cost
+    assert d1.margin > d0.margin
+    with pytest.raises(InputError):
+        discriminate(np.zeros((0, 0), np.uint8), cam, model, (Q_C_T, T_C), far)

@@ -2,7 +2,8 @@
 
     res = image_campaign("roe3", seeds=10, out_dir="runs/mc-images", earth=False)
 
-Each run i renders the truth with sensor-noise seed ``measurements.seed + i`` and runs the image
+Each run i renders the truth with sensor-noise seed ``measurements.seed + i`` (after the
+overrides: ``--set measurements.seed=101`` gives fresh seeds) and runs the image
 loop (`analysis.image_run.run_images`, without the simulated comparison) as one campaign job
 (`run_image_job`, the campaign's `task`): its run file ``runs/<run_id>.json`` holds the first
 tracked step relative to the first lit frame, the hypothesis sets and how they were resolved
@@ -31,13 +32,13 @@ __all__ = ["ImageCampaignResult", "image_campaign", "image_jobs", "run_image_job
 
 def image_jobs(scenario, seeds: int, earth=False, window_s: float = 1000.0, overrides=None):
     """One Job per seed (run ids ``images-<earth>-s<seed>``); `earth` as run_images."""
-    from ..simulation.scenario import load_scenario
+    from ..simulation.scenario import load_scenario, with_overrides
 
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise InputError(f"seeds must be an integer >= 1, got {seeds!r}")
     sc = load_scenario(scenario) if isinstance(scenario, str | Path) else scenario
     sky = {True: "earth", False: "black", "background": "clutter"}.get(earth, str(earth))
-    base = sc.measurements.seed
+    base = (with_overrides(sc, overrides) if overrides else sc).measurements.seed
     return [
         Job(
             f"images-{sky}-s{base + i}",
@@ -120,7 +121,7 @@ def aggregate(records: list[dict]) -> dict:
     """The campaign's figures over its runs."""
     ok = [r for r in records if r.get("acquisition")]
     res = [h for r in ok for h in r.get("hypotheses") or []]
-    flips = [h for h in res if h.get("flip_involved")]
+    flips = [h for h in res if h.get("flip_involved") and h.get("by") != "ambiguous"]
     per_orbit = [
         r["runtime_s"]["total"] * 5926.0 / max(r["duration_s"], 1.0) for r in ok if "runtime_s" in r
     ]
@@ -132,6 +133,10 @@ def aggregate(records: list[dict]) -> dict:
             [r["acquisition"]["frames_from_first_lit_to_track"] for r in ok]
         ),
         "hypothesis_sets": len(res),
+        "ambiguous_sets": sum(h.get("by") == "ambiguous" for h in res),
+        "frames_from_first_lit_to_confirmed_track": _stats(
+            [r["acquisition"].get("frames_from_first_lit_to_confirmed_track") for r in ok]
+        ),
         "flips_resolved": {
             "count": len(flips),
             "after_s": _stats([h["after_s"] for h in flips]),

@@ -107,6 +107,7 @@ _EVENT_KINDS = {
     "initiation_rejected": "initiation_failed",
     "hypotheses_resolved": "hypotheses_resolved",
     "switched": "switched",
+    "ambiguous": "ambiguous",
 }
 
 

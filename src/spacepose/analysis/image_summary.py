@@ -93,15 +93,22 @@ def _window_stats(t, e_t, e_r_deg, t_end, window_s):
 
 def acquisition_figures(record, k0: int) -> dict:
     """First lit frame (illuminated, whatever the other conditions), first usable one, the
-    first tracked step (k0) and how many measurement frames after the first lit one it came."""
+    first tracked step (k0: the filter starts) and how many measurement frames after the first
+    lit one it came; the first *confirmed* track (mode "track": no unresolved flip) likewise."""
     lit = [r for r in record.rows if isinstance(r["illumination"], float) and r["illumination"] > 0]
     k_lit = int(lit[0]["k"]) if lit else None
     frames = sum(1 for r in record.rows if k_lit is not None and k_lit <= r["k"] < k0)
+    conf = [int(r["k"]) for r in record.rows if r.get("mode") == "track"]
+    k_conf = conf[0] if conf else None
     return {
         "first_lit_k": k_lit,
         "first_lit_t_s": float(lit[0]["t_s"]) if lit else None,
         "first_track_k": int(k0),
         "frames_from_first_lit_to_track": frames if k_lit is not None else None,
+        "first_confirmed_track_k": k_conf,
+        "frames_from_first_lit_to_confirmed_track": None
+        if k_lit is None or k_conf is None
+        else sum(1 for r in record.rows if k_lit <= r["k"] < k_conf),
     }
 
 

@@ -43,7 +43,9 @@ from .image_run import (
 from .image_summary import gap_intervals, gap_recovery, image_summary, report_sections
 
 EARTH_VIEWS = ("physical", "background")
-SKIP_REASONS = (*FRAME_REASONS, "vision_error", "few_lines", "lost", "acquire", "initiate")
+SKIP_REASONS = (
+    *FRAME_REASONS, "cluttered", "vision_error", "few_lines", "lost", "acquire", "initiate",
+)  # fmt: skip
 
 __all__ = [
     "EARTH_VIEWS",

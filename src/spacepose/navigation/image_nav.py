@@ -44,9 +44,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..camera import Camera
+from ..camera import Camera, project_ideal
 from ..errors import InputError, SpaceposeError
 from ..rotations import (
+    dcm_from_quat,
     quat_conj,
     quat_from_rotvec,
     quat_multiply,
@@ -59,6 +60,7 @@ from ..vision.tracker import (
     PoseHypothesis,
     TrackerParams,
     detect,
+    discriminate,
     initialize,
     pose_distance,
     track,
@@ -78,7 +80,9 @@ from .mekf import (
 from .monitor import TrackMonitor, monitor_update
 from .track_manager import ManagerParams, Mode, ModeState, Quality, Reset, Update, step
 
-__all__ = ["ImageLoopParams", "ImageNavigator", "NullObserver"]
+__all__ = ["CONFIRM", "ImageLoopParams", "ImageNavigator", "NullObserver"]
+
+CONFIRM = "confirm"  # reported mode: TRACK with unresolved parallel filters (not tracking)
 
 
 @dataclass(frozen=True)
@@ -102,7 +106,22 @@ class ImageLoopParams:
     llr_threshold / min_hypothesis_frames / max_hypothesis_frames: parallel filters are resolved
         when, after at least min frames, the best leads the next by this log-likelihood ratio
         (or the others lost their track), or after max frames (the best is kept).
+    edge_margin / edge_veto / edge_min_px: the parallel filters are also weighed on the image
+        edges where each rival's pose differs from the lead's (`vision.tracker.discriminate`,
+        Sun-aware, summed over the frames; a margin counts once the discriminative length
+        reaches edge_min_px reference pixels). The two tests must agree: a set is resolved for
+        the hypothesis that leads by llr_threshold on the lines and is not behind by edge_veto
+        on the edges, or that leads by edge_margin on the edges and is not behind by
+        llr_threshold on the lines (or the only one left); the veto is below the margin, an
+        indifference zone as in a sequential test. A set still unresolved after
+        max_hypothesis_frames is ambiguous: the track is declared lost (no answer beats a
+        wrong one); until it is resolved the samples are marked "confirm" (not tracking).
     agree_deg / agree_m: two hypotheses closer than both are the same.
+    clutter_factor: in TRACK a frame with more detected segments inside the predicted target's
+        box than this many times its visible model lines is "cluttered" (a glint on the solar
+        cells floods it with segments; gated matches there are likely clutter): not used, the
+        filter coasts (the predicted 1-sigma limit still ends a long coast). 0 (the default):
+        off; measured in docs/images_loop.md (coasting a poorly initiated track is worse).
     """
 
     tracker: TrackerParams = TrackerParams()
@@ -122,8 +141,12 @@ class ImageLoopParams:
     llr_threshold: float = math.log(100.0)
     min_hypothesis_frames: int = 10
     max_hypothesis_frames: int = 60
+    edge_margin: float = 0.2
+    edge_veto: float = 0.1
+    edge_min_px: float = 200.0
     agree_deg: float = 8.0
     agree_m: float = 0.1
+    clutter_factor: float = 0.0
 
     def __post_init__(self):
         if int(self.init_every) < 1 or int(self.min_hypothesis_frames) < 1:
@@ -167,6 +190,13 @@ class _Chain:
     state: FilterState | None = None  # rivals only: the lead's state is the run's
     geom: ServicerGeometry | None = None
     few: int = 0
+    edge_net: float = 0.0  # rivals: sum over frames of (own - lead's) net edge evidence (px)
+    edge_w: float = 0.0  # rivals: sum of the discriminative lengths (px)
+
+    @property
+    def edge_margin(self) -> float | None:
+        """This rival's margin over the lead on the discriminating edges (None: too few)."""
+        return self.edge_net / self.edge_w if self.edge_w > 0 else None
 
 
 @dataclass
@@ -241,13 +271,15 @@ class ImageNavigator:
             (
                 "init_attempts", "init_failures", "initiations", "initiation_failures",
                 "lost_events", "hypothesis_sets", "hypotheses_resolved", "flips_resolved",
-                "switches", "reacquisitions",
+                "switches", "reacquisitions", "ambiguous_sets",
             ),
             0,
         )  # fmt: skip
         self.resolutions: list[dict] = []
         self._row = None
         self._t_return = None
+        self._ambiguous = False  # the last frame's hypothesis set was declared ambiguous
+        self._in_box = 0  # detections inside the predicted target's box (last TRACK frame)
 
     # ---- the source -----------------------------------------------------------------------
     def __call__(self, k: int, geom: ServicerGeometry, state: FilterState | None):
@@ -275,7 +307,7 @@ class ImageNavigator:
         self._after(k, t, geom, state, before, quality, action, row)
         if frame.image is not None:
             self.obs.image(k, frame.image, segs)
-        row["mode"] = self.mode.mode.value
+        row["mode"] = self.reported_mode
         row["status"] = (
             "update"
             if isinstance(action, Update)
@@ -283,7 +315,7 @@ class ImageNavigator:
             if isinstance(action, Reset)
             else action.reason
         )
-        self.modes.append((k, self.mode.mode.value))
+        self.modes.append((k, self.reported_mode))
         self._row = row if isinstance(action, Update) else None
         self._t_return = time.perf_counter()
         return action
@@ -299,7 +331,7 @@ class ImageNavigator:
             return self._acquire(k, t, geom, state, frame, why, det, row), None
         if m is Mode.INITIATE:
             return self._initiate(k, t, geom, state, why, det, row), None
-        return self._track(k, t, geom, state, why, det, row)
+        return self._track(k, t, geom, state, why, det, row, frame)
 
     def _acquire(self, k, t, geom, state, frame, why, det, row) -> Quality:
         self.chains = []
@@ -413,7 +445,8 @@ class ImageNavigator:
         row["init_result"] = f"initiated: chi2 {ini.chi2:.1f} / {ini.dof}"
         return Quality(hypotheses=len(alive), initiation=ini)
 
-    def _track(self, k, t, geom, state, why, det, row):
+    def _track(self, k, t, geom, state, why, det, row, frame):
+        self._ambiguous = False
         q, tc = predicted_pose(state, geom)
         P = pose_covariance_camera(state, geom)
         sig = np.sqrt(np.clip(np.diag(P), 0, None))
@@ -433,17 +466,42 @@ class ImageNavigator:
             associate_ms=1e3 * res.seconds,
             **{f"rejected_{r}": c for r, c in a.rejected.items()},
         )
-        switch = self._hypothesis_test(k, t, geom, det, res)
+        cluttered = self._cluttered(det, q, tc, geom, res.n_model)
+        row["n_detected_in_box"] = self._in_box
+        if cluttered:
+            # a glint on the solar cells or MLI floods the target with segments: any match in
+            # the gates is likely clutter, so the frame is not used (coast)
+            self._coast_rivals(t, geom)
+            return Quality(frame="cluttered", monitor_lost=self.monitor.lost), None
+        switch, ambiguous = self._hypothesis_test(k, t, geom, det, res, frame)
         meas = res.measurements(det.camera, self.tp.track.sigma_px) if len(a) else None
         quality = Quality(
             lines=len(a),
             mean_nis=a.mean_nis,
             measurements=meas,
             too_uncertain=uncertain,
-            monitor_lost=self.monitor.lost,
+            monitor_lost=self.monitor.lost or ambiguous,
             switch=switch,
         )
+        self._ambiguous = ambiguous
         return quality, (np.hstack([a.uv1, a.uv2]) if len(a) else None)
+
+    def _cluttered(self, det: Detections, q, tc, geom, n_model: int) -> bool:
+        """More detected segments inside the predicted target's box (end-point midpoints) than
+        clutter_factor times the visible model lines (at least 4)."""
+        self._in_box = 0
+        if len(det) == 0:
+            return False
+        R = dcm_from_quat(q)
+        Xc = np.asarray(self.model.vertices, float) @ R.T + tc
+        if np.any(Xc[:, 2] <= 1e-3):
+            return False
+        uv = project_ideal(det.camera.K, Xc)
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        mid = 0.5 * (det.segments[:, :2] + det.segments[:, 2:])
+        self._in_box = int(np.all((mid >= lo) & (mid <= hi), axis=1).sum())
+        f = float(self.p.clutter_factor)
+        return f > 0 and self._in_box > f * max(int(n_model), 4)
 
     # ---- parallel filters ------------------------------------------------------------------
     def _advance(self, c: _Chain, t: float, geom: ServicerGeometry):
@@ -456,15 +514,18 @@ class ImageNavigator:
             for c in self.bank.chains[1:]:
                 self._advance(c, t, geom)
 
-    def _hypothesis_test(self, k, t, geom, det, lead_res) -> FilterState | None:
-        """Update the rivals with their own track results, add the log-likelihoods and resolve
-        the set when one leads; returns the state of a rival that won (or None)."""
+    def _hypothesis_test(self, k, t, geom, det, lead_res, frame):
+        """Update the rivals with their own track results, add the log-likelihoods and the
+        edge evidence against the lead, and resolve the set when the two tests agree
+        (ImageLoopParams: llr_threshold, edge_margin). Returns (the state of a rival that
+        won or None, ambiguous: unresolved after max_hypothesis_frames)."""
         b = self.bank
         if b is None:
-            return None
+            return None, False
         b.frames += 1
         lead = b.chains[0]
         lead.ll += lead_res.log_likelihood
+        lead_pose = (lead_res.q_c_t, lead_res.t_c)
         for c in b.chains[1:]:
             self._advance(c, t, geom)
             q, tc = predicted_pose(c.state, geom)
@@ -472,6 +533,10 @@ class ImageNavigator:
             res = track(det, q, tc, P, self.camera, self.model, self.tp)
             c.ll += res.log_likelihood
             c.few = c.few + 1 if len(res.association) < self.mp.min_lines else 0
+            d = discriminate(frame.image, self.camera, self.model, (res.q_c_t, res.t_c),
+                             lead_pose, sun_c=frame.sun_c)  # fmt: skip
+            c.edge_net += d.net_a - d.net_b
+            c.edge_w += d.weight
             if len(res.association) >= self.mp.min_lines:
                 try:
                     meas = res.measurements(det.camera, self.tp.track.sigma_px)
@@ -479,31 +544,74 @@ class ImageNavigator:
                 except InputError:
                     c.few = self.mp.lost_after
         b.chains = [lead] + [c for c in b.chains[1:] if c.few < self.mp.lost_after]
+        if b.frames < self.p.min_hypothesis_frames and len(b.chains) > 1:
+            return None, False
+        win, by = self._agreed_winner(b.chains)
+        if win is None:
+            if b.frames < self.p.max_hypothesis_frames:
+                return None, False
+            self._resolved(k, t, b, None, "ambiguous")
+            return None, True
+        self._resolved(k, t, b, win, by)
+        if win is lead:
+            return None, False
+        self.counts["switches"] += 1
+        return win.state, False
+
+    def _agreed_winner(self, chains) -> tuple:
+        """(the chain both tests accept, "lines" / "edges" / "alone") or (None, "")."""
+        if len(chains) == 1:
+            return chains[0], "alone"
+        lead = chains[0]
+
+        def edge(a, b) -> float | None:  # a's edge margin over b (rivals are measured
+            # against the lead only; two rivals are not compared)
+            if a is b:
+                return 0.0
+            c, sign = (a, 1.0) if b is lead else (b, -1.0) if a is lead else (None, 0.0)
+            if c is None or c.edge_w < self.p.edge_min_px:
+                return None
+            return sign * c.edge_margin
+
+        for cand in sorted(chains, key=lambda c: -c.ll):
+            others = [o for o in chains if o is not cand]
+            ll_lead = min(cand.ll - o.ll for o in others)
+            ll_behind = max(o.ll - cand.ll for o in others)
+            margins = [edge(cand, o) for o in others]
+            known = [m for m in margins if m is not None]
+            edge_behind = any(m <= -self.p.edge_veto for m in known)
+            edge_lead = len(known) == len(others) and all(m >= self.p.edge_margin for m in known)
+            if ll_lead >= self.p.llr_threshold and not edge_behind:
+                return cand, "lines"
+            if edge_lead and ll_behind < self.p.llr_threshold:
+                return cand, "edges"
+        return None, ""
+
+    def _resolved(self, k, t, b: _Hypotheses, win, by: str) -> None:
         lls = sorted((c.ll for c in b.chains), reverse=True)
-        margin = lls[0] - lls[1] if len(lls) > 1 else math.inf
-        early = b.frames < self.p.min_hypothesis_frames and len(b.chains) > 1
-        if early or (margin < self.p.llr_threshold and b.frames < self.p.max_hypothesis_frames):
-            return None
-        win = max(b.chains, key=lambda c: c.ll)
-        self.counts["hypotheses_resolved"] += 1
-        self.counts["flips_resolved"] += int(b.had_flip)
         info = dict(
-            hypotheses=self.bank_size,
+            hypotheses=len(b.chains),
             after_s=t - b.t0,
             frames=b.frames,
-            llr=float(margin),
+            llr=float(lls[0] - lls[1]) if len(lls) > 1 else math.inf,
+            edge_margins=[
+                None if c.edge_w < self.p.edge_min_px else round(c.edge_margin, 3)
+                for c in b.chains[1:]
+            ],  # fmt: skip
+            by=by,
             flip_involved=b.had_flip,
-            winner_rank=win.rank,
-            winner_flip=win.flip,
-            switched=win is not lead,
+            winner_rank=None if win is None else win.rank,
+            winner_flip=None if win is None else win.flip,
+            switched=win is not None and win is not b.chains[0],
         )
+        if win is not None:
+            self.counts["hypotheses_resolved"] += 1
+            self.counts["flips_resolved"] += int(b.had_flip)
+        else:
+            self.counts["ambiguous_sets"] += 1
         self.resolutions.append({"t_s": t, "k": k, **info})
-        self.obs.event("hypotheses_resolved", k, t, **info)
+        self.obs.event("hypotheses_resolved" if win is not None else "ambiguous", k, t, **info)
         self.bank = None
-        if win is lead:
-            return None
-        self.counts["switches"] += 1
-        return win.state
 
     # ---- bookkeeping after the manager's step ----------------------------------------------
     def _after(self, k, t, geom, state, before, quality, action, row):
@@ -518,7 +626,9 @@ class ImageNavigator:
         if m is Mode.LOST and before is not Mode.LOST:
             self.counts["lost_events"] += 1
             reason = self.monitor.reason if quality.monitor_lost else action.reason
-            if quality.too_uncertain:
+            if self._ambiguous:
+                reason = "hypotheses ambiguous (lines and edges disagree)"
+            elif quality.too_uncertain:
                 reason = f"predicted sigma {row.get('sigma_pos_m', 0):.2f} m"
             elif not quality.monitor_lost and quality.lines < self.mp.min_lines:
                 reason = f"{self.mp.lost_after} frames with < {self.mp.min_lines} lines"
@@ -534,6 +644,14 @@ class ImageNavigator:
                 self.counts["reacquisitions"] += 1
         if m is Mode.ACQUIRE and before is Mode.INITIATE:
             self.chains = []
+
+    @property
+    def reported_mode(self) -> str:
+        """The mode of the outputs: "confirm" while parallel filters are unresolved (the
+        track's attitude is not confirmed: not tracking), else the track manager's."""
+        if self.mode.mode is Mode.TRACK and self.bank is not None:
+            return CONFIRM
+        return self.mode.mode.value
 
     @property
     def bank_size(self) -> int:

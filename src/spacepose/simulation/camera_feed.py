@@ -43,12 +43,14 @@ FRAME_REASONS = ("sun_in_fov", "eclipse", "blank_frame", "saturated_frame")
 class Frame:
     """What the camera delivers at one step: the image (None when not rendered: eclipse) and
     the conditions an onboard scheduler knows (Sun angle to the boresight (deg), illumination
-    of the target in [0, 1]); timings_s: {"render": s}."""
+    of the target in [0, 1], the Sun direction in camera axes `sun_c`: the servicer's Sun
+    sensor or ephemeris and its own attitude); timings_s: {"render": s}."""
 
     image: np.ndarray | None
     sun_angle_deg: float
     illumination: float
     timings_s: dict = field(default_factory=dict)
+    sun_c: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -160,10 +162,10 @@ class TruthRenderer:
     def frame(self, k: int) -> Frame:
         """The image of step k (None in eclipse: the target is not lit, nothing to render)."""
         ang, ill = self.conditions(k)
-        if ill <= 0.0:
-            return Frame(None, ang, ill)
-        tr = self._truth
         sun_c = self.sun_c(k)
+        if ill <= 0.0:
+            return Frame(None, ang, ill, sun_c=sun_c)
+        tr = self._truth
         settings = self.settings
         if ill < 1.0:  # penumbra: less sunlight (and ambient, negligible)
             settings = replace(settings, exposure=settings.exposure * ill)
@@ -179,4 +181,4 @@ class TruthRenderer:
             backend=self.backend,
             rng=self.seed * 1_000_003 + k,
         )
-        return Frame(res.image, ang, ill, {"render": time.perf_counter() - t0})
+        return Frame(res.image, ang, ill, {"render": time.perf_counter() - t0}, sun_c)

@@ -3,6 +3,7 @@
     det = detect(image, camera, params)                       # lines of one frame, once
     res = track(det, q_c_t, t_c, P_pose, camera, model, params)   # -> TrackResult
     hyps = initialize(image, camera, model, params)           # -> [PoseHypothesis], best first
+    d = discriminate(image, camera, model, pose_a, pose_b)    # -> Discrimination (flips)
 
 Pose covariances are (6, 6) over [t_c (m, camera axes), rotation error about the camera axes
 (rad)] with a LEFT perturbation, R_true = exp([dw]x) R_c_t, t_true = t_c + dt (the filter's
@@ -11,7 +12,9 @@ the model projected from the predicted pose (`vision.tracking.associate`, gates 
 refines the pose from the matches and returns the residuals, the refined pose with its
 covariance (the prior P_pose plus the information of the matched lines) and the quality
 figures; `initialize` runs the single-image initialiser (`vision.initialize_pose`) and returns
-its answer and its distinct alternatives (flips flagged) validated by `track` at their pose.
+its answer and its distinct alternatives (flips flagged) validated by `track` at their pose;
+`discriminate` weighs two poses on the image edges where they differ (the hypothesis test of
+parallel filters: a pose and its flip explain the shared lines equally well).
 No state, no truth: the track manager (navigation.track_manager) decides what to do with them.
 """
 
@@ -25,11 +28,21 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..camera import Camera
+from ..camera import Camera, project_ideal
 from ..errors import InputError, NoPoseFound, SpaceposeError, as_array
 from ..rotations import dcm_from_quat
+from .edges import REF_DIAG_PX, load_image, rectify_image
 from .pose_init import InitParams, initialize_pose
-from .tracking import Association, DetectParams, TrackParams, associate, detect_lines, model_lines
+from .tracking import (
+    Association,
+    DetectParams,
+    TrackParams,
+    associate,
+    detect_lines,
+    ideal_camera,
+    model_lines,
+)
+from .verify import VerifyParams, build_evidence, discriminative_scores, refine_dense
 
 __all__ = [
     "Detections",
@@ -37,7 +50,9 @@ __all__ = [
     "PoseHypothesis",
     "TrackResult",
     "TrackerParams",
+    "Discrimination",
     "detect",
+    "discriminate",
     "initialize",
     "pose_distance",
     "track",
@@ -57,8 +72,9 @@ class TrackerParams:
     max_hypotheses: hypotheses returned by `initialize` (the answer and its best distinct
         alternatives, flips included).
     flip_deg: an alternative farther than this from the answer is a flip.
-    ll_gate_nis: per-line NIS cap of the log-likelihood; a visible model line without a match
-        costs the cap (see TrackResult.log_likelihood).
+    ll_gate_nis / detection_probability: the track score of TrackResult.log_likelihood: a
+        matched line gains 0.5 (ll_gate_nis - NIS) (0 at the gate), a visible model line
+        without a match costs -log(1 - detection_probability).
     """
 
     detect: DetectParams = DetectParams()
@@ -74,12 +90,15 @@ class TrackerParams:
     max_hypotheses: int = 3
     flip_deg: float = 120.0
     ll_gate_nis: float = 9.0
+    detection_probability: float = 0.5
 
     def __post_init__(self):
         if int(self.min_lines) < 1 or int(self.init_min_lines) < 1:
             raise InputError("TrackerParams.min_lines and init_min_lines must be >= 1")
         if int(self.max_hypotheses) < 1:
             raise InputError("TrackerParams.max_hypotheses must be >= 1")
+        if not 0.0 < float(self.detection_probability) < 1.0:
+            raise InputError("TrackerParams.detection_probability must be in (0, 1)")
         for name in ("init_sigma_pos_m", "init_sigma_att_deg"):
             v = np.asarray(getattr(self, name), float)
             if v.shape != (3,) or np.any(~np.isfinite(v)) or np.any(v <= 0):
@@ -120,9 +139,13 @@ class TrackResult:
 
     association: the matches (vision.tracking.Association: residuals `distance_px`, `nis`
     w.r.t. the prediction, rejections by reason); q_c_t, t_c, cov: the refined pose and its
-    covariance (left perturbation, see the module docstring); log_likelihood: sum over the
-    visible model lines of -0.5 min(nis, ll_gate_nis), an unmatched one counting
-    -0.5 ll_gate_nis (the hypothesis test of parallel filters); seconds: association time.
+    covariance (left perturbation, see the module docstring); log_likelihood: the frame's
+    track score (the log-likelihood ratio of the hypothesis against "every detection is
+    clutter", Blackman & Popoli 1999 sec. 6.2, with the clutter density set so that a match at
+    the gate scores 0): sum over the matched lines of 0.5 (g - min(nis, g)), g = ll_gate_nis,
+    plus log(1 - P_d) per visible model line without a match (P_d = detection_probability).
+    A pose that predicts fewer visible lines gains nothing from it (the hypothesis test of
+    parallel filters); seconds: association time.
     """
 
     association: Association
@@ -231,7 +254,8 @@ def track(
     else:
         cov, q_ref, t_ref = P.copy(), q / np.linalg.norm(q), t.copy()
     g = float(params.ll_gate_nis)
-    ll = -0.5 * float(np.minimum(a.nis, g).sum()) - 0.5 * g * max(a.n_model - len(a), 0)
+    ll = 0.5 * float((g - np.minimum(a.nis, g)).sum())
+    ll += math.log1p(-float(params.detection_probability)) * max(a.n_model - len(a), 0)
     return TrackResult(a, q_ref, t_ref, 0.5 * (cov + cov.T), ll, time.perf_counter() - t0)
 
 
@@ -319,3 +343,76 @@ def initialize(
     if not out or out[0].rank != 0:  # the answer itself must be valid
         return InitOutcome((), why or "rejected", time.perf_counter() - t0)
     return InitOutcome(tuple(out), "ok", time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class Discrimination:
+    """Two poses weighed on the image edges where they differ (`discriminate`).
+
+    net_a / net_b: each pose's net evidence there, matched minus unmatched observable length
+    (reference pixels, `vision.verify.discriminative_scores`); weight: the two poses'
+    discriminative length together (reference pixels; 0 when they look the same).
+    `margin` = (net_a - net_b) / weight in -1..1 (> 0: a is the better)."""
+
+    net_a: float
+    net_b: float
+    weight: float
+
+    @property
+    def margin(self) -> float:
+        return (self.net_a - self.net_b) / self.weight if self.weight > 0 else 0.0
+
+
+def discriminate(
+    image: np.ndarray,
+    camera: Camera,
+    model,
+    pose_a: tuple,
+    pose_b: tuple,
+    verify: VerifyParams = VerifyParams(),
+    smooth_px: float = 1.0,
+    pad_px: float = 12.0,
+    refine: bool = True,
+    sun_c=None,
+) -> Discrimination:
+    """Weigh poses a and b, each (q_c_t, t_c), on the edges of `image` where they differ: the
+    oriented-chamfer evidence of `vision.verify.discriminative_scores` (lit-edge aware; an
+    antenna that one pose predicts and the image shows decides a flip), on the Gaussian-smoothed
+    (`smooth_px`), rectified image cropped to both poses' projected model (+ `pad_px`). With
+    `refine` each pose is first fitted to the image's edges (`vision.verify.refine_dense`, the
+    robust dense fit), so that a poorly converged pose does not lose to a well-fitted flip
+    for its offset alone. `sun_c`: the Sun direction in camera axes (known on board); with it
+    an edge a pose predicts lit counts where the image is dark (`discriminative_scores`)."""
+    img = load_image(image)
+    cam = camera
+    if camera.has_distortion:
+        img, _ = rectify_image(img, camera)
+        cam = ideal_camera(camera)
+    H, W = img.shape[:2]
+    scale = float(np.hypot(W, H)) / REF_DIAG_PX
+    poses, uv = [], []
+    for q, t in (pose_a, pose_b):
+        R = dcm_from_quat(np.asarray(q, float))
+        t = np.asarray(t, float)
+        Xc = np.asarray(model.vertices, float) @ R.T + t
+        if np.any(Xc[:, 2] <= 1e-3):
+            return Discrimination(0.0, 0.0, 0.0)
+        poses.append((R, t))
+        uv.append(project_ideal(cam.K, Xc))
+    uv = np.vstack(uv)
+    pad = pad_px * scale
+    u0, v0 = np.floor(np.clip(uv.min(axis=0) - pad, 0, [W, H])).astype(int)
+    u1, v1 = np.ceil(np.clip(uv.max(axis=0) + pad, 0, [W, H])).astype(int)
+    if u1 - u0 < 8 or v1 - v0 < 8:
+        return Discrimination(0.0, 0.0, 0.0)
+    gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    smooth = cv2.GaussianBlur(gray, (0, 0), smooth_px) if smooth_px > 0 else gray
+    ev = build_evidence(smooth, cam.K, (u0, v0, u1, v1), scale, verify)
+    if refine:
+        for i, (R, t) in enumerate(poses):
+            fit = refine_dense(model, cam, ev, R, t, verify)
+            if fit.n_matched >= 8 and np.all(np.isfinite(fit.R)) and np.all(np.isfinite(fit.t)):
+                poses[i] = (fit.R, fit.t)
+    sa, sb, wa, wb = discriminative_scores(model, cam, ev, poses[0], poses[1], verify, sun_c)
+    f = 1.0 / scale
+    return Discrimination(f * wa * (2 * sa - 1), f * wb * (2 * sb - 1), f * (wa + wb))

@@ -230,14 +230,20 @@ class _Samples:
     D: np.ndarray  # (P, 3) edge directions, target frame
     w: np.ndarray  # (P,) weights
     outline: np.ndarray  # (P,) bool silhouette samples
+    lit: np.ndarray | None = None  # (P,) bool: predicted lit by the Sun (`sun_t` given)
 
 
-def _samples(model: Wireframe, camera: Camera, R, t, spacing_px, silhouette_weight, K=None):
-    """Visible model edge samples (every `spacing_px` in the image) of pose (R, t)."""
+def _samples(
+    model: Wireframe, camera: Camera, R, t, spacing_px, silhouette_weight, K=None, sun_t=None
+):
+    """Visible model edge samples (every `spacing_px` in the image) of pose (R, t). With the
+    Sun direction `sun_t` (target axes) each sample is flagged `lit` when one of its edge's
+    faces is both towards the camera and towards the Sun (a thin part: when the Sun is not
+    behind it, within 60 deg of the line of sight)."""
     vis = visible_segments(model, R, t, camera)
     if len(vis) == 0:
         z = np.zeros((0, 3))
-        return _Samples(z, z, np.zeros(0), np.zeros(0, bool))
+        return _Samples(z, z, np.zeros(0), np.zeros(0, bool), np.zeros(0, bool))
     q1, q2 = vis.p1_c, vis.p2_c
     rad = np.asarray(model.edge_radius, float)[vis.edge_index]
     adj = np.asarray(model.edge_faces)[vis.edge_index]
@@ -248,6 +254,14 @@ def _samples(model: Wireframe, camera: Camera, R, t, spacing_px, silhouette_weig
     valid = adj >= 0
     nfront = (front[np.where(valid, adj, 0)] & valid).sum(axis=1)
     outline = ((nfront == 1) & (valid.sum(axis=1) >= 1)) | (rad > 0)
+    lit = None
+    if sun_t is not None:
+        sun_t = np.asarray(sun_t, float) / max(float(np.linalg.norm(sun_t)), 1e-12)
+        toward = front & (fn @ sun_t > 0.0)
+        lit = (toward[np.where(valid, adj, 0)] & valid).any(axis=1)
+        ray = (q1 + q2) / 2.0  # camera -> edge, camera axes
+        ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-12)
+        lit |= (rad > 0) & (ray @ (R @ sun_t) < 0.5)
     thick = rad > 0
     if thick.any():  # thin parts: their two silhouette lines
         axis = q2[thick] - q1[thick]
@@ -259,6 +273,8 @@ def _samples(model: Wireframe, camera: Camera, R, t, spacing_px, silhouette_weig
         q1 = np.vstack([q1[~thick], q1[thick] + off, q1[thick] - off])
         q2 = np.vstack([q2[~thick], q2[thick] + off, q2[thick] - off])
         outline = np.concatenate([outline[~thick], outline[thick], outline[thick]])
+        if lit is not None:
+            lit = np.concatenate([lit[~thick], lit[thick], lit[thick]])
     p1 = (q1 - t) @ R
     p2 = (q2 - t) @ R
     Kp = camera.K if K is None else K
@@ -271,7 +287,7 @@ def _samples(model: Wireframe, camera: Camera, R, t, spacing_px, silhouette_weig
     d = p2 - p1
     D = (d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None])[e]
     w = (lpx / k)[e] * np.where(outline[e], silhouette_weight, 1.0)
-    return _Samples(X, D, w, outline[e])
+    return _Samples(X, D, w, outline[e], None if lit is None else lit[e])
 
 
 def _image_geometry(K, R, t, S: _Samples):
@@ -304,10 +320,15 @@ class _SampleEvidence:
     clutter: np.ndarray  # (P,) match at the clutter probes
 
 
-def _sample_evidence(model, camera, ev: EdgeEvidence, R, t, params: VerifyParams, samples=None):
-    """Per-sample evidence of pose (R, t) (module docstring); None when nothing is visible."""
+def _sample_evidence(
+    model, camera, ev: EdgeEvidence, R, t, params: VerifyParams, samples=None, sun_c=None
+):
+    """Per-sample evidence of pose (R, t) (module docstring); None when nothing is visible.
+    With the Sun direction `sun_c` (camera axes) a sample predicted lit is observable whatever
+    the image shows there."""
+    sun_t = None if sun_c is None else np.asarray(R, float).T @ np.asarray(sun_c, float)
     S = samples or _samples(
-        model, camera, R, t, params.spacing_px * ev.scale, params.silhouette_weight, ev.K
+        model, camera, R, t, params.spacing_px * ev.scale, params.silhouette_weight, ev.K, sun_t
     )
     if len(S.X) < 4:
         return None
@@ -327,10 +348,14 @@ def _sample_evidence(model, camera, ev: EdgeEvidence, R, t, params: VerifyParams
     clutter = np.minimum(match(uv + off * nrm)[0], match(uv - off * nrm)[0])
     evid = np.maximum(0.0, m0 - clutter)
     obs = observable(ev, uv, nrm, params.observe_probe_factor * tau)
+    if S.lit is not None:
+        obs = obs | S.lit
     return _SampleEvidence(S, uv, evid, obs, d0, clutter)
 
 
-def discriminative_scores(model, camera, ev: EdgeEvidence, pose_a, pose_b, params=VerifyParams()):
+def discriminative_scores(
+    model, camera, ev: EdgeEvidence, pose_a, pose_b, params=VerifyParams(), sun_c=None
+):
     """Evidence of two poses (R, t) on the edges where they differ: each pose's observable
     samples farther than `offset_factor * tau` from every sample of the other pose, scored as
     in `verification_score` (length-weighted mean). Two poses of a near-symmetric body (a flip)
@@ -338,9 +363,12 @@ def discriminative_scores(model, camera, ev: EdgeEvidence, pose_a, pose_b, param
     Returns (score_a, score_b, weight_a, weight_b), weights the discriminative length in
     pixels (0 where the poses look the same). Cf. the pairwise disambiguation of symmetric
     objects by their distinguishing features (e.g. Ulrich, Wiedemann & Steger, PAMI 2012).
+    With the Sun direction `sun_c` (camera axes, known on board) an edge that a pose predicts
+    lit counts even where the image is dark on both sides: a flip that puts a lit antenna on
+    the black sky pays for it.
     """
-    ea = _sample_evidence(model, camera, ev, *pose_a, params)
-    eb = _sample_evidence(model, camera, ev, *pose_b, params)
+    ea = _sample_evidence(model, camera, ev, *pose_a, params, sun_c=sun_c)
+    eb = _sample_evidence(model, camera, ev, *pose_b, params, sun_c=sun_c)
     if ea is None or eb is None:
         return 0.0, 0.0, 0.0, 0.0
     gap = params.offset_factor * ev.tau(params)
