@@ -72,6 +72,7 @@ def run_image_job(
             res = run_images(
                 sc, None, earth=earth, seed=job.seed, truth=truth, contact_sheet=False,
                 compare_simulated=False, initializer=initializer, initiator=initiator,
+                window_s=float(job.window_s),
             )  # fmt: skip
     except (NoPoseFound, FilterDiverged, np.linalg.LinAlgError) as exc:
         rec.update(status="no_track", error=f"{type(exc).__name__}: {exc}", converged=False)
@@ -85,6 +86,7 @@ def run_image_job(
     ss = steady_state_stats(t, res.run.e_t, np.rad2deg(res.run.e_r), window)  # the job's window
     rec.update(
         status=s["status"],
+        status_reasons=s.get("status_reasons", []),
         acquisition=img["acquisition"],
         hypotheses=img["hypotheses"],
         tracking=img["tracking"] | {"events": img["tracking"]["events"][:40]},

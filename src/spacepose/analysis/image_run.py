@@ -204,6 +204,7 @@ def _run_images(
     eclipses: bool = True,
     initiator: Callable | None = None,
     observer: FrameRecorder | None = None,
+    window_s: float | None = None,
 ) -> ImageRunResult:
     """Image-in-the-loop run of `scenario` (see the module docstring).
 
@@ -213,6 +214,8 @@ def _run_images(
     initializer / initiator: replace `vision.initialize_pose` / `navigation.initiation.initiate`.
     eclipses: False lights the target in the Earth's shadow too (TruthRenderer).
     observer: the frame recorder (default: a FrameRecorder keeping 12 lit frames).
+    window_s: the steady-state window of the statistics and of the status (default: the
+    scenario's, RunSettings.steady_state_window_s).
     Raises NoPoseFound when the filter never started tracking.
     """
     from ..models import load_mesh, load_wireframe
@@ -233,6 +236,8 @@ def _run_images(
     settings = replace(
         settings_from_scenario(scenario, seed, model), initiation=None, reacquire=False
     )
+    if window_s is not None:
+        settings = replace(settings, steady_state_window_s=float(window_s))
     out = None if out_dir is None else Path(out_dir)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -101,6 +101,9 @@ class ImageLoopParams:
     initiate_fixes: pose fixes per track initiation; fix_sigma_pos_m / fix_sigma_att_deg: added
         to the last fix's covariance for the fix-to-fix tracking prediction; fix_max_rms_px: a
         tracked fix is valid up to this RMS (its covariance scaled, TrackResult.fix_covariance);
+        fix_prior_weight: a fix is what its lines alone say (TrackResult.lines_fix), with this
+        weight of the prediction's information kept (directions the lines leave free get
+        1/sqrt(weight) = 5 times the prediction's sigma);
         fix_floor_sigma_pos_m / fix_floor_sigma_att_deg: added to every fix's covariance (biases
         of the model and the detector that the line noise does not describe).
     llr_threshold / min_hypothesis_frames / max_hypothesis_frames: parallel filters are resolved
@@ -147,6 +150,7 @@ class ImageLoopParams:
     agree_deg: float = 8.0
     agree_m: float = 0.1
     clutter_factor: float = 0.0
+    fix_prior_weight: float = 0.04
 
     def __post_init__(self):
         if int(self.init_every) < 1 or int(self.min_hypothesis_frames) < 1:
@@ -190,6 +194,7 @@ class _Chain:
     state: FilterState | None = None  # rivals only: the lead's state is the run's
     geom: ServicerGeometry | None = None
     few: int = 0
+    post_cov: np.ndarray | None = None  # the last fix's posterior covariance (its gates)
     edge_net: float = 0.0  # rivals: sum over frames of (own - lead's) net edge evidence (px)
     edge_w: float = 0.0  # rivals: sum of the discriminative lengths (px)
 
@@ -347,7 +352,13 @@ class ImageNavigator:
             if not out.hypotheses:
                 self.counts["init_failures"] += 1
             hyps = list(out.hypotheses)
-        chains = [_Chain([_pose_fix(t, h.q_c_t, h.t_c, h.cov, geom)], h.flip, h.rank) for h in hyps]
+        # the initialiser's covariance (its dense fit's) is optimistic (pose-init NEES ~9 for 6
+        # on renders, docs/pose_init.md): the hypothesis sigma of TrackerParams is added
+        floor = self.tp.init_covariance
+        chains = [
+            _Chain([_pose_fix(t, h.q_c_t, h.t_c, h.cov + floor, geom)], h.flip, h.rank)
+            for h in hyps
+        ]
         pred = self._prediction_fix(t, geom, state, det)
         if pred is not None and not any(self._same(pred, c.fixes[0]) for c in chains):
             chains.append(_Chain([pred], rank=len(chains), prior=state))
@@ -376,12 +387,17 @@ class ImageNavigator:
         return self._fix(t, res, geom)
 
     def _fix(self, t, res, geom):
-        """A pose fix from a track result: its refined pose, its covariance scaled by the fit
-        (TrackResult.fix_covariance) plus the floor fix_floor_sigma_* (model and detection
-        biases the line noise does not describe)."""
+        """A pose fix from a track result: the pose its lines alone say, with their covariance
+        scaled by the fit (`TrackResult.lines_fix`: the prediction's information taken out,
+        so that the batch of the initiation does not count it once per fix), plus the floor
+        fix_floor_sigma_* (model and detection biases the line noise does not describe)."""
+        q, tc, cov = res.lines_fix(self.p.fix_prior_weight)
+        return _pose_fix(t, q, tc, cov + self._floor(), geom)
+
+    def _floor(self) -> np.ndarray:
         s = np.r_[[self.p.fix_floor_sigma_pos_m] * 3, [self.p.fix_floor_sigma_att_deg] * 3]
         s[3:] = np.deg2rad(s[3:])
-        return _pose_fix(t, res.q_c_t, res.t_c, res.fix_covariance() + np.diag(s * s), geom)
+        return np.diag(s * s)
 
     def _same(self, a, b) -> bool:
         ang, d = pose_distance(a.q_c_t, a.t_c, b.q_c_t, b.t_c)
@@ -399,7 +415,8 @@ class ImageNavigator:
         results = []
         for c in self.chains:
             q, tc = _extrapolate(c.fixes, t)
-            P = self._fix_covariance() + np.asarray(c.fixes[-1].cov, float)
+            last = c.post_cov if c.post_cov is not None else c.fixes[-1].cov
+            P = self._fix_covariance() + np.asarray(last, float)
             results.append(track(det, q, tc, P, self.camera, self.model, self.tp))
         valid = [r.valid_fix(self.tp, self.p.fix_max_rms_px) for r in results]
         for c, res, ok in zip(self.chains, results, valid, strict=True):
@@ -418,6 +435,7 @@ class ImageNavigator:
                 continue
             c.misses = c.poor = 0
             c.fixes.append(self._fix(t, res, geom))
+            c.post_cov = res.fix_covariance() + self._floor()  # the chain's own tracking
             alive.append(c)
             row["n_associated"] = max(int(row.get("n_associated") or 0), res.n_associated)
             if len(c.fixes) < self.p.initiate_fixes:

@@ -30,7 +30,14 @@ import numpy as np
 
 from ..camera import Camera, project_ideal
 from ..errors import InputError, NoPoseFound, SpaceposeError, as_array
-from ..rotations import dcm_from_quat
+from ..rotations import (
+    dcm_from_quat,
+    quat_conj,
+    quat_from_rotvec,
+    quat_multiply,
+    quat_normalize,
+    rotvec_from_quat,
+)
 from .edges import REF_DIAG_PX, load_image, rectify_image
 from .pose_init import InitParams, initialize_pose
 from .tracking import (
@@ -145,7 +152,9 @@ class TrackResult:
     the gate scores 0): sum over the matched lines of 0.5 (g - min(nis, g)), g = ll_gate_nis,
     plus log(1 - P_d) per visible model line without a match (P_d = detection_probability).
     A pose that predicts fewer visible lines gains nothing from it (the hypothesis test of
-    parallel filters); seconds: association time.
+    parallel filters); seconds: association time; information: (6, 6) the matched lines'
+    information at the refined pose (cov = (P_pose^-1 + information)^-1); prior: the
+    prediction (q_c_t, t_c, P_pose) it was refined from (`lines_fix`).
     """
 
     association: Association
@@ -154,6 +163,35 @@ class TrackResult:
     cov: np.ndarray
     log_likelihood: float
     seconds: float = 0.0
+    information: np.ndarray | None = None
+    prior: tuple | None = None
+
+    def lines_fix(self, prior_weight: float = 0.04) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pose the lines alone say, (q_c_t, t_c, cov): the refinement is a MAP estimate
+        with the prediction as prior, so consecutive refined poses share the information of
+        the predictions they came from; a batch that takes them as independent measurements
+        (track initiation) counts it again and again and becomes over-confident where the
+        lines say little (the range, with four lines). Linearised at the prediction
+        (x0, P): the lines' information H and the posterior x1 give the lines' own estimate
+        x = x0 + (H + w P^-1)^-1 (P^-1 + H) (x1 - x0) with covariance (H + w P^-1)^-1, the
+        small prior weight w keeping the directions the lines do not fix finite (at 1/sqrt(w)
+        times the prediction's sigma). The covariance is scaled like `fix_covariance`."""
+        if self.prior is None or self.information is None or not len(self.association):
+            return self.q_c_t, self.t_c, self.fix_covariance()
+        q0, t0, P = self.prior
+        Pinv = np.linalg.inv(P + 1e-15 * np.eye(6))
+        A = self.information + float(prior_weight) * Pinv
+        dq = quat_multiply(self.q_c_t, quat_conj(q0))  # left, camera axes
+        d1 = np.concatenate([self.t_c - t0, rotvec_from_quat(dq)])
+        try:
+            cov = np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            return self.q_c_t, self.t_c, self.fix_covariance()
+        d = cov @ ((Pinv + self.information) @ d1)
+        q = quat_normalize(quat_multiply(quat_from_rotvec(d[3:]), q0))
+        f = self.refined_rms_px / self.association.sigma_px
+        scale = max(1.0, f * f) if np.isfinite(f) else 1.0
+        return q, t0 + d[:3], 0.5 * (cov + cov.T) * scale
 
     @property
     def n_associated(self) -> int:
@@ -247,6 +285,7 @@ def track(
     P = _check_pose_cov(P_pose)
     t0 = time.perf_counter()
     a = associate(det.segments, model, det.camera, q, t, P, params.track)
+    H = None
     if a.q_c_t_refined is not None and len(a):
         H = _line_information(a, model, det.camera, params.track)
         cov = np.linalg.inv(np.linalg.inv(P + 1e-15 * np.eye(6)) + H)
@@ -256,7 +295,8 @@ def track(
     g = float(params.ll_gate_nis)
     ll = 0.5 * float((g - np.minimum(a.nis, g)).sum())
     ll += math.log1p(-float(params.detection_probability)) * max(a.n_model - len(a), 0)
-    return TrackResult(a, q_ref, t_ref, 0.5 * (cov + cov.T), ll, time.perf_counter() - t0)
+    return TrackResult(a, q_ref, t_ref, 0.5 * (cov + cov.T), ll, time.perf_counter() - t0, H,
+                       (q / np.linalg.norm(q), t.copy(), P.copy()))  # fmt: skip
 
 
 def pose_distance(q1, t1, q2, t2) -> tuple[float, float]:
