@@ -55,6 +55,9 @@ def test_image_campaign_records_aggregates_and_resumes(tmp_path):
         assert r["tracking"]["lost_events"] == 0 and r["modes"]["track"] > 0.2
         assert r["position_error_m"]["rms_3d"] < 0.1 and r["runtime_s"]["total"] > 0
         assert r["steady_state_window_s"] == 30.0  # the campaign's window, not the scenario's
+        # the status is judged on the same window (not the scenario's 1000 s, which would
+        # count the acquisition of a short run), with its reasons in the record
+        assert r["status"] in ("ok", "warning") and isinstance(r["status_reasons"], list)
     s = res.summary
     assert s["n_runs"] == s["n_tracked"] == 2 and s["track_losses"]["max"] == 0
     assert s["frames_from_first_lit_to_track"]["n"] == 2
@@ -76,6 +79,8 @@ def test_image_jobs_and_a_run_that_never_tracks(tmp_path):
     base = _scenario().measurements.seed
     assert [j.run_id for j in jobs] == [f"images-clutter-s{base + i}" for i in range(3)]
     assert jobs[0].meta["earth"] == "background"
+    fresh = image_jobs(_scenario(), 2, overrides={"measurements.seed": 101})
+    assert [j.seed for j in fresh] == [101, 102]  # seeds after the overrides
     with pytest.raises(InputError):
         image_jobs(_scenario(), 0)
 
@@ -86,3 +91,30 @@ def test_image_jobs_and_a_run_that_never_tracks(tmp_path):
 
     rec = run_image_job(image_jobs(_scenario(), 1, window_s=30.0)[0], initializer=never)
     assert rec["status"] == "no_track" and not rec["converged"]
+
+
+def test_tracking_errors_count_wrong_answers_while_tracking():
+    """Errors where the run says it tracks; a wrong attitude or position while tracking is a
+    silent wrong answer, the same error while not tracking is not."""
+    from types import SimpleNamespace
+
+    from spacepose.analysis.image_campaign import tracking_errors
+
+    n = 10
+    e_r = np.zeros((n, 3))
+    e_r[2, 0] = np.deg2rad(30.0)  # tracking, wrong attitude
+    e_r[3, 0] = np.deg2rad(30.0)  # not tracking: not counted
+    e_t = np.full((n, 3), 1e-3)
+    e_t[8] = [0.0, 0.0, 0.2]  # tracking, 0.2 m at 3 m: > 5 % of the range
+    run = SimpleNamespace(
+        t_s=np.arange(n, dtype=float),
+        tracking=np.array([1, 1, 1, 0, 1, 1, 1, 1, 1, 1], bool),
+        e_t=e_t,
+        e_r=e_r,
+        t_c=np.tile([0.0, 0.0, 3.0], (n, 1)),
+    )
+    out = tracking_errors(run, window_s=4.0)
+    assert out["tracking_samples"] == 9 and out["wrong_tracking_samples"] == 2
+    assert out["window_samples"] == 5  # t = 5..9, all tracking
+    assert np.isclose(out["position_rms_3d_m"], np.sqrt((4 * 3e-6 + 0.04) / 5))
+    assert out["attitude_rms_3d_deg"] == 0.0

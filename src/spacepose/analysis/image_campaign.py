@@ -84,6 +84,7 @@ def run_image_job(
     t = res.run.t_s
     tail = t >= t[-1] - window
     ss = steady_state_stats(t, res.run.e_t, np.rad2deg(res.run.e_r), window)  # the job's window
+    honest = tracking_errors(res.run, window)
     rec.update(
         status=s["status"],
         status_reasons=s.get("status_reasons", []),
@@ -92,6 +93,7 @@ def run_image_job(
         tracking=img["tracking"] | {"events": img["tracking"]["events"][:40]},
         modes=img["modes"],
         tracking_fraction_window=float(np.mean(res.run.tracking[tail])),
+        tracking_errors=honest,
         position_error_m=ss["position_error_m"],
         attitude_error_deg=ss["attitude_error_deg"],
         steady_state_window_s=window,
@@ -116,6 +118,35 @@ def _stats(v) -> dict | None:
         "min": float(v.min()),
         "max": float(v.max()),
         "n": int(len(v)),
+    }
+
+
+def tracking_errors(run, window_s: float, att_deg: float = 10.0, range_frac: float = 0.05):
+    """Errors where the run says it is tracking (mode track or coast): 3D rms over the window's
+    tracking samples, and over the whole run the tracking samples that are wrong (attitude
+    error > att_deg, the norm of E_R's Euler angles, or position error > range_frac of the
+    range): a silent wrong answer."""
+    t = np.asarray(run.t_s, float)
+    trk = np.asarray(run.tracking, bool)
+    e_t = np.linalg.norm(run.e_t, axis=1)
+    e_r = np.rad2deg(np.linalg.norm(run.e_r, axis=1))
+    rng = np.linalg.norm(np.asarray(run.t_c) + np.asarray(run.e_t), axis=1)  # e_t = true - est
+    win = trk & (t >= t[-1] - window_s)
+    lim = range_frac * rng
+    bad = trk & np.isfinite(e_r) & ((e_r > att_deg) | (e_t > lim))
+
+    def rms(x):
+        x = x[np.isfinite(x)]
+        return float(np.sqrt(np.mean(x * x))) if len(x) else None
+
+    return {
+        "window_samples": int(win.sum()),
+        "position_rms_3d_m": rms(e_t[win]),
+        "attitude_rms_3d_deg": rms(e_r[win]),
+        "tracking_samples": int(trk.sum()),
+        "wrong_tracking_samples": int(bad.sum()),
+        "wrong_definition": f"attitude > {att_deg:g} deg or position > {100 * range_frac:g} % "
+        "of the range while tracking",
     }
 
 
@@ -149,6 +180,21 @@ def aggregate(records: list[dict]) -> dict:
         "position_rms_3d_m": _stats([r["position_error_m"]["rms_3d"] for r in ok]),
         "attitude_rms_3d_deg": _stats([r["attitude_error_deg"]["rms_3d"] for r in ok]),
         "tracking_fraction_window": _stats([r["tracking_fraction_window"] for r in ok]),
+        "tracking_position_rms_3d_m": _stats(
+            [(r.get("tracking_errors") or {}).get("position_rms_3d_m") for r in ok]
+        ),
+        "tracking_attitude_rms_3d_deg": _stats(
+            [(r.get("tracking_errors") or {}).get("attitude_rms_3d_deg") for r in ok]
+        ),
+        "wrong_tracking_samples": int(
+            sum((r.get("tracking_errors") or {}).get("wrong_tracking_samples", 0) for r in ok)
+        ),
+        "tracking_samples": int(
+            sum((r.get("tracking_errors") or {}).get("tracking_samples", 0) for r in ok)
+        ),
+        "runs_with_wrong_tracking": sum(
+            (r.get("tracking_errors") or {}).get("wrong_tracking_samples", 0) > 0 for r in ok
+        ),
         "runtime_per_orbit_s": _stats(per_orbit),
     }
 
@@ -174,22 +220,36 @@ def _markdown(agg: dict, records: list[dict], title: str) -> str:
         f"| steady-state 3D rms position [m] | {f(agg['position_rms_3d_m'], 4)} |",
         f"| steady-state 3D rms attitude [deg] | {f(agg['attitude_rms_3d_deg'], 2)} |",
         f"| tracking fraction, steady-state window | {f(agg['tracking_fraction_window'], 2)} |",
+        f"| 3D rms position while tracking, window [m] | "
+        f"{f(agg['tracking_position_rms_3d_m'], 4)} |",
+        f"| 3D rms attitude while tracking, window [deg] | "
+        f"{f(agg['tracking_attitude_rms_3d_deg'], 2)} |",
+        f"| wrong while tracking (> 10 deg or > 5 % of range), samples of all runs | "
+        f"{agg['wrong_tracking_samples']} of {agg['tracking_samples']} "
+        f"({agg['runs_with_wrong_tracking']} runs) |",
         f"| run time per orbit (5926 s) [s] | {f(agg['runtime_per_orbit_s'], 0)} |",
         "",
         "| run | status | first track (frames after first lit) | flips resolved [s] | losses | "
-        "rms pos [m] | rms att [deg] |",
-        "|---|---|---|---|---|---|---|",
+        "rms pos [m] | rms att [deg] | tracking: rms pos [m] / att [deg], wrong samples |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
         if not r.get("acquisition"):
-            lines.append(f"| {r['run_id']} | {r.get('status')} | - | - | - | - | - |")
+            lines.append(f"| {r['run_id']} | {r.get('status')} | - | - | - | - | - | - |")
             continue
-        fl = [f"{h['after_s']:.0f}" for h in r.get("hypotheses") or [] if h.get("flip_involved")]
+        fl = [
+            f"{h['after_s']:.0f}" if h.get("by") != "ambiguous" else "ambiguous"
+            for h in r.get("hypotheses") or []
+            if h.get("flip_involved")
+        ]
+        te = r.get("tracking_errors") or {}
+        tp, ta = te.get("position_rms_3d_m"), te.get("attitude_rms_3d_deg")
+        trk = "-" if tp is None else f"{tp:.4f} / {ta:.2f}, {te.get('wrong_tracking_samples')}"
         lines.append(
             f"| {r['run_id']} | {r['status']} | "
             f"{r['acquisition']['frames_from_first_lit_to_track']} | {', '.join(fl) or '-'} | "
             f"{r['tracking']['lost_events']} | {r['position_error_m']['rms_3d']:.4f} | "
-            f"{r['attitude_error_deg']['rms_3d']:.2f} |"
+            f"{r['attitude_error_deg']['rms_3d']:.2f} | {trk} |"
         )
     return "\n".join(lines) + "\n"
 
