@@ -22,16 +22,10 @@ from spacepose.analysis.run import (
 )
 from spacepose.models import load_wireframe
 from spacepose.navigation.initiation import LineFix, PoseFix, initiate
-from spacepose.simulation.scenario import load_scenario, with_overrides
+from spacepose.simulation.scenario import TWO_BODY_TRUTH, load_scenario, with_overrides
 from spacepose.simulation.truth import simulate_truth
 
-TWO_BODY = {
-    "truth.gravity_degree": 0,
-    "truth.drag": False,
-    "truth.srp": False,
-    "truth.sun_moon": False,
-    "duration_s": 20.0,
-}
+TWO_BODY = {**TWO_BODY_TRUTH, "duration_s": 20.0}
 
 
 def main(seeds: int = 10) -> dict:

@@ -7,15 +7,10 @@ import pytest
 
 from spacepose.analysis.run import run_filter, run_scenario, settings_from_scenario
 from spacepose.models import load_wireframe
-from spacepose.simulation.scenario import load_scenario, with_overrides
+from spacepose.simulation.scenario import TWO_BODY_TRUTH, load_scenario, with_overrides
 from spacepose.simulation.truth import simulate_truth
 
-TWO_BODY = {
-    "truth.gravity_degree": 0,
-    "truth.drag": False,
-    "truth.srp": False,
-    "truth.sun_moon": False,
-}
+TWO_BODY = dict(TWO_BODY_TRUTH)
 
 
 @pytest.fixture(scope="module")

@@ -28,6 +28,7 @@ from spacepose.navigation.inertia import (
 from spacepose.navigation.mekf import _sequential_pass, update_lines
 from spacepose.orbits import KeplerianElements
 from spacepose.simulation.attitude import gravity_gradient_torque
+from spacepose.simulation.scenario import TWO_BODY_TRUTH
 
 J_GENERAL = np.array([[1.3, 0.05, -0.02], [0.05, 1.5, 0.03], [-0.02, 0.03, 2.0]])
 CHIEF = KeplerianElements(7078100.0, 0.001, np.deg2rad(98.2), np.deg2rad(189.9), 0.0, 0.3)
@@ -263,12 +264,7 @@ def test_model_inertia_of_a_closed_box_is_the_box_formula_and_tango_includes_its
 
 
 # ---- closed loops ----------------------------------------------------------------------------
-TWO_BODY = {
-    "truth.gravity_degree": 0,
-    "truth.drag": False,
-    "truth.srp": False,
-    "truth.sun_moon": False,
-}
+TWO_BODY = dict(TWO_BODY_TRUTH)
 
 
 @pytest.fixture(scope="module")

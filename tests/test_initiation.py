@@ -21,16 +21,10 @@ from spacepose.navigation.initiation import (
 )
 from spacepose.navigation.mekf import pose_covariance_camera, predicted_pose
 from spacepose.rotations import quat_conj, quat_from_rotvec, quat_multiply, rotvec_from_quat
-from spacepose.simulation.scenario import load_scenario, with_overrides
+from spacepose.simulation.scenario import TWO_BODY_TRUTH, load_scenario, with_overrides
 from spacepose.simulation.truth import simulate_truth
 
-TWO_BODY = {
-    "truth.gravity_degree": 0,
-    "truth.drag": False,
-    "truth.srp": False,
-    "truth.sun_moon": False,
-    "duration_s": 40.0,
-}
+TWO_BODY = {**TWO_BODY_TRUTH, "duration_s": 40.0}
 
 
 @pytest.fixture(scope="module")

@@ -15,14 +15,10 @@ from spacepose.simulation.attitude import (
     make_sign_continuous,
     propagate_torque_free,
 )
+from spacepose.simulation.scenario import TWO_BODY_TRUTH
 from spacepose.simulation.truth import brahe_epoch, initial_states, osculating_elements
 
-TWO_BODY = {
-    "truth.gravity_degree": 0,
-    "truth.drag": False,
-    "truth.srp": False,
-    "truth.sun_moon": False,
-}
+TWO_BODY = dict(TWO_BODY_TRUTH)
 
 
 @pytest.fixture(scope="module")

@@ -43,6 +43,7 @@ __all__ = [
     "ServicerConfig",
     "SpacecraftConfig",
     "TargetConfig",
+    "TWO_BODY_TRUTH",
     "TruthConfig",
     "box_inertia",
     "list_scenarios",
@@ -58,6 +59,12 @@ _PACKAGE = "spacepose"
 _SCENARIO_DIR = "scenarios"
 
 GRAVITY_MODELS = ("GGM05S", "EGM2008_120", "JGM3")
+
+# overrides (`with_overrides`) that make the truth two-body: no geopotential, drag, SRP or
+# third bodies (tests and benchmarks against the Keplerian ROE model)
+TWO_BODY_TRUTH = MappingProxyType(
+    {"truth.gravity_degree": 0, "truth.drag": False, "truth.srp": False, "truth.sun_moon": False}
+)
 DRAG_MODELS = ("nrlmsise00", "harris-priester")
 FILTER_DYNAMICS = ("keplerian", "j2")
 # Explicit camera fields understood by spacepose.camera.Camera.from_dict.
