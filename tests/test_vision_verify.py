@@ -4,6 +4,7 @@ covariance, alternatives), the view-sphere source and the realistic rendered tes
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -175,17 +176,53 @@ def test_realistic_dataset_is_deterministic(tmp_path):
         Realism(p_front=2.0)
 
 
-def test_view_sphere_fallback_adds_candidates():
-    """With the fallback forced on, view-sphere candidates enter the verified pool and the
-    answer stays right (the verification ranks them with the others)."""
+def test_view_scan_finds_the_pose_without_group_candidates():
+    """The view-sphere scan over target centres and depths (no group candidate to start from)
+    puts its best-scored pose within 12 deg and 5 % of the truth."""
+    from spacepose.render import render
+    from spacepose.vision.groups import model_features
+    from spacepose.vision.pose_init import _search, _view_scan_candidates
+
+    cam = load_camera("prisma")
+    model = load_wireframe("tango")
+    img = render(load_mesh("tango"), cam, Q, T, np.array([0.3, -0.4, -0.85]), rng=4).image
+    params = InitParams(n_view_refine=4)
+    sr = _search(img, cam, model, params)
+    feats = model_features(model, params.model_groups)
+    view = _view_scan_candidates(model, cam, sr.segments, sr.image, sr.evidence, feats, [], params)
+    assert view and all(c.source == "view" for c in view)
+    best = max(view, key=lambda c: c.score)
+    a, d = _pose_distance(best.R_c_t, best.t_c, dcm_from_quat(Q), T)
+    assert np.rad2deg(a) < 12.0 and d < 0.05
+    # without its symmetric alternatives the scan offers fewer poses
+    fewer = _view_scan_candidates(
+        model,
+        cam,
+        sr.segments,
+        sr.image,
+        sr.evidence,
+        feats,
+        [],
+        replace(params, view_symmetric=False),
+    )
+    assert len(fewer) < len(view)
+
+
+def test_view_fallback_runs_only_without_an_answer():
+    """The fallback is skipped when the groups give an answer (same answer, no time spent) and
+    runs when forced (`view_fallback_below`)."""
     from spacepose.render import render
 
     cam = load_camera("prisma")
     img = render(load_mesh("tango"), cam, Q, T, np.array([0.3, -0.4, -0.85]), rng=4).image
-    params = InitParams(n_view_refine=2, view_fallback_below=2.0)
-    est = initialize_pose(img, cam, load_wireframe("tango"), params)
-    assert any(c.source == "view" for c in est.candidates)
-    a, d = _pose_distance(est.R_c_t, est.t_c, dcm_from_quat(Q), T)
+    model = load_wireframe("tango")
+    off = initialize_pose(img, cam, model, InitParams(n_view_refine=0))
+    on = initialize_pose(img, cam, model, InitParams(n_view_refine=4))
+    assert on.timings["view_sphere"] == 0.0
+    assert np.allclose(on.q_c_t, off.q_c_t) and np.allclose(on.t_c, off.t_c)
+    forced = initialize_pose(img, cam, model, InitParams(n_view_refine=4, view_fallback_below=2.0))
+    assert forced.timings["view_sphere"] > 0.0
+    a, d = _pose_distance(forced.R_c_t, forced.t_c, dcm_from_quat(Q), T)
     assert np.rad2deg(a) < 3.0 and d < 0.02
 
 

@@ -141,8 +141,20 @@ class InitParams:
     coverage_exponent: ranking score = verification * coverage ** coverage_exponent.
     verify_max_scale: larger images are verified on a crop resampled to this scale (coarse
         level); polish_search_px: search ranges of the winner's full-resolution polish.
-    view_sphere (boresights, rolls) / view_depth_factors / n_view_refine / view_fallback_below:
-        the view-sphere fallback (n_view_refine = 0: off).
+    View-sphere fallback (`_view_scan_candidates`; n_view_refine = 0: off), run when the
+    verified candidates give no answer (it would be refused) or the best scores below
+    view_fallback_below:
+    view_sphere: (boresights, rolls) of the rotation grid.
+    view_scan_samples / view_scan_tau_px: model samples and chamfer truncation of the coarse
+        scan over target centres and depths.
+    view_depth_factors: depths tried, as factors of the depth at which each template's box
+        fits the detected segments' box (the lit part of the target may be smaller).
+    view_scan_from_candidates / view_candidate_depth_factors: the projected centroids of that
+        many best candidates are scan centres too, at these factors of their depth.
+    view_scan_keep: best scan poses (spread evenly over the centres and depths) re-ranked with
+        the segment coverage (two-sided);
+    n_view_refine: distinct poses of that ranking refined (local chamfer descent) and verified;
+    view_symmetric: their symmetric alternatives (model symmetries, mirror flip) too.
     n_alternatives_out: distinct alternatives reported with the answer.
     dim_sigma / dim_min_pixels: a dim target (that many pixels dim_sigma noise sigmas above the
         median, compactly) makes a low-contrast frame not "blank".
@@ -202,9 +214,15 @@ class InitParams:
     verify_max_scale: float = 1.0
     polish_search_px: tuple[float, ...] = (3.0, 2.0)
     view_sphere: tuple[int, int] = (160, 18)
-    view_depth_factors: tuple[float, ...] = (0.95, 1.2)
+    view_depth_factors: tuple[float, ...] = (0.6, 0.8, 1.0)
+    view_scan_samples: int = 80
+    view_scan_tau_px: float = 8.0
+    view_scan_from_candidates: int = 3
+    view_candidate_depth_factors: tuple[float, ...] = (0.85, 1.0, 1.15)
+    view_scan_keep: int = 300
+    view_symmetric: bool = True
     n_view_refine: int = 0  # view-sphere fallback off by default: see docs/pose_init.md
-    view_fallback_below: float = 0.35
+    view_fallback_below: float = 0.0
     n_alternatives_out: int = 8
     dim_sigma: float = 8.0
     dim_min_pixels: float = 40.0
@@ -822,38 +840,6 @@ def view_sphere_rotations(n_views: int, n_roll: int) -> np.ndarray:
     return rot
 
 
-def _view_sphere_poses(model: Wireframe, camera: Camera, segments: Segments, params: InitParams):
-    """Coarse poses from the view sphere: each rotation is placed so that the model's projected
-    bounding box fits the detected segments' box, at `view_depth_factors` of that depth (the
-    target may be partly unlit: its image box is then too small)."""
-    ep = segments.endpoints
-    if len(ep) < 2:
-        return np.zeros((0, 3, 3)), np.zeros((0, 3))
-    pts = np.vstack([ep[:, :2], ep[:, 2:]])
-    u_lo, v_lo = pts.min(axis=0)
-    u_hi, v_hi = pts.max(axis=0)
-    du, dv = max(u_hi - u_lo, 4.0), max(v_hi - v_lo, 4.0)
-    uc, vc = 0.5 * (u_lo + u_hi), 0.5 * (v_lo + v_hi)
-    R = view_sphere_rotations(params.view_sphere[0], params.view_sphere[1])
-    V = np.asarray(model.vertices, float)
-    Vr = np.einsum("hij,pj->hpi", R, V)  # (H, P, 3)
-    lo, hi = Vr.min(axis=1), Vr.max(axis=1)
-    K = camera.K
-    z_u = K[0, 0] * (hi[:, 0] - lo[:, 0]) / du
-    z_v = K[1, 1] * (hi[:, 1] - lo[:, 1]) / dv
-    z0 = np.minimum(z_u, z_v) + 0.5 * (hi[:, 2] - lo[:, 2])
-    mx, my = 0.5 * (lo[:, 0] + hi[:, 0]), 0.5 * (lo[:, 1] + hi[:, 1])
-    Rs, ts = [], []
-    for f in params.view_depth_factors:
-        z = z0 * f
-        t = np.column_stack(
-            [(uc - K[0, 2]) / K[0, 0] * z - mx, (vc - K[1, 2]) / K[1, 1] * z - my, z]
-        )
-        Rs.append(R)
-        ts.append(t)
-    return np.concatenate(Rs), np.concatenate(ts)
-
-
 def _local_chamfer_search(ms, imd, centroid, R, t, step_deg: float, levels: int):
     """Coarse-to-fine descent of the oriented chamfer cost around one pose: at each level the
     best of 27 rotations (+-step about each camera axis, about the model centroid) x 3 depths x
@@ -1245,17 +1231,24 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
         cands = sorted(cands + extra, key=lambda c: (-c.score, c.reprojection_error_px))
     t_ref = time.perf_counter()
     ev = None
+    t_view = 0.0
     if params.n_verify > 0 and cands:
         smooth = segments.debug["smooth"]
         ev = build_evidence(
             smooth, camera.K, imd.crop, scale, params.verify, max_scale=params.verify_max_scale
         )
         cands = _verify_candidates(model, camera, imd, ev, cands, feats, params)
-        if params.n_view_refine > 0 and (not cands or cands[0].score < params.view_fallback_below):
-            # the feature groups gave no credible pose: search the view sphere as well
-            view = _view_sphere_candidates(model, camera, segments, imd, ev, ms, feats, params)
+        if params.n_view_refine > 0 and (
+            not cands
+            or cands[0].score < params.view_fallback_below
+            or _verdict(model, camera, ev, cands, params)[4]
+        ):
+            # the feature groups gave no answer (it would be refused): search the view sphere
+            t_v = time.perf_counter()
+            view = _view_scan_candidates(model, camera, segments, imd, ev, feats, cands, params)
             if view:
                 cands = _verify_candidates(model, camera, imd, ev, view, feats, params, cands)
+            t_view = time.perf_counter() - t_v
         if cands and scale > params.verify_max_scale:
             # fine level: polish the winner on the full-resolution edges (pose, covariance)
             ev_full = build_evidence(
@@ -1267,7 +1260,8 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
         "image_processing": t_img - t_start,
         "hypotheses": t_hyp - t_img,
         "refinement": t_ref - t_hyp,
-        "verification": t_ver - t_ref,
+        "verification": t_ver - t_ref - t_view,
+        "view_sphere": t_view,
     }
     kinds = [blocks[b][0] for b in kind_of]
     return _Search(
@@ -1318,32 +1312,153 @@ class _DenseChamfer:
     tau: float
 
 
-def _view_sphere_candidates(model, camera, segments, imd, ev, ms, feats, params: InitParams):
-    """Candidates from the coarse view-sphere search: oriented chamfer ranking on the dense
-    edges (Canny, `verify.EdgeEvidence`, not only the detected segments) plus the segment
-    coverage, then a coarse-to-fine local chamfer descent; the dense refinement follows in
-    `_verify_candidates`."""
+@dataclass(frozen=True)
+class _ViewTemplates:
+    """The view-sphere rotations with their model samples in camera axes, relative to the
+    model centroid (a coarse level: few samples, visibility and edge orientation for a distant
+    camera on the boresight), for the centre-and-depth scan of `_view_scan_candidates`."""
+
+    R: np.ndarray  # (H, 3, 3)
+    Y: np.ndarray  # (H, P, 3) R (X - centroid)
+    b: np.ndarray  # (H, P) orientation bin of the projected edge
+    w: np.ndarray  # (H, P) length weight, 0 where back-facing
+    lo: np.ndarray  # (H, 3) bounding box of the rotated vertices (relative to the centroid)
+    hi: np.ndarray  # (H, 3)
+
+
+_TEMPLATES: OrderedDict = OrderedDict()
+
+
+def _view_templates(model: Wireframe, sphere, n_samples: int, bins: int, centroid):
+    key = (id(model), tuple(sphere), int(n_samples), int(bins))
+    hit = _TEMPLATES.get(key)
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    ms = _model_samples(model, n_samples)
+    R = view_sphere_rotations(*sphere)
+    far = np.array([0.0, 0.0, 1e3])
+    vis = _edge_visible(ms, R, far[None, :] - R @ centroid)  # (H, E)
+    Y = np.einsum("hij,pj->hpi", R, ms.X - centroid)
+    de = np.einsum("hij,ej->hei", R, ms.e2 - ms.e1)
+    eb = _angle_bin(de[..., 0], de[..., 1], bins)  # (H, E)
+    V = np.einsum("hij,pj->hpi", R, np.asarray(model.vertices, float) - centroid)
+    out = _ViewTemplates(
+        R, Y, eb[:, ms.edge], vis[:, ms.edge] * ms.w[None, :], V.min(axis=1), V.max(axis=1)
+    )
+    _TEMPLATES[key] = (model, out)
+    while len(_TEMPLATES) > 4:
+        _TEMPLATES.popitem(last=False)
+    return out
+
+
+def _scan_costs(tpl: _ViewTemplates, dense, c: np.ndarray) -> np.ndarray:
+    """(H,) oriented chamfer cost (0..1) of every template with the model centroid at the
+    camera-frame points c (H, 3) (full perspective, the `dense.K` pixels)."""
+    K = dense.K
+    Xc = tpl.Y + c[:, None, :]
+    zz = np.maximum(Xc[..., 2], 1e-3)
+    uv = np.stack([K[0, 0] * Xc[..., 0] / zz + K[0, 2], K[1, 1] * Xc[..., 1] / zz + K[1, 2]], -1)
+    d = _dt_lookup(dense, uv, tpl.b) / dense.tau
+    w = tpl.w * (Xc[..., 2] > 1e-3)
+    return (d * w).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12)
+
+
+def _scan_centres(segments: Segments, K, feats, cands, params: InitParams):
+    """Candidate image positions of the target, each (uv, depth or None, box): the detected
+    segments' box centre (`box`: the template's own box centre goes there; depth from the box
+    size per rotation), the length-weighted centroid of the segments, and the projected model
+    centroid of the best `view_scan_from_candidates` candidates (at their depth); and the
+    segments' box size (2,)."""
+    ep = segments.endpoints
+    pts = np.vstack([ep[:, :2], ep[:, 2:]])
+    L = np.hypot(*(ep[:, 2:] - ep[:, :2]).T)
+    mid = 0.5 * (ep[:, :2] + ep[:, 2:])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    size = np.maximum(hi - lo, 4.0)
+    out = [
+        (0.5 * (lo + hi), None, True),
+        ((mid * L[:, None]).sum(axis=0) / max(L.sum(), 1e-12), None, False),
+    ]
+    for c in cands[: params.view_scan_from_candidates]:
+        cc = c.R_c_t @ feats.centroid_m + c.t_c
+        if cc[2] > 1e-3:
+            out.append((project_ideal(K, cc[None])[0], float(cc[2]), False))
+    return out, size
+
+
+def _view_scan_candidates(model, camera, segments, imd, ev, feats, cands, params: InitParams):
+    """Candidates from a scan of the view sphere over target centres and depths (coarse
+    level: few model samples, a wide chamfer truncation; `_scan_costs`), two-sided re-ranking
+    (oriented chamfer and segment coverage), then a coarse-to-fine local chamfer descent of
+    the best few; the dense refinement and the verification follow in `_verify_candidates`."""
     scale = imd.scale
     zlo = params.range_m[0] * (1.0 - params.range_slack)
     zhi = params.range_m[1] * (1.0 + params.range_slack)
-    dense = _DenseChamfer(ev.K, ev.crop, ev.dt, ev.bins, params.tau_px * ev.scale)
-    view_poses: list = []
-    Rv, tv = _view_sphere_poses(model, camera, segments, params)
-    okv = (tv[:, 2] > zlo) & (tv[:, 2] < zhi)
-    Rv, tv = Rv[okv], tv[okv]
-    if len(Rv) == 0:
+    K = camera.K
+    tau = params.view_scan_tau_px * ev.scale
+    coarse = _DenseChamfer(ev.K, ev.crop, ev.dt, ev.bins, tau)
+    tpl = _view_templates(model, params.view_sphere, params.view_scan_samples, ev.bins,
+                          feats.centroid_m)  # fmt: skip
+    centres, (du, dv) = _scan_centres(segments, K, feats, cands, params)
+    # depth at which each template's box fits the segments' box (the lit part may be smaller)
+    z_box = np.minimum(K[0, 0] * (tpl.hi[:, 0] - tpl.lo[:, 0]) / du,
+                       K[1, 1] * (tpl.hi[:, 1] - tpl.lo[:, 1]) / dv)  # fmt: skip
+    mid = 0.5 * (tpl.lo + tpl.hi)  # (H, 3) template box centre relative to the centroid
+    mid[:, 2] = 0.0
+    H = len(tpl.R)
+    Cs, costs = [], []
+    for uv_c, z, box in centres:
+        if z is None:
+            zs = [z_box * f for f in params.view_depth_factors]
+        else:
+            zs = [np.full(H, z * f) for f in params.view_candidate_depth_factors]
+        ray = np.array([(uv_c[0] - K[0, 2]) / K[0, 0], (uv_c[1] - K[1, 2]) / K[1, 1], 1.0])
+        for zz in zs:
+            ok = (zz > zlo) & (zz < zhi)
+            if not ok.any():
+                continue
+            cc = zz[:, None] * ray[None, :] - (mid if box else 0.0)
+            c = _scan_costs(tpl, coarse, cc)
+            c[~ok] = np.inf
+            costs.append(c)
+            Cs.append(cc)
+    if not costs:
         return []
-    cost_v = _cheap_scores(ms, dense, Rv, tv)
-    pre_v = np.argsort(cost_v)[: max(params.n_prescreen // 4, 1)]
-    cl = _coverage_lite(ms, imd, Rv[pre_v], tv[pre_v], params.inlier_px * scale * 1.5)
-    f1v = _f_beta(1.0 - cost_v[pre_v], cl, imd.beta)
-    for k in pre_v[np.argsort(-f1v)]:
-        if all(_pose_distance(Rv[k], tv[k], Rq, tq)[0] > np.deg2rad(20.0) for Rq, tq in view_poses):
-            view_poses.append((Rv[k], tv[k]))
-        if len(view_poses) >= params.n_view_refine:
+    # the best few of every centre and depth (one combination must not crowd out the others)
+    per = max(1, params.view_scan_keep // len(costs))
+    idx = np.concatenate([np.argsort(c)[:per] + n * H for n, c in enumerate(costs)])
+    cost = np.concatenate(costs)
+    idx = idx[np.isfinite(cost[idx])]
+    C = np.concatenate(Cs)  # (N, 3) centroid in the camera frame
+    Rk = tpl.R[idx % H]
+    tk = C[idx] - Rk @ feats.centroid_m
+    ms = _model_samples(model, params.n_model_samples)
+    cl = _coverage_lite(ms, imd, Rk, tk, params.inlier_px * scale * 1.5)
+    f1 = _f_beta(1.0 - cost[idx], cl, imd.beta)
+    picked: list = []
+    for k in np.argsort(-f1):
+        if all(
+            (lambda d: d[0] > np.deg2rad(20.0) or d[1] > 0.1)(_pose_distance(Rk[k], tk[k], Rq, tq))
+            for Rq, tq in picked
+        ):
+            picked.append((Rk[k], tk[k]))
+        if len(picked) >= params.n_view_refine:
             break
+    if params.view_symmetric and feats.symmetries:
+        # the near-symmetric body matches its flips about as well: try them too
+        c_t = feats.symmetry_centre_m
+        extra = []
+        for Rb, tb in picked:
+            centre = Rb @ c_t + tb
+            vv = centre / np.linalg.norm(centre)
+            F = np.eye(3) - 2.0 * np.outer(vv, vv)
+            for A, proper in feats.symmetries:
+                Ra = Rb @ A if proper else F @ Rb @ A
+                extra.append((Ra, centre - Ra @ c_t))
+        picked += extra
+    dense = _DenseChamfer(ev.K, ev.crop, ev.dt, ev.bins, params.tau_px * ev.scale)
     out = []
-    for Rq, tq in view_poses:
+    for Rq, tq in picked:
         Rq, tq, _ = _local_chamfer_search(ms, dense, feats.centroid_m, Rq, tq, 6.0, 2)
         if np.all(np.isfinite(Rq)) and np.all(np.isfinite(tq)) and zlo <= tq[2] <= zhi:
             c = score_pose(model, camera, imd, Rq, tq, params, "view")
@@ -1449,41 +1564,17 @@ def initialize_pose(
             "no candidate left after refinement (diverged or outside the range prior "
             f"{params.range_m} m)"
         )
-    pair_margin = None
-    if sr.evidence is not None and params.n_pairwise > 0:
-        cands, pair_margin = _pairwise_resolve(model, camera, sr.evidence, cands, params)
+    verdict = _verdict(model, camera, sr.evidence, cands, params)
+    cands, alts, rival, conf, problems = verdict
     best = cands[0]
-    alts = _distinct_alternatives(cands, params.n_alternatives_out)
     runner = alts[0] if alts else None
     if best.outside_fraction > params.max_outside_fraction:
         raise NoPoseFound(
             f"target mostly outside the frame: {100 * best.outside_fraction:.0f}% of the model "
             "vertices project outside the image"
         )
-    verified = np.isfinite(best.verification)
-    rival = _rival(best, alts)
-    conf = confidence(best, rival, params, pair_margin) if verified else float("nan")
-    problems = []
-    if verified:
-        if best.score < params.min_score_final:
-            problems.append(
-                f"whole-image score {best.score:.2f} (verification {best.verification:.2f}, "
-                f"coverage {best.coverage:.2f}) below {params.min_score_final:.2f}"
-            )
-        if best.verification < params.min_verification:
-            problems.append(
-                f"whole-image verification {best.verification:.2f} below "
-                f"{params.min_verification:.2f} (the model's edges are not in the image)"
-            )
-        if conf < params.min_confidence:
-            alt = (
-                f"; an alternative {alternative_dict(rival, best)['rotation_from_answer_deg']:.0f}"
-                f" deg away scores {rival.score:.2f}"
-                if rival is not None
-                else ""
-            )
-            problems.append(f"confidence {conf:.2f} below {params.min_confidence:.2f}{alt}")
-    else:  # the segment-only checks (verification switched off)
+    if not np.isfinite(best.verification):
+        problems = []
         if not best.reprojection_error_px <= params.max_reprojection_error_px * scale:
             problems.append(f"reprojection error {best.reprojection_error_px:.2f} px")
         if best.inlier_fraction < params.min_inlier_fraction:
@@ -1518,6 +1609,43 @@ def initialize_pose(
         covariance=best.covariance,
         alternatives=tuple(alts),
     )
+
+
+def _verdict(model, camera, ev, cands, params: InitParams):
+    """The decision on verified candidates: (candidates with the winner first, its distinct
+    alternatives, its rival, confidence, problems): the winner of the pairwise test on the
+    distinguishing edges (`_pairwise_resolve`), its confidence and the reasons to refuse it
+    (whole-image score, verification, confidence below their floors; none when the winner is
+    not verified)."""
+    pair_margin = None
+    if ev is not None and params.n_pairwise > 0:
+        cands, pair_margin = _pairwise_resolve(model, camera, ev, cands, params)
+    best = cands[0]
+    alts = _distinct_alternatives(cands, params.n_alternatives_out)
+    rival = _rival(best, alts)
+    problems: list[str] = []
+    if not np.isfinite(best.verification):
+        return cands, alts, rival, float("nan"), problems
+    conf = confidence(best, rival, params, pair_margin)
+    if best.score < params.min_score_final:
+        problems.append(
+            f"whole-image score {best.score:.2f} (verification {best.verification:.2f}, "
+            f"coverage {best.coverage:.2f}) below {params.min_score_final:.2f}"
+        )
+    if best.verification < params.min_verification:
+        problems.append(
+            f"whole-image verification {best.verification:.2f} below "
+            f"{params.min_verification:.2f} (the model's edges are not in the image)"
+        )
+    if conf < params.min_confidence:
+        alt = (
+            f"; an alternative {alternative_dict(rival, best)['rotation_from_answer_deg']:.0f}"
+            f" deg away scores {rival.score:.2f}"
+            if rival is not None
+            else ""
+        )
+        problems.append(f"confidence {conf:.2f} below {params.min_confidence:.2f}{alt}")
+    return cands, alts, rival, conf, problems
 
 
 def _distinct_alternatives(cands, n: int) -> list:
