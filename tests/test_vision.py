@@ -259,7 +259,13 @@ def test_pose_init_recovers_rendered_pose(prisma, tango):
     _check_pose(est, q, t)
     assert est.reprojection_error_px < 2.0
     assert est.hypotheses_tried > 0 and len(est.candidates) >= 1
-    assert set(est.timings) == {"image_processing", "hypotheses", "refinement", "verification"}
+    assert set(est.timings) == {
+        "image_processing",
+        "hypotheses",
+        "refinement",
+        "verification",
+        "view_sphere",
+    }
     assert est.runtime_s > 0
     # deterministic: the same image gives the same pose
     est2 = initialize_pose(img, prisma, tango)

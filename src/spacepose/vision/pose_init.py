@@ -34,7 +34,10 @@ distortion):
 6. Whole-image verification (`verify`, docs/pose_init.md): the best refined candidates are
    fitted by a robust (Tukey) LM to all Canny edge pixels near the projected model and scored
    on the whole image (oriented dense-edge evidence minus clutter probes) times the segment
-   coverage; multi-starts and symmetric alternatives are verified too. The winner carries a
+   coverage; multi-starts and symmetric alternatives are verified too. When that gives no
+   answer (it would be refused), the view-sphere fallback (`_view_scan_candidates`: 2880
+   rotations scanned over a few target centres and depths on a coarse level) adds
+   candidates to the verified pool. The winner carries a
    confidence (score and margin over the best different answer), the 6x6 covariance of the
    dense fit and the ranked alternatives (flips flagged).
 7. NoPoseFound when the image is blank, saturated or noise, the target runs out of the frame,
@@ -221,7 +224,7 @@ class InitParams:
     view_candidate_depth_factors: tuple[float, ...] = (0.85, 1.0, 1.15)
     view_scan_keep: int = 300
     view_symmetric: bool = True
-    n_view_refine: int = 0  # view-sphere fallback off by default: see docs/pose_init.md
+    n_view_refine: int = 6
     view_fallback_below: float = 0.0
     n_alternatives_out: int = 8
     dim_sigma: float = 8.0
