@@ -27,7 +27,7 @@ from spacepose.models import load_wireframe
 from spacepose.render.realism import make_realistic_dataset
 from spacepose.vision import initialize_pose
 
-STAGES = ("image_processing", "hypotheses", "refinement", "verification")
+STAGES = ("image_processing", "hypotheses", "refinement", "verification", "view_sphere")
 
 
 def bench(camera_name: str, n: int, seed: int, folder: Path) -> dict:

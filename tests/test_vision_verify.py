@@ -339,3 +339,35 @@ def test_pairwise_test_puts_the_true_pose_ahead_of_a_higher_scoring_flip(scene):
     assert confidence(true, flip, params, margin) > 10.0 * confidence(true, flip, params)
     old = replace(params, confidence_coefficients=(-4.6, 5.4, 15.7))
     assert confidence(true, flip, old, margin) == confidence(true, flip, old)
+
+
+def test_fallback_answer_must_not_trail_another_pose_on_their_differing_edges(scene):
+    """A new answer from the view-sphere fallback is vetoed when another candidate that is a
+    different answer leads it on the edges where they differ (`_fallback_accepted`): a flip
+    ahead on the whole image but behind the true pose there is no answer; the true pose
+    ahead is; still-refused pools and answers that were there before are always accepted."""
+    from dataclasses import replace
+
+    from spacepose.vision.groups import model_features
+    from spacepose.vision.pose_init import PoseCandidate, _fallback_accepted
+
+    cam, model, _, ev = scene
+    R = dcm_from_quat(Q)
+    feats = model_features(model)
+    A, proper = feats.symmetries[0]
+    c_t = feats.symmetry_centre_m
+    centre = R @ c_t + T
+    v = centre / np.linalg.norm(centre)
+    Ra = R @ A if proper else (np.eye(3) - 2.0 * np.outer(v, v)) @ R @ A
+    flip = PoseCandidate(
+        quat_from_dcm(Ra), centre - Ra @ c_t, 1.0, 0.6, 0.6, 0.9, "x", verification=0.8
+    )
+    true = replace(flip, q_c_t=Q, t_c=T, score=0.5)
+    # answer whatever the scores (only the veto decides here); no pairwise re-ordering
+    params = InitParams(min_confidence=0.0, min_score_final=0.0, n_pairwise=0)
+    assert not _fallback_accepted(model, cam, ev, [flip, true], [], params)
+    assert _fallback_accepted(model, cam, ev, [flip, true], [flip], params)
+    assert _fallback_accepted(model, cam, ev, [flip, true], [], replace(params, view_min_margin=-1))
+    assert _fallback_accepted(model, cam, ev, [replace(true, score=0.95), flip], [], params)
+    refused = replace(params, min_confidence=1.01)
+    assert _fallback_accepted(model, cam, ev, [flip, true], [], refused)

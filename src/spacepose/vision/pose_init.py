@@ -158,6 +158,9 @@ class InitParams:
         the segment coverage (two-sided);
     n_view_refine: distinct poses of that ranking refined (local chamfer descent) and verified;
     view_symmetric: their symmetric alternatives (model symmetries, mirror flip) too.
+    view_min_margin: an answer that the fallback brings must lead every earlier candidate that
+        is a different answer by at least this on the edges where they differ
+        (`_fallback_accepted`; -1: no such test).
     n_alternatives_out: distinct alternatives reported with the answer.
     dim_sigma / dim_min_pixels: a dim target (that many pixels dim_sigma noise sigmas above the
         median, compactly) makes a low-contrast frame not "blank".
@@ -224,6 +227,7 @@ class InitParams:
     view_candidate_depth_factors: tuple[float, ...] = (0.85, 1.0, 1.15)
     view_scan_keep: int = 300
     view_symmetric: bool = True
+    view_min_margin: float = -0.1
     n_view_refine: int = 6
     view_fallback_below: float = 0.0
     n_alternatives_out: int = 8
@@ -1241,6 +1245,13 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
             smooth, camera.K, imd.crop, scale, params.verify, max_scale=params.verify_max_scale
         )
         cands = _verify_candidates(model, camera, imd, ev, cands, feats, params)
+        ev_full = None
+        if cands and scale > params.verify_max_scale:
+            # fine level: polish the winner on the full-resolution edges (pose, covariance)
+            ev_full = build_evidence(
+                smooth, camera.K, imd.crop, scale, params.verify, with_dt=False
+            )
+            cands[0] = _polish(model, camera, imd, ev, ev_full, cands[0], params)
         if params.n_view_refine > 0 and (
             not cands
             or cands[0].score < params.view_fallback_below
@@ -1248,16 +1259,19 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
         ):
             # the feature groups gave no answer (it would be refused): search the view sphere
             t_v = time.perf_counter()
+            first = cands[0] if cands else None
             view = _view_scan_candidates(model, camera, segments, imd, ev, feats, cands, params)
             if view:
-                cands = _verify_candidates(model, camera, imd, ev, view, feats, params, cands)
+                pool = _verify_candidates(model, camera, imd, ev, view, feats, params, cands)
+                if _fallback_accepted(model, camera, ev, pool, cands, params):
+                    cands = pool
+            if cands and cands[0] is not first and scale > params.verify_max_scale:
+                if ev_full is None:
+                    ev_full = build_evidence(
+                        smooth, camera.K, imd.crop, scale, params.verify, with_dt=False
+                    )
+                cands[0] = _polish(model, camera, imd, ev, ev_full, cands[0], params)
             t_view = time.perf_counter() - t_v
-        if cands and scale > params.verify_max_scale:
-            # fine level: polish the winner on the full-resolution edges (pose, covariance)
-            ev_full = build_evidence(
-                smooth, camera.K, imd.crop, scale, params.verify, with_dt=False
-            )
-            cands[0] = _polish(model, camera, imd, ev, ev_full, cands[0], params)
     t_ver = time.perf_counter()
     timings = {
         "image_processing": t_img - t_start,
@@ -1649,6 +1663,28 @@ def _verdict(model, camera, ev, cands, params: InitParams):
         )
         problems.append(f"confidence {conf:.2f} below {params.min_confidence:.2f}{alt}")
     return cands, alts, rival, conf, problems
+
+
+def _fallback_accepted(model, camera, ev, pool, before, params: InitParams) -> bool:
+    """Whether the candidates after the view-sphere fallback (`pool`) may replace those
+    before it: always when they still give no answer (they are reported as alternatives) or
+    the answer is one of the earlier candidates; a new answer only if its winner is not
+    behind any other candidate that is a different answer on the edges where the two differ
+    (`_discriminative_margin` >= view_min_margin): a flip that the fallback found and that
+    scores higher on the whole image, while another pose has the evidence where they differ,
+    is no answer."""
+    ranked, _, _, _, problems = _verdict(model, camera, ev, pool, params)
+    if problems or any(c is ranked[0] for c in before):
+        return True
+    win = ranked[0]
+    for c in ranked[1:]:
+        a, dt = _pose_distance(win.R_c_t, win.t_c, c.R_c_t, c.t_c)
+        if a <= np.deg2rad(15.0) and dt <= 0.1:
+            continue
+        m = _discriminative_margin(model, camera, ev, win, c, params)
+        if m is not None and m < params.view_min_margin:
+            return False
+    return True
 
 
 def _distinct_alternatives(cands, n: int) -> list:
