@@ -314,16 +314,14 @@ def test_discriminative_evidence_separates_the_true_pose_from_its_flips(scene):
     assert same[2] == 0.0 and same[3] == 0.0
 
 
-def test_pairwise_test_puts_the_true_pose_ahead_of_a_higher_scoring_flip(scene):
-    """A flip that scores a little higher on the whole image loses to the true pose on the
-    edges where they differ (`_pairwise_resolve`), and the discriminative margin raises the
-    confidence; a 3-coefficient confidence ignores it (as before issue 12)."""
+def _flip_and_truth(model, flip_score: float):
+    """Two verified candidates: the first model symmetry of the true pose (scoring
+    `flip_score`) and the true pose (scoring 0.5)."""
     from dataclasses import replace
 
     from spacepose.vision.groups import model_features
-    from spacepose.vision.pose_init import PoseCandidate, _pairwise_resolve, confidence
+    from spacepose.vision.pose_init import PoseCandidate
 
-    cam, model, _, ev = scene
     R = dcm_from_quat(Q)
     feats = model_features(model)
     A, proper = feats.symmetries[0]
@@ -331,8 +329,22 @@ def test_pairwise_test_puts_the_true_pose_ahead_of_a_higher_scoring_flip(scene):
     centre = R @ c_t + T
     v = centre / np.linalg.norm(centre)
     Ra = R @ A if proper else (np.eye(3) - 2.0 * np.outer(v, v)) @ R @ A
-    flip = PoseCandidate(quat_from_dcm(Ra), centre - Ra @ c_t, 1.0, 0.6, 0.6, 0.55, "x")
-    true = replace(flip, q_c_t=Q, t_c=T, score=0.5)
+    flip = PoseCandidate(
+        quat_from_dcm(Ra), centre - Ra @ c_t, 1.0, 0.6, 0.6, flip_score, "x", verification=0.8
+    )
+    return flip, replace(flip, q_c_t=Q, t_c=T, score=0.5)
+
+
+def test_pairwise_test_puts_the_true_pose_ahead_of_a_higher_scoring_flip(scene):
+    """A flip that scores a little higher on the whole image loses to the true pose on the
+    edges where they differ (`_pairwise_resolve`), and the discriminative margin raises the
+    confidence; a 3-coefficient confidence ignores it (as before issue 12)."""
+    from dataclasses import replace
+
+    from spacepose.vision.pose_init import _pairwise_resolve, confidence
+
+    cam, model, _, ev = scene
+    flip, true = _flip_and_truth(model, 0.55)
     params = InitParams()
     cands, margin = _pairwise_resolve(model, cam, ev, [flip, true], params)
     assert cands[0] is true and margin is not None and margin > 0.2
@@ -348,21 +360,10 @@ def test_fallback_answer_must_not_trail_another_pose_on_their_differing_edges(sc
     ahead is; still-refused pools and answers that were there before are always accepted."""
     from dataclasses import replace
 
-    from spacepose.vision.groups import model_features
-    from spacepose.vision.pose_init import PoseCandidate, _fallback_accepted
+    from spacepose.vision.pose_init import _fallback_accepted
 
     cam, model, _, ev = scene
-    R = dcm_from_quat(Q)
-    feats = model_features(model)
-    A, proper = feats.symmetries[0]
-    c_t = feats.symmetry_centre_m
-    centre = R @ c_t + T
-    v = centre / np.linalg.norm(centre)
-    Ra = R @ A if proper else (np.eye(3) - 2.0 * np.outer(v, v)) @ R @ A
-    flip = PoseCandidate(
-        quat_from_dcm(Ra), centre - Ra @ c_t, 1.0, 0.6, 0.6, 0.9, "x", verification=0.8
-    )
-    true = replace(flip, q_c_t=Q, t_c=T, score=0.5)
+    flip, true = _flip_and_truth(model, 0.9)
     # answer whatever the scores (only the veto decides here); no pairwise re-ordering
     params = InitParams(min_confidence=0.0, min_score_final=0.0, n_pairwise=0)
     assert not _fallback_accepted(model, cam, ev, [flip, true], [], params)

@@ -158,9 +158,9 @@ class InitParams:
         the segment coverage (two-sided);
     n_view_refine: distinct poses of that ranking refined (local chamfer descent) and verified;
     view_symmetric: their symmetric alternatives (model symmetries, mirror flip) too.
-    view_min_margin: an answer that the fallback brings must lead every earlier candidate that
-        is a different answer by at least this on the edges where they differ
-        (`_fallback_accepted`; -1: no such test).
+    view_min_margin: a new answer that the fallback brings must not trail any other candidate
+        that is a different answer on the edges where they differ: its margin over each is at
+        least this (`_fallback_accepted`; -1: no such test).
     n_alternatives_out: distinct alternatives reported with the answer.
     dim_sigma / dim_min_pixels: a dim target (that many pixels dim_sigma noise sigmas above the
         median, compactly) makes a low-contrast frame not "blank".
@@ -227,7 +227,7 @@ class InitParams:
     view_candidate_depth_factors: tuple[float, ...] = (0.85, 1.0, 1.15)
     view_scan_keep: int = 300
     view_symmetric: bool = True
-    view_min_margin: float = -0.1
+    view_min_margin: float = 0.0
     n_view_refine: int = 6
     view_fallback_below: float = 0.0
     n_alternatives_out: int = 8
