@@ -4,6 +4,7 @@ covariance, alternatives), the view-sphere source and the realistic rendered tes
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -175,17 +176,53 @@ def test_realistic_dataset_is_deterministic(tmp_path):
         Realism(p_front=2.0)
 
 
-def test_view_sphere_fallback_adds_candidates():
-    """With the fallback forced on, view-sphere candidates enter the verified pool and the
-    answer stays right (the verification ranks them with the others)."""
+def test_view_scan_finds_the_pose_without_group_candidates():
+    """The view-sphere scan over target centres and depths (no group candidate to start from)
+    puts its best-scored pose within 12 deg and 5 % of the truth."""
+    from spacepose.render import render
+    from spacepose.vision.groups import model_features
+    from spacepose.vision.pose_init import _search, _view_scan_candidates
+
+    cam = load_camera("prisma")
+    model = load_wireframe("tango")
+    img = render(load_mesh("tango"), cam, Q, T, np.array([0.3, -0.4, -0.85]), rng=4).image
+    params = InitParams(n_view_refine=4)
+    sr = _search(img, cam, model, params)
+    feats = model_features(model, params.model_groups)
+    view = _view_scan_candidates(model, cam, sr.segments, sr.image, sr.evidence, feats, [], params)
+    assert view and all(c.source == "view" for c in view)
+    best = max(view, key=lambda c: c.score)
+    a, d = _pose_distance(best.R_c_t, best.t_c, dcm_from_quat(Q), T)
+    assert np.rad2deg(a) < 12.0 and d < 0.05
+    # without its symmetric alternatives the scan offers fewer poses
+    fewer = _view_scan_candidates(
+        model,
+        cam,
+        sr.segments,
+        sr.image,
+        sr.evidence,
+        feats,
+        [],
+        replace(params, view_symmetric=False),
+    )
+    assert len(fewer) < len(view)
+
+
+def test_view_fallback_runs_only_without_an_answer():
+    """The fallback is skipped when the groups give an answer (same answer, no time spent) and
+    runs when forced (`view_fallback_below`)."""
     from spacepose.render import render
 
     cam = load_camera("prisma")
     img = render(load_mesh("tango"), cam, Q, T, np.array([0.3, -0.4, -0.85]), rng=4).image
-    params = InitParams(n_view_refine=2, view_fallback_below=2.0)
-    est = initialize_pose(img, cam, load_wireframe("tango"), params)
-    assert any(c.source == "view" for c in est.candidates)
-    a, d = _pose_distance(est.R_c_t, est.t_c, dcm_from_quat(Q), T)
+    model = load_wireframe("tango")
+    off = initialize_pose(img, cam, model, InitParams(n_view_refine=0))
+    on = initialize_pose(img, cam, model, InitParams(n_view_refine=4))
+    assert on.timings["view_sphere"] == 0.0
+    assert np.allclose(on.q_c_t, off.q_c_t) and np.allclose(on.t_c, off.t_c)
+    forced = initialize_pose(img, cam, model, InitParams(n_view_refine=4, view_fallback_below=2.0))
+    assert forced.timings["view_sphere"] > 0.0
+    a, d = _pose_distance(forced.R_c_t, forced.t_c, dcm_from_quat(Q), T)
     assert np.rad2deg(a) < 3.0 and d < 0.02
 
 
@@ -277,16 +314,14 @@ def test_discriminative_evidence_separates_the_true_pose_from_its_flips(scene):
     assert same[2] == 0.0 and same[3] == 0.0
 
 
-def test_pairwise_test_puts_the_true_pose_ahead_of_a_higher_scoring_flip(scene):
-    """A flip that scores a little higher on the whole image loses to the true pose on the
-    edges where they differ (`_pairwise_resolve`), and the discriminative margin raises the
-    confidence; a 3-coefficient confidence ignores it (as before issue 12)."""
+def _flip_and_truth(model, flip_score: float):
+    """Two verified candidates: the first model symmetry of the true pose (scoring
+    `flip_score`) and the true pose (scoring 0.5)."""
     from dataclasses import replace
 
     from spacepose.vision.groups import model_features
-    from spacepose.vision.pose_init import PoseCandidate, _pairwise_resolve, confidence
+    from spacepose.vision.pose_init import PoseCandidate
 
-    cam, model, _, ev = scene
     R = dcm_from_quat(Q)
     feats = model_features(model)
     A, proper = feats.symmetries[0]
@@ -294,11 +329,46 @@ def test_pairwise_test_puts_the_true_pose_ahead_of_a_higher_scoring_flip(scene):
     centre = R @ c_t + T
     v = centre / np.linalg.norm(centre)
     Ra = R @ A if proper else (np.eye(3) - 2.0 * np.outer(v, v)) @ R @ A
-    flip = PoseCandidate(quat_from_dcm(Ra), centre - Ra @ c_t, 1.0, 0.6, 0.6, 0.55, "x")
-    true = replace(flip, q_c_t=Q, t_c=T, score=0.5)
+    flip = PoseCandidate(
+        quat_from_dcm(Ra), centre - Ra @ c_t, 1.0, 0.6, 0.6, flip_score, "x", verification=0.8
+    )
+    return flip, replace(flip, q_c_t=Q, t_c=T, score=0.5)
+
+
+def test_pairwise_test_puts_the_true_pose_ahead_of_a_higher_scoring_flip(scene):
+    """A flip that scores a little higher on the whole image loses to the true pose on the
+    edges where they differ (`_pairwise_resolve`), and the discriminative margin raises the
+    confidence; a 3-coefficient confidence ignores it (as before issue 12)."""
+    from dataclasses import replace
+
+    from spacepose.vision.pose_init import _pairwise_resolve, confidence
+
+    cam, model, _, ev = scene
+    flip, true = _flip_and_truth(model, 0.55)
     params = InitParams()
     cands, margin = _pairwise_resolve(model, cam, ev, [flip, true], params)
     assert cands[0] is true and margin is not None and margin > 0.2
     assert confidence(true, flip, params, margin) > 10.0 * confidence(true, flip, params)
     old = replace(params, confidence_coefficients=(-4.6, 5.4, 15.7))
     assert confidence(true, flip, old, margin) == confidence(true, flip, old)
+
+
+def test_fallback_answer_must_not_trail_another_pose_on_their_differing_edges(scene):
+    """A new answer from the view-sphere fallback is vetoed when another candidate that is a
+    different answer leads it on the edges where they differ (`_fallback_accepted`): a flip
+    ahead on the whole image but behind the true pose there is no answer; the true pose
+    ahead is; still-refused pools and answers that were there before are always accepted."""
+    from dataclasses import replace
+
+    from spacepose.vision.pose_init import _fallback_accepted
+
+    cam, model, _, ev = scene
+    flip, true = _flip_and_truth(model, 0.9)
+    # answer whatever the scores (only the veto decides here); no pairwise re-ordering
+    params = InitParams(min_confidence=0.0, min_score_final=0.0, n_pairwise=0)
+    assert not _fallback_accepted(model, cam, ev, [flip, true], [], params)
+    assert _fallback_accepted(model, cam, ev, [flip, true], [flip], params)
+    assert _fallback_accepted(model, cam, ev, [flip, true], [], replace(params, view_min_margin=-1))
+    assert _fallback_accepted(model, cam, ev, [replace(true, score=0.95), flip], [], params)
+    refused = replace(params, min_confidence=1.01)
+    assert _fallback_accepted(model, cam, ev, [flip, true], [], refused)
