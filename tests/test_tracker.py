@@ -14,11 +14,9 @@ from spacepose.models import load_mesh, load_wireframe
 from spacepose.render import render
 from spacepose.rotations import (
     dcm_from_quat,
-    quat_conj,
     quat_from_dcm,
     quat_from_rotvec,
     quat_multiply,
-    rotvec_from_quat,
 )
 from spacepose.vision.tracker import (
     Detections,
@@ -225,33 +223,25 @@ def test_discriminate_with_the_sun_charges_lit_edges_on_the_dark_sky(scene):
 
 
 def test_lines_fix_takes_the_prediction_out(scene):
-    """A refined pose is a MAP estimate with the prediction as prior; `lines_fix` is what the
-    lines alone say (the initiation's batch takes fixes as independent). Linear check: lines
-    that measure the true pose exactly in 4 of 6 directions, a tight prior in the wrong place:
-    the posterior stays near the prior, the lines' fix recovers the measured directions, and
-    the free directions get 1/sqrt(w) times the prior's sigma."""
+    """A refined pose's covariance holds the prediction's information; `lines_fix` keeps the
+    lines' alone (the initiation's batch takes fixes as independent): with lines that measure
+    4 of 6 directions, the free ones get 1/sqrt(w) times the prediction's sigma, the measured
+    ones the lines' sigma, and the pose is the refined one."""
     cam, model, _, det = scene
     res = track(det, Q_C_T, T_C, P_PRIOR, cam, model)
     q0, t0 = _perturbed(0.6, 0.012)
     P = np.diag([1e-4] * 3 + [1e-5] * 3)
     H = np.diag([1e8, 1e8, 0.0, 1e9, 1e9, 0.0])  # t_z and rotation about z unmeasured
-    d_true = np.concatenate([T_C - t0, rotvec_from_quat(quat_multiply(Q_C_T, quat_conj(q0)))])
-    d1 = np.linalg.solve(np.linalg.inv(P) + H, H @ d_true)  # the MAP step
-    q1 = quat_multiply(quat_from_rotvec(d1[3:]), q0)
-    lin = replace(res, q_c_t=q1, t_c=t0 + d1[:3], information=H, prior=(q0, t0, P))
+    lin = replace(res, information=H, prior=(q0, t0, P))
     w = 0.04
     ql, tl, Cl = lin.lines_fix(w)
     f = max(1.0, (lin.refined_rms_px / lin.association.sigma_px) ** 2)
-    assert np.allclose(tl[:2], T_C[:2], atol=1e-6)  # measured: the truth
-    assert abs(tl[2] - t0[2]) < 1e-9  # not measured: the prediction
-    dl = rotvec_from_quat(quat_multiply(ql, quat_conj(Q_C_T)))
-    assert np.all(np.abs(dl[:2]) < 1e-4)  # of a 0.6 deg (1e-2 rad) prediction error
+    assert np.array_equal(ql, lin.q_c_t) and np.array_equal(tl, lin.t_c)
     assert np.isclose(Cl[2, 2], f * P[2, 2] / w) and np.isclose(Cl[5, 5], f * P[5, 5] / w)
+    assert np.isclose(Cl[0, 0], f / (1e8 + w / 1e-4))  # measured: the lines' own variance
     assert np.all(np.linalg.eigvalsh(Cl - f * np.linalg.inv(np.linalg.inv(P) + H)) > -1e-15)
-    # on the rendered frame under the usual prior: near the refined pose, a wider covariance
-    qw, tw, Cw = res.lines_fix()
-    a, d = pose_distance(qw, tw, res.q_c_t, res.t_c)
-    assert a < 0.2 and d < 3e-3
+    # on the rendered frame: wider than the posterior's
+    _, _, Cw = res.lines_fix()
     assert np.all(np.linalg.eigvalsh(Cw - res.fix_covariance()) > -1e-15)
     none = track(Detections(np.zeros((0, 4)), cam), q0, t0, P_PRIOR, cam, model)
     assert np.array_equal(none.lines_fix()[2], none.fix_covariance())

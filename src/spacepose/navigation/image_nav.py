@@ -101,8 +101,8 @@ class ImageLoopParams:
     initiate_fixes: pose fixes per track initiation; fix_sigma_pos_m / fix_sigma_att_deg: added
         to the last fix's covariance for the fix-to-fix tracking prediction; fix_max_rms_px: a
         tracked fix is valid up to this RMS (its covariance scaled, TrackResult.fix_covariance);
-        fix_prior_weight: a fix is what its lines alone say (TrackResult.lines_fix), with this
-        weight of the prediction's information kept (directions the lines leave free get
+        fix_prior_weight: a fix's covariance is its lines' alone (TrackResult.lines_fix), with
+        this weight of the prediction's information kept (directions the lines leave free get
         1/sqrt(weight) = 5 times the prediction's sigma);
         fix_floor_sigma_pos_m / fix_floor_sigma_att_deg: added to every fix's covariance (biases
         of the model and the detector that the line noise does not describe).
@@ -387,10 +387,10 @@ class ImageNavigator:
         return self._fix(t, res, geom)
 
     def _fix(self, t, res, geom):
-        """A pose fix from a track result: the pose its lines alone say, with their covariance
-        scaled by the fit (`TrackResult.lines_fix`: the prediction's information taken out,
-        so that the batch of the initiation does not count it once per fix), plus the floor
-        fix_floor_sigma_* (model and detection biases the line noise does not describe)."""
+        """A pose fix from a track result: its refined pose with the covariance of its lines
+        alone, scaled by the fit (`TrackResult.lines_fix`: the prediction's information taken
+        out, so that the batch of the initiation does not count it once per fix), plus the
+        floor fix_floor_sigma_* (model and detection biases the line noise does not describe)."""
         q, tc, cov = res.lines_fix(self.p.fix_prior_weight)
         return _pose_fix(t, q, tc, cov + self._floor(), geom)
 

@@ -32,11 +32,6 @@ from ..camera import Camera, project_ideal
 from ..errors import InputError, NoPoseFound, SpaceposeError, as_array
 from ..rotations import (
     dcm_from_quat,
-    quat_conj,
-    quat_from_rotvec,
-    quat_multiply,
-    quat_normalize,
-    rotvec_from_quat,
 )
 from .edges import REF_DIAG_PX, load_image, rectify_image
 from .pose_init import InitParams, initialize_pose
@@ -86,9 +81,12 @@ class TrackerParams:
 
     detect: DetectParams = DetectParams()
     track: TrackParams = TrackParams()
+    # the view-sphere fallback of pose initialization is off in the loop: it costs ~1.5 s on
+    # each refused attempt and the loop tries again on the next frame (not measured in the loop)
     init: InitParams = InitParams(
-        range_m=(1.5, 8.0), range_slack=0.1, max_outside_fraction=0.8, max_border_contact=1.0
-    )
+        range_m=(1.5, 8.0), range_slack=0.1, max_outside_fraction=0.8, max_border_contact=1.0,
+        n_view_refine=0,
+    )  # fmt: skip
     min_lines: int = 2
     init_min_lines: int = 5
     init_max_rms_px: float = 1.5
@@ -167,31 +165,30 @@ class TrackResult:
     prior: tuple | None = None
 
     def lines_fix(self, prior_weight: float = 0.04) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The pose the lines alone say, (q_c_t, t_c, cov): the refinement is a MAP estimate
-        with the prediction as prior, so consecutive refined poses share the information of
-        the predictions they came from; a batch that takes them as independent measurements
-        (track initiation) counts it again and again and becomes over-confident where the
-        lines say little (the range, with four lines). Linearised at the prediction
-        (x0, P): the lines' information H and the posterior x1 give the lines' own estimate
-        x = x0 + (H + w P^-1)^-1 (P^-1 + H) (x1 - x0) with covariance (H + w P^-1)^-1, the
-        small prior weight w keeping the directions the lines do not fix finite (at 1/sqrt(w)
-        times the prediction's sigma). The covariance is scaled like `fix_covariance`."""
+        """A pose fix weighted by the lines' own information, (q_c_t, t_c, cov): the
+        refinement is a MAP estimate with the prediction as prior, so the covariance of
+        consecutive refined poses holds the information of the predictions they came from; a
+        batch that takes them as independent measurements (track initiation) counts it again
+        and again and becomes over-confident where the lines say little (the range, with four
+        lines). The covariance is the lines' alone, (H + w P^-1)^-1 (H their information, P
+        the prediction's covariance; the small prior weight w keeps the directions the lines
+        do not fix finite, at 1/sqrt(w) times the prediction's sigma), scaled like
+        `fix_covariance`. The pose stays the refined one: the lines' own estimate would
+        multiply the refinement's step by up to 1/w along those directions (and with it any
+        effect of the robust weights; tried: a re-initiated track 0.3-0.6 m off in range),
+        while the refined pose errs there by at most the prediction's error, which the wider
+        covariance covers."""
         if self.prior is None or self.information is None or not len(self.association):
             return self.q_c_t, self.t_c, self.fix_covariance()
-        q0, t0, P = self.prior
-        Pinv = np.linalg.inv(P + 1e-15 * np.eye(6))
-        A = self.information + float(prior_weight) * Pinv
-        dq = quat_multiply(self.q_c_t, quat_conj(q0))  # left, camera axes
-        d1 = np.concatenate([self.t_c - t0, rotvec_from_quat(dq)])
+        P = self.prior[2]
+        A = self.information + float(prior_weight) * np.linalg.inv(P + 1e-15 * np.eye(6))
         try:
             cov = np.linalg.inv(A)
         except np.linalg.LinAlgError:
             return self.q_c_t, self.t_c, self.fix_covariance()
-        d = cov @ ((Pinv + self.information) @ d1)
-        q = quat_normalize(quat_multiply(quat_from_rotvec(d[3:]), q0))
         f = self.refined_rms_px / self.association.sigma_px
         scale = max(1.0, f * f) if np.isfinite(f) else 1.0
-        return q, t0 + d[:3], 0.5 * (cov + cov.T) * scale
+        return self.q_c_t, self.t_c, 0.5 * (cov + cov.T) * scale
 
     @property
     def n_associated(self) -> int:
