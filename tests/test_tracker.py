@@ -232,7 +232,7 @@ def test_lines_fix_takes_the_prediction_out(scene):
     q0, t0 = _perturbed(0.6, 0.012)
     P = np.diag([1e-4] * 3 + [1e-5] * 3)
     H = np.diag([1e8, 1e8, 0.0, 1e9, 1e9, 0.0])  # t_z and rotation about z unmeasured
-    lin = replace(res, information=H, prior=(q0, t0, P))
+    lin = replace(res, information=H, prior_cov=P)
     w = 0.04
     ql, tl, Cl = lin.lines_fix(w)
     f = max(1.0, (lin.refined_rms_px / lin.association.sigma_px) ** 2)

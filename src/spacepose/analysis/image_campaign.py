@@ -150,6 +150,11 @@ def tracking_errors(run, window_s: float, att_deg: float = 10.0, range_frac: flo
     }
 
 
+def _te(rec: dict) -> dict:
+    """A run record's tracking errors ({} for a record without them)."""
+    return rec.get("tracking_errors") or {}
+
+
 def aggregate(records: list[dict]) -> dict:
     """The campaign's figures over its runs."""
     ok = [r for r in records if r.get("acquisition")]
@@ -180,21 +185,11 @@ def aggregate(records: list[dict]) -> dict:
         "position_rms_3d_m": _stats([r["position_error_m"]["rms_3d"] for r in ok]),
         "attitude_rms_3d_deg": _stats([r["attitude_error_deg"]["rms_3d"] for r in ok]),
         "tracking_fraction_window": _stats([r["tracking_fraction_window"] for r in ok]),
-        "tracking_position_rms_3d_m": _stats(
-            [(r.get("tracking_errors") or {}).get("position_rms_3d_m") for r in ok]
-        ),
-        "tracking_attitude_rms_3d_deg": _stats(
-            [(r.get("tracking_errors") or {}).get("attitude_rms_3d_deg") for r in ok]
-        ),
-        "wrong_tracking_samples": int(
-            sum((r.get("tracking_errors") or {}).get("wrong_tracking_samples", 0) for r in ok)
-        ),
-        "tracking_samples": int(
-            sum((r.get("tracking_errors") or {}).get("tracking_samples", 0) for r in ok)
-        ),
-        "runs_with_wrong_tracking": sum(
-            (r.get("tracking_errors") or {}).get("wrong_tracking_samples", 0) > 0 for r in ok
-        ),
+        "tracking_position_rms_3d_m": _stats([_te(r).get("position_rms_3d_m") for r in ok]),
+        "tracking_attitude_rms_3d_deg": _stats([_te(r).get("attitude_rms_3d_deg") for r in ok]),
+        "wrong_tracking_samples": int(sum(_te(r).get("wrong_tracking_samples", 0) for r in ok)),
+        "tracking_samples": int(sum(_te(r).get("tracking_samples", 0) for r in ok)),
+        "runs_with_wrong_tracking": sum(_te(r).get("wrong_tracking_samples", 0) > 0 for r in ok),
         "runtime_per_orbit_s": _stats(per_orbit),
     }
 
@@ -242,7 +237,7 @@ def _markdown(agg: dict, records: list[dict], title: str) -> str:
             for h in r.get("hypotheses") or []
             if h.get("flip_involved")
         ]
-        te = r.get("tracking_errors") or {}
+        te = _te(r)
         tp, ta = te.get("position_rms_3d_m"), te.get("attitude_rms_3d_deg")
         trk = "-" if tp is None else f"{tp:.4f} / {ta:.2f}, {te.get('wrong_tracking_samples')}"
         lines.append(

@@ -200,8 +200,12 @@ class _Chain:
 
     @property
     def edge_margin(self) -> float | None:
-        """This rival's margin over the lead on the discriminating edges (None: too few)."""
+        """This rival's margin over the lead on the discriminating edges (None: none seen)."""
         return self.edge_net / self.edge_w if self.edge_w > 0 else None
+
+    def measured_margin(self, min_px: float) -> float | None:
+        """edge_margin once at least min_px of discriminating edges were seen, else None."""
+        return self.edge_margin if self.edge_w >= min_px else None
 
 
 @dataclass
@@ -284,7 +288,6 @@ class ImageNavigator:
         self._row = None
         self._t_return = None
         self._ambiguous = False  # the last frame's hypothesis set was declared ambiguous
-        self._in_box = 0  # detections inside the predicted target's box (last TRACK frame)
 
     # ---- the source -----------------------------------------------------------------------
     def __call__(self, k: int, geom: ServicerGeometry, state: FilterState | None):
@@ -484,9 +487,10 @@ class ImageNavigator:
             associate_ms=1e3 * res.seconds,
             **{f"rejected_{r}": c for r, c in a.rejected.items()},
         )
-        cluttered = self._cluttered(det, q, tc, geom, res.n_model)
-        row["n_detected_in_box"] = self._in_box
-        if cluttered:
+        in_box = self._detections_in_box(det, q, tc)
+        row["n_detected_in_box"] = in_box
+        f = float(self.p.clutter_factor)
+        if f > 0 and in_box > f * max(res.n_model, 4):
             # a glint on the solar cells or MLI floods the target with segments: any match in
             # the gates is likely clutter, so the frame is not used (coast)
             self._coast_rivals(t, geom)
@@ -504,22 +508,17 @@ class ImageNavigator:
         self._ambiguous = ambiguous
         return quality, (np.hstack([a.uv1, a.uv2]) if len(a) else None)
 
-    def _cluttered(self, det: Detections, q, tc, geom, n_model: int) -> bool:
-        """More detected segments inside the predicted target's box (end-point midpoints) than
-        clutter_factor times the visible model lines (at least 4)."""
-        self._in_box = 0
+    def _detections_in_box(self, det: Detections, q, tc) -> int:
+        """Detected segments (end-point midpoints) inside the predicted target's box: a frame
+        with more than clutter_factor times the visible model lines is cluttered."""
         if len(det) == 0:
-            return False
-        R = dcm_from_quat(q)
-        Xc = np.asarray(self.model.vertices, float) @ R.T + tc
+            return 0
+        Xc = np.asarray(self.model.vertices, float) @ dcm_from_quat(q).T + tc
         if np.any(Xc[:, 2] <= 1e-3):
-            return False
+            return 0
         uv = project_ideal(det.camera.K, Xc)
-        lo, hi = uv.min(axis=0), uv.max(axis=0)
         mid = 0.5 * (det.segments[:, :2] + det.segments[:, 2:])
-        self._in_box = int(np.all((mid >= lo) & (mid <= hi), axis=1).sum())
-        f = float(self.p.clutter_factor)
-        return f > 0 and self._in_box > f * max(int(n_model), 4)
+        return int(np.all((mid >= uv.min(axis=0)) & (mid <= uv.max(axis=0)), axis=1).sum())
 
     # ---- parallel filters ------------------------------------------------------------------
     def _advance(self, c: _Chain, t: float, geom: ServicerGeometry):
@@ -587,9 +586,8 @@ class ImageNavigator:
             if a is b:
                 return 0.0
             c, sign = (a, 1.0) if b is lead else (b, -1.0) if a is lead else (None, 0.0)
-            if c is None or c.edge_w < self.p.edge_min_px:
-                return None
-            return sign * c.edge_margin
+            m = None if c is None else c.measured_margin(self.p.edge_min_px)
+            return None if m is None else sign * m
 
         for cand in sorted(chains, key=lambda c: -c.ll):
             others = [o for o in chains if o is not cand]

@@ -151,8 +151,8 @@ class TrackResult:
     plus log(1 - P_d) per visible model line without a match (P_d = detection_probability).
     A pose that predicts fewer visible lines gains nothing from it (the hypothesis test of
     parallel filters); seconds: association time; information: (6, 6) the matched lines'
-    information at the refined pose (cov = (P_pose^-1 + information)^-1); prior: the
-    prediction (q_c_t, t_c, P_pose) it was refined from (`lines_fix`).
+    information at the refined pose (cov = (P_pose^-1 + information)^-1); prior_cov: the
+    prediction's P_pose it was refined with (`lines_fix`).
     """
 
     association: Association
@@ -162,7 +162,7 @@ class TrackResult:
     log_likelihood: float
     seconds: float = 0.0
     information: np.ndarray | None = None
-    prior: tuple | None = None
+    prior_cov: np.ndarray | None = None
 
     def lines_fix(self, prior_weight: float = 0.04) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A pose fix weighted by the lines' own information, (q_c_t, t_c, cov): the
@@ -178,9 +178,9 @@ class TrackResult:
         effect of the robust weights; tried: a re-initiated track 0.3-0.6 m off in range),
         while the refined pose errs there by at most the prediction's error, which the wider
         covariance covers."""
-        if self.prior is None or self.information is None or not len(self.association):
+        if self.prior_cov is None or self.information is None or not len(self.association):
             return self.q_c_t, self.t_c, self.fix_covariance()
-        P = self.prior[2]
+        P = self.prior_cov
         A = self.information + float(prior_weight) * np.linalg.inv(P + 1e-15 * np.eye(6))
         try:
             cov = np.linalg.inv(A)
@@ -292,8 +292,8 @@ def track(
     g = float(params.ll_gate_nis)
     ll = 0.5 * float((g - np.minimum(a.nis, g)).sum())
     ll += math.log1p(-float(params.detection_probability)) * max(a.n_model - len(a), 0)
-    return TrackResult(a, q_ref, t_ref, 0.5 * (cov + cov.T), ll, time.perf_counter() - t0, H,
-                       (q / np.linalg.norm(q), t.copy(), P.copy()))  # fmt: skip
+    dt = time.perf_counter() - t0
+    return TrackResult(a, q_ref, t_ref, 0.5 * (cov + cov.T), ll, dt, H, P.copy())
 
 
 def pose_distance(q1, t1, q2, t2) -> tuple[float, float]:
