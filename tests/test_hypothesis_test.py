@@ -8,9 +8,21 @@ from __future__ import annotations
 import math
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
-from spacepose.navigation.image_nav import ImageLoopParams, ImageNavigator, _Chain
+from spacepose.models import load_wireframe
+from spacepose.navigation.image_nav import (
+    ImageLoopParams,
+    ImageNavigator,
+    _Chain,
+    _pose_fix,
+    symmetric_pose,
+)
+from spacepose.navigation.initiation import Initiation
+from spacepose.rotations import dcm_from_quat, quat_from_dcm, random_quaternion
+from spacepose.vision.groups import model_symmetries
+from spacepose.vision.tracker import pose_distance
 
 P = ImageLoopParams()
 T = P.llr_threshold
@@ -31,7 +43,10 @@ CASES = [
     # lls (lead first), rival edge margins over the lead, winner index, by
     ((0.0,), (), 0, "alone"),
     ((T + 1, 0.0), (None,), 0, "lines"),  # edges do not tell them apart: the lines decide
-    ((0.0, T + 1), (None,), 1, "lines"),
+    # a rival displaces the lead only with the edges for it beyond the indifference zone
+    ((0.0, T + 1), (None,), None, ""),
+    ((0.0, T + 5), (0.05,), None, ""),
+    ((0.0, T + 1), (0.15,), 1, "lines"),
     ((T + 1, 0.0), (0.05,), 0, "lines"),  # inside the indifference zone: no veto
     ((T + 1, 0.0), (0.15,), None, ""),  # the lead leads on the lines, is behind on the edges
     ((0.0, T + 20), (-0.15,), None, ""),  # a flip explains the lines better, the edges say no
@@ -64,3 +79,66 @@ def test_edge_margin_needs_enough_discriminative_length():
     win, how = ImageNavigator._agreed_winner(SimpleNamespace(p=P), [lead, c])
     assert win is c and how == "edges"
     assert P.edge_veto < P.edge_margin
+
+
+def _symmetric_nav(calls):
+    c, syms = model_symmetries(load_wireframe("tango"))
+    nav = SimpleNamespace(
+        p=P,
+        symmetries=[A for A, proper in syms if proper],
+        symmetry_centre=np.asarray(c),
+        config=None,
+        inertia_prior=None,
+        counts={"symmetric_rivals": 0},
+    )
+    nav._same = lambda a, b: ImageNavigator._same(nav, a, b)
+
+    def initiator(fixes, config, prior, inertia_prior):
+        calls.append(fixes)
+        return Initiation(state=object(), ok=True, chi2=1.0, dof=30, reason="")
+
+    nav.initiator = initiator
+    return nav
+
+
+def test_an_initiation_always_weighs_the_models_symmetric_flip():
+    """Tango's solid part is near-symmetric under 180 deg about its z axis: a chain initiated
+    alone gets that flip as a rival (its fixes: the symmetric poses, the model's symmetry
+    centre where it was), initiated from those fixes; a chain set that holds the flip already
+    gets none; with symmetric_rivals off, none."""
+    calls = []
+    nav = _symmetric_nav(calls)
+    assert len(nav.symmetries) == 1
+    A, c = nav.symmetries[0], nav.symmetry_centre
+    rng = np.random.default_rng(5)
+    fixes = []
+    for k in range(6):
+        q, t = random_quaternion(rng), np.r_[rng.normal(0, 0.2, 2), 4.0]
+        fixes.append(_pose_fix(float(k), q, t, np.eye(6) * 1e-4, None))
+    lead = _Chain(list(fixes))
+    rivals = ImageNavigator._symmetric_rivals(nav, lead, [lead], None)
+    assert len(rivals) == 1 and rivals[0].flip and nav.counts["symmetric_rivals"] == 1
+    assert len(calls[0]) == P.initiate_fixes
+    for f, g in zip(fixes, rivals[0].fixes, strict=True):
+        R, Rg = dcm_from_quat(f.q_c_t), dcm_from_quat(g.q_c_t)
+        np.testing.assert_allclose(Rg, R @ A, atol=1e-9)
+        np.testing.assert_allclose(Rg @ c + g.t_c, R @ c + f.t_c, atol=1e-12)
+        assert pose_distance(f.q_c_t, f.t_c, g.q_c_t, g.t_c)[0] > 170.0
+    # the flip already held by a chain: no rival
+    assert ImageNavigator._symmetric_rivals(nav, lead, [lead, rivals[0]], None) == []
+    nav.p = ImageLoopParams(symmetric_rivals=False)
+    assert ImageNavigator._symmetric_rivals(nav, lead, [lead], None) == []
+
+
+def test_symmetric_pose_keeps_the_centre_and_is_an_involution():
+    rng = np.random.default_rng(2)
+    R = dcm_from_quat(random_quaternion(rng))
+    t, c = rng.normal(size=3), rng.normal(size=3)
+    A = np.diag([-1.0, -1.0, 1.0])
+    R1, t1, J = symmetric_pose(R, t, A, c)
+    np.testing.assert_allclose(R1 @ c + t1, R @ c + t, atol=1e-12)
+    R2, t2, J2 = symmetric_pose(R1, t1, A, c)
+    np.testing.assert_allclose(R2, R, atol=1e-12)
+    np.testing.assert_allclose(t2, t, atol=1e-12)
+    np.testing.assert_allclose(J2 @ J, np.eye(6), atol=1e-12)
+    assert quat_from_dcm(R1).shape == (4,)

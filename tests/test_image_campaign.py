@@ -47,27 +47,30 @@ def test_image_campaign_records_aggregates_and_resumes(tmp_path):
         return task(job)
 
     base = _scenario().measurements.seed
-    res = image_campaign(_scenario(), 2, tmp_path, False, 0, window_s=30.0, task=counted)
+    res = image_campaign(_scenario(), 2, tmp_path, False, 0, window_s=10.0, task=counted)
     assert calls == [f"images-black-s{base}", f"images-black-s{base + 1}"]
     for r in res.records:
         acq = r["acquisition"]
         assert acq["first_lit_k"] >= 90 and 4 <= acq["frames_from_first_lit_to_track"] <= 30
         assert r["tracking"]["lost_events"] == 0 and r["modes"]["track"] > 0.2
         assert r["position_error_m"]["rms_3d"] < 0.1 and r["runtime_s"]["total"] > 0
-        assert r["steady_state_window_s"] == 30.0  # the campaign's window, not the scenario's
+        # (the first 5 s of the track weigh the model's symmetric flip: mode "confirm")
+        assert r["steady_state_window_s"] == 10.0  # the campaign's window, not the scenario's
         # the status is judged on the same window (not the scenario's 1000 s, which would
         # count the acquisition of a short run), with its reasons in the record
         assert r["status"] in ("ok", "warning") and isinstance(r["status_reasons"], list)
     s = res.summary
     assert s["n_runs"] == s["n_tracked"] == 2 and s["track_losses"]["max"] == 0
     assert s["frames_from_first_lit_to_track"]["n"] == 2
-    assert s["flips_resolved"]["count"] == 0  # the stand-in gives no alternatives
+    # the stand-in gives no alternatives: each initiation weighs the model's symmetric flip
+    assert s["flips_resolved"]["count"] == 2 and s["flips_resolved"]["switched_to_rival"] == 0
+    assert all(r["tracking"]["symmetric_rivals"] == 1 for r in res.records)
     data = json.loads((tmp_path / "image_campaign.json").read_text())
     assert data["summary"]["n_runs"] == 2 and len(data["runs"]) == 2
     md = (tmp_path / "image_campaign.md").read_text()
     assert "flips resolved" in md and f"images-black-s{base + 1}" in md
     # resumable: a second call runs nothing and gives the same figures
-    again = image_campaign(_scenario(), 2, tmp_path, False, 0, window_s=30.0, task=counted)
+    again = image_campaign(_scenario(), 2, tmp_path, False, 0, window_s=10.0, task=counted)
     assert len(calls) == 2 and all(r["resumed"] for r in again.records)
     assert np.isclose(
         again.summary["position_rms_3d_m"]["median"], s["position_rms_3d_m"]["median"]
@@ -112,9 +115,13 @@ def test_tracking_errors_count_wrong_answers_while_tracking():
         e_t=e_t,
         e_r=e_r,
         t_c=np.tile([0.0, 0.0, 3.0], (n, 1)),
+        sigma_pos_c=np.full((n, 3), 0.01),
+        sigma_att_c=np.full((n, 3), np.deg2rad(1.0)),
     )
+    run.sigma_pos_c[1, 2] = 2e-4  # 1 mm error with a 0.2 mm sigma: beyond 3 sigma
     out = tracking_errors(run, window_s=4.0)
     assert out["tracking_samples"] == 9 and out["wrong_tracking_samples"] == 2
+    assert out["outside_3sigma_samples"] == 3  # samples 1, 2 and 8 (3: not tracking)
     assert out["window_samples"] == 5  # t = 5..9, all tracking
     assert np.isclose(out["position_rms_3d_m"], np.sqrt((4 * 3e-6 + 0.04) / 5))
     assert out["attitude_rms_3d_deg"] == 0.0

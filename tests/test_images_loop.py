@@ -459,9 +459,14 @@ def test_acquisition_skips_unusable_frames_and_counts_failures(roe3_window, mode
     run = run_filter(tr, model, cam, settings, source=nav, start_by_source=True, monitor=False)
     assert nav.counts["init_attempts"] == 3 and nav.counts["init_failures"] == 2
     status = [r["status"] for r in rec.rows]
-    # k = 1, 2 eclipse; 3, 4 failed; 5 hypotheses -> initiate; 6, 7 fixes; 8: 4th fix -> reset
+    # k = 1, 2 eclipse; 3, 4 failed; 5 hypotheses -> initiate; 6, 7 fixes; 8: 4th fix -> reset;
+    # then min_hypothesis_frames frames weigh the model's symmetric flip (mode confirm)
     assert status[:8] == ["eclipse"] * 2 + ["acquire"] * 2 + ["initiate"] * 3 + ["reset"]
-    assert [r["mode"] for r in rec.rows[:8]] == ["acquire"] * 4 + ["initiate"] * 3 + ["track"]
+    n = p.min_hypothesis_frames
+    assert [r["mode"] for r in rec.rows[: 8 + n]] == (
+        ["acquire"] * 4 + ["initiate"] * 3 + ["confirm"] * n + ["track"]
+    )
+    assert nav.counts["symmetric_rivals"] == 1 and nav.counts["switches"] == 0
     assert np.all(np.isnan(run.t_c[:8])) and np.all(np.isfinite(run.t_c[8:]))
     assert set(status[8:]) == {"update"}
     assert np.linalg.norm(run.e_t[-1]) < 0.05
@@ -513,14 +518,18 @@ def test_run_images_writes_outputs(roe3_window, tmp_path):
     acq = s["images"]["acquisition"]
     assert 5 <= acq["first_track_k"] == res.k0 <= 10  # >= 1 + 5 fixes - 1
     assert acq["first_lit_k"] == 1 and acq["frames_from_first_lit_to_track"] == res.k0 - 1
-    assert s["images"]["modes"]["track"] > 0.9
+    # the first min_hypothesis_frames after the initiation weigh the model's symmetric flip
+    modes = s["images"]["modes"]
+    assert modes["track"] + modes["confirm"] > 0.9 and modes["track"] > 0.7
+    assert s["images"]["tracking"]["symmetric_rivals"] == 1
     text = (tmp_path / "report.md").read_text()
     assert "paper Table 4" in text and "simulated lines" in text
     lines = (tmp_path / "frames.csv").read_text().splitlines()
     assert len(lines) == 40 and lines[0].startswith("k,t_s,mode,status")  # frames k = 1..39
     est = (tmp_path / "estimate.csv").read_text().splitlines()
     assert est[0].split(",")[-2:] == ["tracking", "mode"]
-    assert len(est) == 40 - res.k0 + 1 and est[1].endswith(",1,track")
+    assert len(est) == 40 - res.k0 + 1 and est[1].endswith(",0,confirm")
+    assert est[-1].endswith(",1,track")
 
 
 def test_run_images_without_any_initialisation_fails_clearly(roe3_window, tmp_path):

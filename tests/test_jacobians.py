@@ -487,6 +487,24 @@ def case_right_jacobian_inv(rng):
     return rot.right_jacobian_inv(phi), num, 1e-6
 
 
+def case_symmetric_pose(rng):
+    """image_nav.symmetric_pose: the symmetric pose of a perturbed pose is the symmetric pose
+    perturbed by J d (the rivals' fix covariance of the parallel filters)."""
+    from spacepose.navigation.image_nav import symmetric_pose
+
+    R = rot.dcm_from_quat(rot.random_quaternion(rng))
+    t = np.r_[rng.normal(0, 0.3, 2), rng.uniform(3, 10)]
+    A = np.diag([-1.0, -1.0, 1.0])
+    c = rng.normal(0, 0.2, 3)
+    R0, t0, J = symmetric_pose(R, t, A, c)
+
+    def f(d):
+        Rs, ts, _ = symmetric_pose(*perturbed(R, t, d), A, c)
+        return np.r_[ts - t0, rot.rot_log(Rs @ R0.T)]
+
+    return J, central(f, 6, 1e-6), 1e-6
+
+
 CASES = {
     "camera.projection_jacobian": case_camera_projection,
     "camera.pose_jacobian": case_camera_pose,
@@ -510,6 +528,7 @@ CASES = {
     "initiation._line_residuals": case_initiation_line_residuals,
     "initiation._trajectory (batch fit)": case_initiation_trajectory,
     "rotations.right_jacobian_inv": case_right_jacobian_inv,
+    "image_nav.symmetric_pose J": case_symmetric_pose,
 }
 
 

@@ -134,6 +134,12 @@ def tracking_errors(run, window_s: float, att_deg: float = 10.0, range_frac: flo
     win = trk & (t >= t[-1] - window_s)
     lim = range_frac * rng
     bad = trk & np.isfinite(e_r) & ((e_r > att_deg) | (e_t > lim))
+    # the filter's honesty: a tracking sample with any of the six error components (E_T, E_R
+    # in camera axes) beyond 3 of its own 1-sigma (a consistent filter: ~1.6 % of samples)
+    z = np.hstack(
+        [np.abs(run.e_t) / np.asarray(run.sigma_pos_c), np.abs(run.e_r) / run.sigma_att_c]
+    )
+    out3 = trk & np.all(np.isfinite(z), axis=1) & np.any(z > 3.0, axis=1)
 
     def rms(x):
         x = x[np.isfinite(x)]
@@ -145,6 +151,7 @@ def tracking_errors(run, window_s: float, att_deg: float = 10.0, range_frac: flo
         "attitude_rms_3d_deg": rms(e_r[win]),
         "tracking_samples": int(trk.sum()),
         "wrong_tracking_samples": int(bad.sum()),
+        "outside_3sigma_samples": int(out3.sum()),
         "wrong_definition": f"attitude > {att_deg:g} deg or position > {100 * range_frac:g} % "
         "of the range while tracking",
     }
@@ -190,6 +197,7 @@ def aggregate(records: list[dict]) -> dict:
         "wrong_tracking_samples": int(sum(_te(r).get("wrong_tracking_samples", 0) for r in ok)),
         "tracking_samples": int(sum(_te(r).get("tracking_samples", 0) for r in ok)),
         "runs_with_wrong_tracking": sum(_te(r).get("wrong_tracking_samples", 0) > 0 for r in ok),
+        "outside_3sigma_samples": int(sum(_te(r).get("outside_3sigma_samples", 0) for r in ok)),
         "runtime_per_orbit_s": _stats(per_orbit),
     }
 
@@ -222,6 +230,9 @@ def _markdown(agg: dict, records: list[dict], title: str) -> str:
         f"| wrong while tracking (> 10 deg or > 5 % of range), samples of all runs | "
         f"{agg['wrong_tracking_samples']} of {agg['tracking_samples']} "
         f"({agg['runs_with_wrong_tracking']} runs) |",
+        f"| while tracking, any error component beyond 3 of its sigma (consistent: ~1.6 %) | "
+        f"{agg['outside_3sigma_samples']} of {agg['tracking_samples']} "
+        f"({100 * agg['outside_3sigma_samples'] / max(agg['tracking_samples'], 1):.0f} %) |",
         f"| run time per orbit (5926 s) [s] | {f(agg['runtime_per_orbit_s'], 0)} |",
         "",
         "| run | status | first track (frames after first lit) | flips resolved [s] | losses | "

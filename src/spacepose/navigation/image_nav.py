@@ -49,12 +49,15 @@ from ..errors import InputError, SpaceposeError
 from ..rotations import (
     dcm_from_quat,
     quat_conj,
+    quat_from_dcm,
     quat_from_rotvec,
     quat_multiply,
     quat_normalize,
     rotvec_from_quat,
+    skew,
 )
 from ..simulation.camera_feed import FrameChecks, frame_condition, half_fov_diagonal_deg
+from ..vision.groups import model_symmetries
 from ..vision.tracker import (
     Detections,
     PoseHypothesis,
@@ -80,7 +83,7 @@ from .mekf import (
 from .monitor import TrackMonitor, monitor_update
 from .track_manager import ManagerParams, Mode, ModeState, Quality, Reset, Update, step
 
-__all__ = ["CONFIRM", "ImageLoopParams", "ImageNavigator", "NullObserver"]
+__all__ = ["CONFIRM", "ImageLoopParams", "ImageNavigator", "NullObserver", "symmetric_pose"]
 
 CONFIRM = "confirm"  # reported mode: TRACK with unresolved parallel filters (not tracking)
 
@@ -107,8 +110,8 @@ class ImageLoopParams:
         fix_floor_sigma_pos_m / fix_floor_sigma_att_deg: added to every fix's covariance (biases
         of the model and the detector that the line noise does not describe).
     llr_threshold / min_hypothesis_frames / max_hypothesis_frames: parallel filters are resolved
-        when, after at least min frames, the best leads the next by this log-likelihood ratio
-        (or the others lost their track), or after max frames (the best is kept).
+        after at least min frames by the two tests below (or when the others lost their
+        track); after max frames the set is ambiguous.
     edge_margin / edge_veto / edge_min_px: the parallel filters are also weighed on the image
         edges where each rival's pose differs from the lead's (`vision.tracker.discriminate`,
         Sun-aware, summed over the frames; a margin counts once the discriminative length
@@ -116,15 +119,26 @@ class ImageLoopParams:
         the hypothesis that leads by llr_threshold on the lines and is not behind by edge_veto
         on the edges, or that leads by edge_margin on the edges and is not behind by
         llr_threshold on the lines (or the only one left); the veto is below the margin, an
-        indifference zone as in a sequential test. A set still unresolved after
+        indifference zone as in a sequential test. A rival displaces the lead only with its
+        edge margin measured and at least edge_veto (where the edges cannot tell a pose from
+        its flip, neither can the lines). A set still unresolved after
         max_hypothesis_frames is ambiguous: the track is declared lost (no answer beats a
         wrong one); until it is resolved the samples are marked "confirm" (not tracking).
     agree_deg / agree_m: two hypotheses closer than both are the same.
     clutter_factor: in TRACK a frame with more detected segments inside the predicted target's
         box than this many times its visible model lines is "cluttered" (a glint on the solar
         cells floods it with segments; gated matches there are likely clutter): not used, the
-        filter coasts (the predicted 1-sigma limit still ends a long coast). 0 (the default):
-        off; measured in docs/images_loop.md (coasting a poorly initiated track is worse).
+        filter coasts (the predicted 1-sigma limit still ends a long coast); 0 = off. The
+        default 50 is above the busiest ordinary frames measured on roe3 (MLI texture, the
+        Earth behind the target: up to 40 segments per visible model line) and below a glint's
+        (50-150); docs/images_loop.md has the measurement (the filter's 3-sigma bounds hold
+        through the glints only with it).
+    symmetric_rivals: every initiation also starts, as parallel filters, the initiated
+        chain's fixes under each proper approximate symmetry of the model
+        (`vision.groups.model_symmetries`; Tango: 180 deg about its z axis) that no chain
+        holds; a rival that converges within agree_deg / agree_m of the lead is merged.
+    filter_sigma_px: the end-point noise (1-sigma, px) of the lines in the filter update (None:
+        the association's TrackParams.sigma_px).
     """
 
     tracker: TrackerParams = TrackerParams()
@@ -142,15 +156,17 @@ class ImageLoopParams:
     fix_floor_sigma_pos_m: float = 0.01
     fix_floor_sigma_att_deg: float = 1.0
     llr_threshold: float = math.log(100.0)
-    min_hypothesis_frames: int = 10
+    min_hypothesis_frames: int = 5
     max_hypothesis_frames: int = 60
     edge_margin: float = 0.2
     edge_veto: float = 0.1
     edge_min_px: float = 200.0
     agree_deg: float = 8.0
     agree_m: float = 0.1
-    clutter_factor: float = 0.0
+    clutter_factor: float = 50.0
     fix_prior_weight: float = 0.04
+    symmetric_rivals: bool = True
+    filter_sigma_px: float | None = None
 
     def __post_init__(self):
         if int(self.init_every) < 1 or int(self.min_hypothesis_frames) < 1:
@@ -223,6 +239,24 @@ def _pose_fix(t, q_c_t, t_c, cov, geom) -> PoseFix:
                    np.asarray(cov, float), geom)  # fmt: skip
 
 
+def symmetric_pose(R_c_t, t_c, A, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The symmetric pose (R A, t') of a model with the proper self-map x -> A (x - c) + c:
+    the point c stays where it was, t' = t + d with d = R (I - A) c. Returns (R', t', J), J
+    the (6, 6) map of the left perturbation [dt, dw] (camera axes): dt' = dt - [d]x dw,
+    dw' = dw."""
+    R = np.asarray(R_c_t, float)
+    d = R @ (np.asarray(c, float) - np.asarray(A, float) @ c)
+    J = np.eye(6)
+    J[:3, 3:] = -skew(d)
+    return R @ A, np.asarray(t_c, float) + d, J
+
+
+def _symmetric_fix(f: PoseFix, A: np.ndarray, c: np.ndarray) -> PoseFix:
+    """The fix of the symmetric pose (`symmetric_pose`), its covariance carried by J."""
+    R, t, J = symmetric_pose(dcm_from_quat(f.q_c_t), f.t_c, A, c)
+    return _pose_fix(f.t, quat_normalize(quat_from_dcm(R)), t, J @ f.cov @ J.T, f.geom)
+
+
 def _extrapolate(fixes, t: float) -> tuple[np.ndarray, np.ndarray]:
     """(q_c_t, t_c) at time t at the constant rates of the last two fixes (the last fix when
     there is one): R(t) = exp(f log(R1 R0^T)) R1 with f = (t - t1) / (t1 - t0)."""
@@ -269,6 +303,9 @@ class ImageNavigator:
         self.initializer = initializer
         self.initiator = initiator or initiate
         self.inertia_prior = inertia_prior
+        c_sym, syms = model_symmetries(model)
+        self.symmetry_centre = np.asarray(c_sym, float)
+        self.symmetries = [np.asarray(A, float) for A, proper in syms if proper]
         self.mode = ModeState(Mode(mode))
         self.chains: list[_Chain] = []
         self.bank: _Hypotheses | None = None
@@ -280,7 +317,7 @@ class ImageNavigator:
             (
                 "init_attempts", "init_failures", "initiations", "initiation_failures",
                 "lost_events", "hypothesis_sets", "hypotheses_resolved", "flips_resolved",
-                "switches", "reacquisitions", "ambiguous_sets",
+                "switches", "reacquisitions", "ambiguous_sets", "symmetric_rivals", "merged",
             ),
             0,
         )  # fmt: skip
@@ -462,9 +499,31 @@ class ImageNavigator:
                 r = self.initiator(o.fixes, self.config, None, self.inertia_prior)
                 o.state = carry_inertia(r.state, state) if r.ok else None
         c, ini = best
+        alive += self._symmetric_rivals(c, alive, state)
+        self.chains = alive
         ini = replace(ini, state=c.state)  # with the inertia carried over
         row["init_result"] = f"initiated: chi2 {ini.chi2:.1f} / {ini.dof}"
         return Quality(hypotheses=len(alive), initiation=ini)
+
+    def _symmetric_rivals(self, c: _Chain, chains: list, state) -> list:
+        """The initiated chain's fixes under each proper symmetry of the model that no chain
+        holds already, initiated (a body and its near-symmetric 180 deg flip explain the
+        shared lines about equally well and follow the same dynamics: pose initialization
+        does not always offer the flip, so the parallel filters always weigh it)."""
+        if not self.p.symmetric_rivals:
+            return []
+        out = []
+        for A in self.symmetries:
+            fixes = [_symmetric_fix(f, A, self.symmetry_centre) for f in c.fixes]
+            if any(self._same(fixes[-1], o.fixes[-1]) for o in chains + out):
+                continue
+            r = self.initiator(fixes[-self.p.initiate_fixes :], self.config, None,
+                               self.inertia_prior)  # fmt: skip
+            if r.ok:
+                rank = len(chains) + len(out)
+                out.append(_Chain(fixes, flip=True, rank=rank, state=carry_inertia(r.state, state)))
+        self.counts["symmetric_rivals"] += len(out)
+        return out
 
     def _track(self, k, t, geom, state, why, det, row, frame):
         self._ambiguous = False
@@ -496,7 +555,7 @@ class ImageNavigator:
             self._coast_rivals(t, geom)
             return Quality(frame="cluttered", monitor_lost=self.monitor.lost), None
         switch, ambiguous = self._hypothesis_test(k, t, geom, det, res, frame)
-        meas = res.measurements(det.camera, self.tp.track.sigma_px) if len(a) else None
+        meas = self._measurements(res, det) if len(a) else None
         quality = Quality(
             lines=len(a),
             mean_nis=a.mean_nis,
@@ -507,6 +566,12 @@ class ImageNavigator:
         )
         self._ambiguous = ambiguous
         return quality, (np.hstack([a.uv1, a.uv2]) if len(a) else None)
+
+    def _measurements(self, res, det: Detections):
+        """The frame's line measurements for the filter, with the end-point noise
+        filter_sigma_px (None: TrackParams.sigma_px, the association's)."""
+        sigma = self.p.filter_sigma_px
+        return res.measurements(det.camera, self.tp.track.sigma_px if sigma is None else sigma)
 
     def _detections_in_box(self, det: Detections, q, tc) -> int:
         """Detected segments (end-point midpoints) inside the predicted target's box: a frame
@@ -548,6 +613,12 @@ class ImageNavigator:
             q, tc = predicted_pose(c.state, geom)
             P = pose_covariance_camera(c.state, geom)
             res = track(det, q, tc, P, self.camera, self.model, self.tp)
+            ang, dist = pose_distance(res.q_c_t, res.t_c, *lead_pose)
+            if ang < self.p.agree_deg and dist < self.p.agree_m:
+                # converged onto the lead: the same hypothesis (merged, not a rival)
+                c.few = self.mp.lost_after
+                self.counts["merged"] += 1
+                continue
             c.ll += res.log_likelihood
             c.few = c.few + 1 if len(res.association) < self.mp.min_lines else 0
             d = discriminate(frame.image, self.camera, self.model, (res.q_c_t, res.t_c),
@@ -556,7 +627,7 @@ class ImageNavigator:
             c.edge_w += d.weight
             if len(res.association) >= self.mp.min_lines:
                 try:
-                    meas = res.measurements(det.camera, self.tp.track.sigma_px)
+                    meas = self._measurements(res, det)
                     c.state, _ = update_lines(c.state, geom, meas, self.config, UpdateStats())
                 except InputError:
                     c.few = self.mp.lost_after
@@ -596,6 +667,15 @@ class ImageNavigator:
             margins = [edge(cand, o) for o in others]
             known = [m for m in margins if m is not None]
             edge_behind = any(m <= -self.p.edge_veto for m in known)
+            if cand is not lead and not (cand.measured_margin(self.p.edge_min_px) or 0.0) >= (
+                self.p.edge_veto
+            ):
+                # a rival displaces the lead only when the edges favour it beyond the
+                # indifference zone: where the edges cannot tell a pose from its flip, the
+                # lines cannot either (they differ on the same parts); their difference is then
+                # the two filters' convergence (on a target partly out of the frame the lines
+                # gave a poorly initiated lead's flip log(100) with the edges at -0.03 to +0.02)
+                edge_behind = True
             edge_lead = len(known) == len(others) and all(m >= self.p.edge_margin for m in known)
             if ll_lead >= self.p.llr_threshold and not edge_behind:
                 return cand, "lines"
@@ -644,6 +724,7 @@ class ImageNavigator:
             reason = self.monitor.reason if quality.monitor_lost else action.reason
             if self._ambiguous:
                 reason = "hypotheses ambiguous (lines and edges disagree)"
+
             elif quality.too_uncertain:
                 reason = f"predicted sigma {row.get('sigma_pos_m', 0):.2f} m"
             elif not quality.monitor_lost and quality.lines < self.mp.min_lines:
