@@ -370,7 +370,10 @@ def test_closed_loop_with_images_converges_and_coasts_an_outage(roe3_window, mod
     gap = (t >= 400) & (t <= 420)
     assert run.sigma_att_c[gap][-1].max() > run.sigma_att_c[before][-1].max()
     rows = [r for r in rec.rows if r["status"] == "update"]
-    assert len(rows) > 40 and all(r["n_associated"] >= 2 for r in rows)
+    assert all(r["n_associated"] >= 2 for r in rows)
+    # every frame outside the outage is used but those flooded by a glint (coasted)
+    cluttered = [r for r in rec.rows if r["status"] == "cluttered"]
+    assert len(rows) + len(cluttered) > 40 and len(rows) > 30
     # timings are recorded per frame (their medians: benchmarks/images_loop.py, not asserted)
     assert all(np.isfinite(r["associate_ms"]) and r["associate_ms"] >= 0 for r in rows)
 
@@ -513,14 +516,19 @@ def test_run_images_writes_outputs(roe3_window, tmp_path):
         assert (tmp_path / f).is_file(), f
     assert len(list((tmp_path / "frames").glob("frame_*.png"))) == 3  # k = 10, 20, 30
     s = res.summary
-    assert s["images"]["updates"] > 25
+    # from 380 s a glint on the solar cells floods the target with segments: coasted
+    status = [ln.split(",")[3] for ln in (tmp_path / "frames.csv").read_text().splitlines()[1:]]
+    assert s["images"]["updates"] == status.count("update") > 10
+    assert s["images"]["updates"] + status.count("cluttered") > 25
     assert "simulated" in s and "ratio_to_simulated" in s
     acq = s["images"]["acquisition"]
     assert 5 <= acq["first_track_k"] == res.k0 <= 10  # >= 1 + 5 fixes - 1
     assert acq["first_lit_k"] == 1 and acq["frames_from_first_lit_to_track"] == res.k0 - 1
-    # the first min_hypothesis_frames after the initiation weigh the model's symmetric flip
+    # the first min_hypothesis_frames after the initiation weigh the model's symmetric flip;
+    # the glint's frames are coasted
     modes = s["images"]["modes"]
-    assert modes["track"] + modes["confirm"] > 0.9 and modes["track"] > 0.7
+    assert modes["track"] + modes["confirm"] + modes.get("coast", 0) > 0.9
+    assert modes["confirm"] <= 0.2 and modes["track"] > 0.2
     assert s["images"]["tracking"]["symmetric_rivals"] == 1
     text = (tmp_path / "report.md").read_text()
     assert "paper Table 4" in text and "simulated lines" in text
@@ -529,7 +537,7 @@ def test_run_images_writes_outputs(roe3_window, tmp_path):
     est = (tmp_path / "estimate.csv").read_text().splitlines()
     assert est[0].split(",")[-2:] == ["tracking", "mode"]
     assert len(est) == 40 - res.k0 + 1 and est[1].endswith(",0,confirm")
-    assert est[-1].endswith(",1,track")
+    assert est[-1].endswith(",1,coast")  # in the glint
 
 
 def test_run_images_without_any_initialisation_fails_clearly(roe3_window, tmp_path):
