@@ -427,6 +427,49 @@ def test_lost_track_is_reinitialized_with_a_stand_in_initializer(roe3_window, mo
     assert longest >= 8, (np.round(ea, 1), np.round(ep, 3))
 
 
+@pytest.mark.parametrize("offset", [0.0, -30.0])
+def test_a_track_no_better_than_clutter_is_lost(roe3_window, model, cam, mesh, monkeypatch, offset):
+    """The lead's line track score summed over score_frames frames below min_track_score ends
+    the track (MHT score-drop deletion): the real tracker's score on a right track never says
+    lost over 20 s; the same frames with every frame's score lowered by 30 (what a wrong pose
+    keeping a line or two matched scores) are lost after score_frames frames, with the reason."""
+    import spacepose.navigation.image_nav as image_nav
+
+    real = image_nav.track
+
+    def shifted(*a, **kw):
+        res = real(*a, **kw)
+        return replace(res, log_likelihood=res.log_likelihood + offset)
+
+    monkeypatch.setattr(image_nav, "track", shifted)
+    sc, truth = roe3_window
+    tr = slice_truth(truth, 20)
+    tr = Truth(
+        **{k: v[:20] for k, v in vars(tr).items() if isinstance(v, np.ndarray)},
+        epoch=tr.epoch, mu=tr.mu, scenario_name=tr.scenario_name,
+    )  # fmt: skip
+    settings = _image_loop_settings(sc)
+    renderer = TruthRenderer(tr, mesh, cam, earth=False)
+    rec = FrameRecorder()
+    p = ImageLoopParams()
+
+    def no_pose(*a):
+        raise NoPoseFound("stand-in: no pose")
+
+    nav = ImageNavigator(
+        renderer.frame, model, cam, tr.t_s, settings.filter, p, rec, no_pose,
+        stand_in_initiator, settings.inertia_prior, Mode.TRACK,
+    )  # fmt: skip
+    run_filter(tr, model, cam, settings, source=nav, state0=_stand_in_state(tr, 0), monitor=False)
+    lost = [e for e in rec.events if e["event"] == "lost"]
+    scores = [r["track_score"] for r in rec.rows if r.get("track_score") not in (None, "")]
+    if offset == 0.0:
+        assert not lost and len(scores) >= 15 and min(scores) > 0.0
+    else:
+        assert lost and lost[0]["reason"].startswith("track score")
+        assert lost[0]["k"] <= 1 + p.score_frames + 2  # the first frames with lines to match
+
+
 def test_acquisition_skips_unusable_frames_and_counts_failures(roe3_window, model, cam, mesh):
     """Acquisition is the first mode of the navigator: eclipse frames are skipped, failed
     initialisations counted, then N fixes initiate the track (Reset) and it tracks."""

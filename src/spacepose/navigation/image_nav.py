@@ -137,6 +137,11 @@ class ImageLoopParams:
         chain's fixes under each proper approximate symmetry of the model
         (`vision.groups.model_symmetries`; Tango: 180 deg about its z axis) that no chain
         holds; a rival that converges within agree_deg / agree_m of the lead is merged.
+    score_frames / min_track_score: in TRACK the lead's line track score
+        (`TrackResult.log_likelihood`: the log-likelihood ratio of "the matched lines are the
+        target's" against "they are clutter") summed over its last score_frames frames with
+        lines to match; below min_track_score the track is no better than clutter: lost (the
+        score-drop deletion of MHT, Blackman & Popoli 1999 sec. 6.2); score_frames 0 = off.
     filter_sigma_px: the end-point noise (1-sigma, px) of the lines in the filter update (None:
         the association's TrackParams.sigma_px).
     """
@@ -167,6 +172,8 @@ class ImageLoopParams:
     fix_prior_weight: float = 0.04
     symmetric_rivals: bool = True
     filter_sigma_px: float | None = None
+    score_frames: int = 5
+    min_track_score: float = 0.0
 
     def __post_init__(self):
         if int(self.init_every) < 1 or int(self.min_hypothesis_frames) < 1:
@@ -325,6 +332,8 @@ class ImageNavigator:
         self._row = None
         self._t_return = None
         self._ambiguous = False  # the last frame's hypothesis set was declared ambiguous
+        self._low_score = None  # the lead's summed track score when it said lost
+        self.scores: list[float] = []  # the lead's last track scores (TrackResult)
 
     # ---- the source -----------------------------------------------------------------------
     def __call__(self, k: int, geom: ServicerGeometry, state: FilterState | None):
@@ -527,6 +536,7 @@ class ImageNavigator:
 
     def _track(self, k, t, geom, state, why, det, row, frame):
         self._ambiguous = False
+        self._low_score = None
         q, tc = predicted_pose(state, geom)
         P = pose_covariance_camera(state, geom)
         sig = np.sqrt(np.clip(np.diag(P), 0, None))
@@ -555,16 +565,24 @@ class ImageNavigator:
             self._coast_rivals(t, geom)
             return Quality(frame="cluttered", monitor_lost=self.monitor.lost), None
         switch, ambiguous = self._hypothesis_test(k, t, geom, det, res, frame)
+        self.scores = (self.scores + [res.log_likelihood])[-self.p.score_frames :]
+        row["track_score"] = res.log_likelihood
+        low = (
+            self.p.score_frames > 0
+            and len(self.scores) == self.p.score_frames
+            and sum(self.scores) < self.p.min_track_score
+        )
         meas = self._measurements(res, det) if len(a) else None
         quality = Quality(
             lines=len(a),
             mean_nis=a.mean_nis,
             measurements=meas,
             too_uncertain=uncertain,
-            monitor_lost=self.monitor.lost or ambiguous,
+            monitor_lost=self.monitor.lost or ambiguous or low,
             switch=switch,
         )
         self._ambiguous = ambiguous
+        self._low_score = sum(self.scores) if low and not ambiguous else None
         return quality, (np.hstack([a.uv1, a.uv2]) if len(a) else None)
 
     def _measurements(self, res, det: Detections):
@@ -712,6 +730,8 @@ class ImageNavigator:
     # ---- bookkeeping after the manager's step ----------------------------------------------
     def _after(self, k, t, geom, state, before, quality, action, row):
         m = self.mode.mode
+        if isinstance(action, Reset) or m is not Mode.TRACK:
+            self.scores = []
         if isinstance(action, Reset):
             self.monitor = TrackMonitor()
             self.acquired = True
@@ -724,6 +744,11 @@ class ImageNavigator:
             reason = self.monitor.reason if quality.monitor_lost else action.reason
             if self._ambiguous:
                 reason = "hypotheses ambiguous (lines and edges disagree)"
+            elif self._low_score is not None:
+                reason = (
+                    f"track score {self._low_score:.1f} < {self.p.min_track_score:g} over "
+                    f"{self.p.score_frames} frames (no better than clutter)"
+                )
 
             elif quality.too_uncertain:
                 reason = f"predicted sigma {row.get('sigma_pos_m', 0):.2f} m"
