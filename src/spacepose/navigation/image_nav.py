@@ -685,9 +685,8 @@ class ImageNavigator:
             margins = [edge(cand, o) for o in others]
             known = [m for m in margins if m is not None]
             edge_behind = any(m <= -self.p.edge_veto for m in known)
-            if cand is not lead and not (cand.measured_margin(self.p.edge_min_px) or 0.0) >= (
-                self.p.edge_veto
-            ):
+            own = cand.measured_margin(self.p.edge_min_px)
+            if cand is not lead and (own is None or own < self.p.edge_veto):
                 # a rival displaces the lead only when the edges favour it beyond the
                 # indifference zone: where the edges cannot tell a pose from its flip, the
                 # lines cannot either (they differ on the same parts); their difference is then
