@@ -172,6 +172,7 @@ class ImageLoopParams:
     fix_prior_weight: float = 0.04
     symmetric_rivals: bool = True
     filter_sigma_px: float | None = None
+    filter_exclude_tags: tuple = ()
     score_frames: int = 5
     min_track_score: float = 0.0
 
@@ -244,6 +245,10 @@ class _Hypotheses:
 def _pose_fix(t, q_c_t, t_c, cov, geom) -> PoseFix:
     return PoseFix(float(t), np.asarray(q_c_t, float), np.asarray(t_c, float),
                    np.asarray(cov, float), geom)  # fmt: skip
+
+
+_MEAS_FIELDS = ("model_p1_t", "model_p2_t", "normals_c", "basis_c", "variances", "length_px",
+                "edge_index")  # fmt: skip
 
 
 def symmetric_pose(R_c_t, t_c, A, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -589,7 +594,13 @@ class ImageNavigator:
         """The frame's line measurements for the filter, with the end-point noise
         filter_sigma_px (None: TrackParams.sigma_px, the association's)."""
         sigma = self.p.filter_sigma_px
-        return res.measurements(det.camera, self.tp.track.sigma_px if sigma is None else sigma)
+        meas = res.measurements(det.camera, self.tp.track.sigma_px if sigma is None else sigma)
+        if not self.p.filter_exclude_tags or not len(meas):
+            return meas
+        tags = np.asarray(getattr(self.model, "edge_tags", ["body"] * len(self.model.edges)))
+        e = np.asarray(meas.edge_index, int)
+        keep = (e < 0) | ~np.isin(tags[np.clip(e, 0, None)], list(self.p.filter_exclude_tags))
+        return replace(meas, **{f: getattr(meas, f)[keep] for f in _MEAS_FIELDS})
 
     def _detections_in_box(self, det: Detections, q, tc) -> int:
         """Detected segments (end-point midpoints) inside the predicted target's box: a frame
