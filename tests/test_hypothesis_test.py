@@ -142,3 +142,36 @@ def test_symmetric_pose_keeps_the_centre_and_is_an_involution():
     np.testing.assert_allclose(t2, t, atol=1e-12)
     np.testing.assert_allclose(J2 @ J, np.eye(6), atol=1e-12)
     assert quat_from_dcm(R1).shape == (4,)
+
+
+def test_filter_exclude_tags_leaves_those_lines_out_of_the_update_only():
+    """filter_exclude_tags drops the matched lines of those model edges from the filter's
+    measurements (the antennae's detected lines sit ~1 px off their axis frame after frame:
+    docs/images_loop.md); the association and its score keep them."""
+    from spacepose.camera import load_camera
+    from spacepose.models import load_mesh
+    from spacepose.render import render
+    from spacepose.vision.tracker import detect, track
+
+    cam, model = load_camera("prisma"), load_wireframe("tango")
+    q = np.array([0.14182, -0.2032, -0.60846, -0.75391])
+    q /= np.linalg.norm(q)
+    t = np.array([0.0049, -0.0991, 2.9039])
+    image = render(load_mesh("tango"), cam, q, t, np.array([0.6373, 0.729, 0.2498]), rng=3).image
+    det = detect(image, cam)
+    P = np.diag([1e-6] * 3 + [np.deg2rad(0.1) ** 2] * 3)
+    res = track(det, q, t, P, cam, model)
+    tags = np.asarray(model.edge_tags)
+    e = res.association.edge_index
+    assert (tags[e] == "antenna").any() and (tags[e] != "antenna").any()
+
+    def meas(**kw):
+        nav = SimpleNamespace(p=ImageLoopParams(**kw), tp=ImageLoopParams().tracker, model=model)
+        return ImageNavigator._measurements(nav, res, det)
+
+    full, cut = meas(filter_exclude_tags=()), meas(filter_exclude_tags=("antenna",))
+    keep = tags[np.asarray(full.edge_index)] != "antenna"
+    assert len(cut) == keep.sum() < len(full)
+    np.testing.assert_array_equal(cut.normals_c, full.normals_c[keep])
+    np.testing.assert_array_equal(cut.variances, full.variances[keep])
+    assert np.all(tags[np.asarray(cut.edge_index)] != "antenna")

@@ -144,6 +144,11 @@ class ImageLoopParams:
         score-drop deletion of MHT, Blackman & Popoli 1999 sec. 6.2); score_frames 0 = off.
     filter_sigma_px: the end-point noise (1-sigma, px) of the lines in the filter update (None:
         the association's TrackParams.sigma_px).
+    filter_exclude_tags: model edge tags whose matched lines are left out of the filter update
+        (still associated, scored and seen by the hypothesis test). ("antenna",) removes a
+        systematic 1 px offset, and the black-sky campaign is more honest with it; it is off
+        because with the target partly out of the frame the antennae fix the range
+        (docs/images_loop.md, "End-point sigma").
     """
 
     tracker: TrackerParams = TrackerParams()
