@@ -8,7 +8,7 @@ updates with decorrelated scalars.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -39,6 +39,10 @@ class LineMeasurements:
 
     def __len__(self) -> int:
         return len(self.normals_c)
+
+    def subset(self, keep) -> LineMeasurements:
+        """The measurements selected by `keep` (a (K,) mask or index array)."""
+        return replace(self, **{f.name: getattr(self, f.name)[keep] for f in fields(self)})
 
 
 def line_normals_from_pixels(

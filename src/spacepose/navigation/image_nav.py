@@ -252,10 +252,6 @@ def _pose_fix(t, q_c_t, t_c, cov, geom) -> PoseFix:
                    np.asarray(cov, float), geom)  # fmt: skip
 
 
-_MEAS_FIELDS = ("model_p1_t", "model_p2_t", "normals_c", "basis_c", "variances", "length_px",
-                "edge_index")  # fmt: skip
-
-
 def symmetric_pose(R_c_t, t_c, A, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The symmetric pose (R A, t') of a model with the proper self-map x -> A (x - c) + c:
     the point c stays where it was, t' = t + d with d = R (I - A) c. Returns (R', t', J), J
@@ -575,13 +571,10 @@ class ImageNavigator:
             self._coast_rivals(t, geom)
             return Quality(frame="cluttered", monitor_lost=self.monitor.lost), None
         switch, ambiguous = self._hypothesis_test(k, t, geom, det, res, frame)
-        self.scores = (self.scores + [res.log_likelihood])[-self.p.score_frames :]
         row["track_score"] = res.log_likelihood
-        low = (
-            self.p.score_frames > 0
-            and len(self.scores) == self.p.score_frames
-            and sum(self.scores) < self.p.min_track_score
-        )
+        n = self.p.score_frames
+        self.scores = (self.scores + [res.log_likelihood])[-n:] if n > 0 else []
+        low = n > 0 and len(self.scores) == n and sum(self.scores) < self.p.min_track_score
         meas = self._measurements(res, det) if len(a) else None
         quality = Quality(
             lines=len(a),
@@ -602,10 +595,10 @@ class ImageNavigator:
         meas = res.measurements(det.camera, self.tp.track.sigma_px if sigma is None else sigma)
         if not self.p.filter_exclude_tags or not len(meas):
             return meas
-        tags = np.asarray(getattr(self.model, "edge_tags", ["body"] * len(self.model.edges)))
+        tags = np.asarray(self.model.edge_tags, dtype=object)
         e = np.asarray(meas.edge_index, int)
         keep = (e < 0) | ~np.isin(tags[np.clip(e, 0, None)], list(self.p.filter_exclude_tags))
-        return replace(meas, **{f: getattr(meas, f)[keep] for f in _MEAS_FIELDS})
+        return meas.subset(keep)
 
     def _detections_in_box(self, det: Detections, q, tc) -> int:
         """Detected segments (end-point midpoints) inside the predicted target's box: a frame

@@ -30,9 +30,7 @@ import numpy as np
 
 from ..camera import Camera, project_ideal
 from ..errors import InputError, NoPoseFound, SpaceposeError, as_array
-from ..rotations import (
-    dcm_from_quat,
-)
+from ..rotations import dcm_from_quat
 from .edges import REF_DIAG_PX, load_image, rectify_image
 from .pose_init import InitParams, initialize_pose
 from .tracking import (
@@ -44,12 +42,7 @@ from .tracking import (
     ideal_camera,
     model_lines,
 )
-from .verify import (
-    VerifyParams,
-    build_evidence,
-    discriminative_scores,
-    refine_dense,
-)
+from .verify import VerifyParams, build_evidence, discriminative_scores, refine_dense
 
 __all__ = [
     "Detections",
@@ -191,9 +184,7 @@ class TrackResult:
             cov = np.linalg.inv(A)
         except np.linalg.LinAlgError:
             return self.q_c_t, self.t_c, self.fix_covariance()
-        f = self.refined_rms_px / self.association.sigma_px
-        scale = max(1.0, f * f) if np.isfinite(f) else 1.0
-        return self.q_c_t, self.t_c, 0.5 * (cov + cov.T) * scale
+        return self.q_c_t, self.t_c, 0.5 * (cov + cov.T) * self._variance_factor()
 
     @property
     def n_associated(self) -> int:
@@ -233,8 +224,12 @@ class TrackResult:
     def fix_covariance(self) -> np.ndarray:
         """`cov` scaled by the a-posteriori variance factor (refined RMS / sigma_px)^2 when the
         lines fit worse than their noise (a pose fix's covariance)."""
+        return self.cov * self._variance_factor()
+
+    def _variance_factor(self) -> float:
+        """max(1, (refined RMS / sigma_px)^2), 1 when the RMS is undefined (no lines)."""
         f = self.refined_rms_px / self.association.sigma_px
-        return self.cov * max(1.0, f * f) if np.isfinite(f) else self.cov
+        return max(1.0, f * f) if np.isfinite(f) else 1.0
 
 
 def _check_pose_cov(P) -> np.ndarray:
@@ -405,45 +400,6 @@ class Discrimination:
         return (self.net_a - self.net_b) / self.weight if self.weight > 0 else 0.0
 
 
-def _evidence_around(image, camera, model, poses, verify, smooth_px, pad_px):
-    """(EdgeEvidence, ideal camera, [(R, t)], scale) of the Gaussian-smoothed, rectified image
-    cropped to the poses' projected model (+ pad_px); None when a pose is behind the camera or
-    the crop is degenerate."""
-    img = load_image(image)
-    cam = camera
-    if camera.has_distortion:
-        img, _ = rectify_image(img, camera)
-        cam = ideal_camera(camera)
-    H, W = img.shape[:2]
-    scale = float(np.hypot(W, H)) / REF_DIAG_PX
-    out, uv = [], []
-    for q, t in poses:
-        R = dcm_from_quat(np.asarray(q, float))
-        t = np.asarray(t, float)
-        Xc = np.asarray(model.vertices, float) @ R.T + t
-        if np.any(Xc[:, 2] <= 1e-3):
-            return None
-        out.append((R, t))
-        uv.append(project_ideal(cam.K, Xc))
-    uv = np.vstack(uv)
-    pad = pad_px * scale
-    u0, v0 = np.floor(np.clip(uv.min(axis=0) - pad, 0, [W, H])).astype(int)
-    u1, v1 = np.ceil(np.clip(uv.max(axis=0) + pad, 0, [W, H])).astype(int)
-    if u1 - u0 < 8 or v1 - v0 < 8:
-        return None
-    gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    smooth = cv2.GaussianBlur(gray, (0, 0), smooth_px) if smooth_px > 0 else gray
-    return build_evidence(smooth, cam.K, (u0, v0, u1, v1), scale, verify), cam, out, scale
-
-
-def _refined(model, cam, ev, R, t, verify):
-    """(R, t) fitted to the edge evidence by `verify.refine_dense` when the fit holds."""
-    fit = refine_dense(model, cam, ev, R, t, verify)
-    if fit.n_matched >= 8 and np.all(np.isfinite(fit.R)) and np.all(np.isfinite(fit.t)):
-        return fit.R, fit.t
-    return R, t
-
-
 def discriminate(
     image: np.ndarray,
     camera: Camera,
@@ -464,12 +420,36 @@ def discriminate(
     robust dense fit), so that a poorly converged pose does not lose to a well-fitted flip
     for its offset alone. `sun_c`: the Sun direction in camera axes (known on board); with it
     an edge a pose predicts lit counts where the image is dark (`discriminative_scores`)."""
-    prep = _evidence_around(image, camera, model, (pose_a, pose_b), verify, smooth_px, pad_px)
-    if prep is None:
+    img = load_image(image)
+    cam = camera
+    if camera.has_distortion:
+        img, _ = rectify_image(img, camera)
+        cam = ideal_camera(camera)
+    H, W = img.shape[:2]
+    scale = float(np.hypot(W, H)) / REF_DIAG_PX
+    poses, uv = [], []
+    for q, t in (pose_a, pose_b):
+        R = dcm_from_quat(np.asarray(q, float))
+        t = np.asarray(t, float)
+        Xc = np.asarray(model.vertices, float) @ R.T + t
+        if np.any(Xc[:, 2] <= 1e-3):
+            return Discrimination(0.0, 0.0, 0.0)
+        poses.append((R, t))
+        uv.append(project_ideal(cam.K, Xc))
+    uv = np.vstack(uv)
+    pad = pad_px * scale
+    u0, v0 = np.floor(np.clip(uv.min(axis=0) - pad, 0, [W, H])).astype(int)
+    u1, v1 = np.ceil(np.clip(uv.max(axis=0) + pad, 0, [W, H])).astype(int)
+    if u1 - u0 < 8 or v1 - v0 < 8:
         return Discrimination(0.0, 0.0, 0.0)
-    ev, cam, poses, scale = prep
+    gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    smooth = cv2.GaussianBlur(gray, (0, 0), smooth_px) if smooth_px > 0 else gray
+    ev = build_evidence(smooth, cam.K, (u0, v0, u1, v1), scale, verify)
     if refine:
-        poses = [_refined(model, cam, ev, R, t, verify) for R, t in poses]
+        for i, (R, t) in enumerate(poses):
+            fit = refine_dense(model, cam, ev, R, t, verify)
+            if fit.n_matched >= 8 and np.all(np.isfinite(fit.R)) and np.all(np.isfinite(fit.t)):
+                poses[i] = (fit.R, fit.t)
     sa, sb, wa, wb = discriminative_scores(model, cam, ev, poses[0], poses[1], verify, sun_c)
     f = 1.0 / scale
     return Discrimination(f * wa * (2 * sa - 1), f * wb * (2 * sb - 1), f * (wa + wb))
