@@ -122,6 +122,9 @@ def test_tracking_errors_count_wrong_answers_while_tracking():
     out = tracking_errors(run, window_s=4.0)
     assert out["tracking_samples"] == 9 and out["wrong_tracking_samples"] == 2
     assert out["outside_3sigma_samples"] == 3  # samples 1, 2 and 8 (3: not tracking)
+    assert out["silent_wrong_samples"] == 2  # 2 and 8: wrong and beyond 3 sigma
+    run.sigma_att_c[2] = np.deg2rad(20.0)  # 30 deg off under a 60 deg 3-sigma: wrong, honest
+    assert tracking_errors(run, window_s=4.0)["silent_wrong_samples"] == 1
     assert out["window_samples"] == 5  # t = 5..9, all tracking
     assert np.isclose(out["position_rms_3d_m"], np.sqrt((4 * 3e-6 + 0.04) / 5))
     assert out["attitude_rms_3d_deg"] == 0.0

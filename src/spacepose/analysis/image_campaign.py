@@ -125,7 +125,9 @@ def tracking_errors(run, window_s: float, att_deg: float = 10.0, range_frac: flo
     """Errors where the run says it is tracking (mode track or coast): 3D rms over the window's
     tracking samples, and over the whole run the tracking samples that are wrong (attitude
     error > att_deg, the norm of E_R's Euler angles, or position error > range_frac of the
-    range): a silent wrong answer."""
+    range): a wrong answer; `silent_wrong_samples` those of them with an error component beyond
+    3 of the filter's own sigma (the filter claims an accuracy it does not have; a wrong sample
+    inside its bounds, e.g. at the end of a long eclipse coast, says how bad it is)."""
     t = np.asarray(run.t_s, float)
     trk = np.asarray(run.tracking, bool)
     e_t = np.linalg.norm(run.e_t, axis=1)
@@ -152,6 +154,7 @@ def tracking_errors(run, window_s: float, att_deg: float = 10.0, range_frac: flo
         "tracking_samples": int(trk.sum()),
         "wrong_tracking_samples": int(bad.sum()),
         "outside_3sigma_samples": int(out3.sum()),
+        "silent_wrong_samples": int((bad & out3).sum()),
         "wrong_definition": f"attitude > {att_deg:g} deg or position > {100 * range_frac:g} % "
         "of the range while tracking",
     }
@@ -198,6 +201,8 @@ def aggregate(records: list[dict]) -> dict:
         "tracking_samples": int(sum(_te(r).get("tracking_samples", 0) for r in ok)),
         "runs_with_wrong_tracking": sum(_te(r).get("wrong_tracking_samples", 0) > 0 for r in ok),
         "outside_3sigma_samples": int(sum(_te(r).get("outside_3sigma_samples", 0) for r in ok)),
+        "silent_wrong_samples": int(sum(_te(r).get("silent_wrong_samples", 0) for r in ok)),
+        "runs_with_silent_wrong": sum(_te(r).get("silent_wrong_samples", 0) > 0 for r in ok),
         "runtime_per_orbit_s": _stats(per_orbit),
     }
 
@@ -230,6 +235,8 @@ def _markdown(agg: dict, records: list[dict], title: str) -> str:
         f"| wrong while tracking (> 10 deg or > 5 % of range), samples of all runs | "
         f"{agg['wrong_tracking_samples']} of {agg['tracking_samples']} "
         f"({agg['runs_with_wrong_tracking']} runs) |",
+        f"| of those, silent (an error component beyond 3 of its sigma) | "
+        f"{agg['silent_wrong_samples']} ({agg['runs_with_silent_wrong']} runs) |",
         f"| while tracking, any error component beyond 3 of its sigma (consistent: ~1.6 %) | "
         f"{agg['outside_3sigma_samples']} of {agg['tracking_samples']} "
         f"({100 * agg['outside_3sigma_samples'] / max(agg['tracking_samples'], 1):.0f} %) |",
