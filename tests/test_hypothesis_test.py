@@ -12,16 +12,17 @@ import numpy as np
 import pytest
 
 from spacepose.models import load_wireframe
-from spacepose.navigation.image_nav import (
-    ImageLoopParams,
-    ImageNavigator,
-    _Chain,
-    _pose_fix,
+from spacepose.navigation.hypotheses import (
+    Chain,
+    asymmetry_cov,
+    pose_fix,
+    symmetric_fix,
     symmetric_pose,
 )
+from spacepose.navigation.image_nav import ImageLoopParams, ImageNavigator
 from spacepose.navigation.initiation import Initiation
 from spacepose.rotations import dcm_from_quat, quat_from_dcm, random_quaternion
-from spacepose.vision.groups import model_symmetries
+from spacepose.vision.groups import model_symmetries, symmetry_residual
 from spacepose.vision.tracker import pose_distance
 
 P = ImageLoopParams()
@@ -29,9 +30,9 @@ T = P.llr_threshold
 
 
 def _chains(lls, margins):
-    out = [_Chain([], ll=lls[0])]
+    out = [Chain([], ll=lls[0])]
     for ll, m in zip(lls[1:], margins, strict=True):
-        c = _Chain([], ll=ll)
+        c = Chain([], ll=ll)
         if m is not None:
             c.edge_w = 2 * P.edge_min_px
             c.edge_net = m * c.edge_w
@@ -69,8 +70,8 @@ def test_the_two_tests_must_agree(lls, margins, winner, by):
 
 
 def test_edge_margin_needs_enough_discriminative_length():
-    c = _Chain([], ll=1.0, edge_net=0.25 * P.edge_min_px, edge_w=P.edge_min_px / 2)
-    lead = _Chain([], ll=0.0)
+    c = Chain([], ll=1.0, edge_net=0.25 * P.edge_min_px, edge_w=P.edge_min_px / 2)
+    lead = Chain([], ll=0.0)
     win, how = ImageNavigator._agreed_winner(SimpleNamespace(p=P), [lead, c])
     assert math.isclose(c.edge_margin, 0.5)
     assert win is None and how == ""  # margin 0.5 on too little length: nothing decided
@@ -85,7 +86,7 @@ def _symmetric_nav(calls):
     c, syms = model_symmetries(load_wireframe("tango"))
     nav = SimpleNamespace(
         p=P,
-        symmetries=[A for A, proper in syms if proper],
+        symmetries=[(A, None) for A, proper in syms if proper],
         symmetry_centre=np.asarray(c),
         config=None,
         inertia_prior=None,
@@ -109,13 +110,13 @@ def test_an_initiation_always_weighs_the_models_symmetric_flip():
     calls = []
     nav = _symmetric_nav(calls)
     assert len(nav.symmetries) == 1
-    A, c = nav.symmetries[0], nav.symmetry_centre
+    A, c = nav.symmetries[0][0], nav.symmetry_centre
     rng = np.random.default_rng(5)
     fixes = []
     for k in range(6):
         q, t = random_quaternion(rng), np.r_[rng.normal(0, 0.2, 2), 4.0]
-        fixes.append(_pose_fix(float(k), q, t, np.eye(6) * 1e-4, None))
-    lead = _Chain(list(fixes))
+        fixes.append(pose_fix(float(k), q, t, np.eye(6) * 1e-4, None))
+    lead = Chain(list(fixes))
     rivals = ImageNavigator._symmetric_rivals(nav, lead, [lead], None)
     assert len(rivals) == 1 and rivals[0].flip and nav.counts["symmetric_rivals"] == 1
     assert len(calls[0]) == P.initiate_fixes
@@ -142,6 +143,27 @@ def test_symmetric_pose_keeps_the_centre_and_is_an_involution():
     np.testing.assert_allclose(t2, t, atol=1e-12)
     np.testing.assert_allclose(J2 @ J, np.eye(6), atol=1e-12)
     assert quat_from_dcm(R1).shape == (4,)
+
+
+def test_a_symmetric_fix_carries_the_models_asymmetry():
+    """Tango is only nearly symmetric under its 180 deg z flip: its mapped solid edges sit
+    ~2.4 cm RMS from the model's (a mirror that is exact: 0); the flip's fix gets that as an
+    extra position and (over the model's radius) attitude variance on top of J P J^T."""
+    model = load_wireframe("tango")
+    c, syms = model_symmetries(model)
+    by_kind = {proper: A for A, proper in syms}
+    rms, radius = symmetry_residual(model, by_kind[True])
+    assert 0.01 < rms < 0.04 and 0.3 < radius < 0.6
+    exact = [A for A, proper in syms if symmetry_residual(model, A)[0] < 1e-9]
+    assert exact and all(not np.isclose(np.linalg.det(A), 1.0) for A in exact)  # a mirror
+    extra = asymmetry_cov(rms, radius)
+    np.testing.assert_allclose(np.diag(extra), [rms**2] * 3 + [(rms / radius) ** 2] * 3)
+    rng = np.random.default_rng(4)
+    q = random_quaternion(rng)
+    f = pose_fix(0.0, q, np.array([0.1, 0.0, 4.0]), np.eye(6) * 1e-6, None)
+    plain, wide = symmetric_fix(f, by_kind[True], c), symmetric_fix(f, by_kind[True], c, extra)
+    np.testing.assert_allclose(wide.cov - plain.cov, extra, atol=1e-15)
+    np.testing.assert_allclose(wide.t_c, plain.t_c)
 
 
 def test_filter_exclude_tags_leaves_those_lines_out_of_the_update_only():

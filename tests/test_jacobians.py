@@ -76,7 +76,7 @@ from spacepose.orbits import (
     stm_j2,
     stm_keplerian,
 )
-from spacepose.vision.tracking import _perp_sigma, model_lines
+from spacepose.vision.model_lines import _perp_sigma, model_lines
 
 CHIEF = KeplerianElements(7078100.0, 0.001, np.deg2rad(98.2), np.deg2rad(189.9), 0.3, 0.2)
 R_C_RTN = np.array([[0.0, 0, -1], [1.0, 0, 0], [0, -1.0, 0]])
@@ -145,7 +145,7 @@ def case_camera_line_pose(rng):
 
 
 def case_tracking_perp_sigma(rng):
-    """tracking._perp_sigma's row Jacobians (the gates' predicted uncertainty)."""
+    """model_lines._perp_sigma's row Jacobians (the gates' predicted uncertainty)."""
     cam = load_camera("prisma")
     R, t = random_pose(rng)
     X_t = rng.uniform(-1, 1, (10, 3))
@@ -488,9 +488,9 @@ def case_right_jacobian_inv(rng):
 
 
 def case_symmetric_pose(rng):
-    """image_nav.symmetric_pose: the symmetric pose of a perturbed pose is the symmetric pose
+    """hypotheses.symmetric_pose: the symmetric pose of a perturbed pose is the symmetric pose
     perturbed by J d (the rivals' fix covariance of the parallel filters)."""
-    from spacepose.navigation.image_nav import symmetric_pose
+    from spacepose.navigation.hypotheses import symmetric_pose
 
     R = rot.dcm_from_quat(rot.random_quaternion(rng))
     t = np.r_[rng.normal(0, 0.3, 2), rng.uniform(3, 10)]
@@ -509,8 +509,8 @@ CASES = {
     "camera.projection_jacobian": case_camera_projection,
     "camera.pose_jacobian": case_camera_pose,
     "camera.line_pose_jacobian (pose_init._refine, verify.refine_dense)": case_camera_line_pose,
-    "tracking._perp_sigma": case_tracking_perp_sigma,
-    "tracking.model_lines J1/J2": case_tracking_model_lines,
+    "model_lines._perp_sigma": case_tracking_perp_sigma,
+    "model_lines.model_lines J1/J2": case_tracking_model_lines,
     "measurement.predict_normals dN/dP": case_measurement_normals,
     "lines.line_normals_from_pixels dn/duv": case_lines_pixel_noise,
     "mekf.measurement_jacobian": case_mekf_measurement,
@@ -528,7 +528,7 @@ CASES = {
     "initiation._line_residuals": case_initiation_line_residuals,
     "initiation._trajectory (batch fit)": case_initiation_trajectory,
     "rotations.right_jacobian_inv": case_right_jacobian_inv,
-    "image_nav.symmetric_pose J": case_symmetric_pose,
+    "hypotheses.symmetric_pose J": case_symmetric_pose,
 }
 
 

@@ -1,6 +1,8 @@
 """Navigation filter math against independent truth: numerical integration, Monte Carlo (the
 finite-difference checks of every Jacobian are in tests/test_jacobians.py)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.integrate import quad_vec, solve_ivp
@@ -298,3 +300,69 @@ def test_filter_config_validates_the_euler_model():
     ):
         with pytest.raises(InputError, match=word):
             FilterConfig(**kw)
+
+
+def _fading_case(rng, over: float):
+    """A prior whose error is drawn from `over`^2 times its own covariance, and 6 lines measured
+    at the truth with 1 px end-point noise."""
+    from spacepose.navigation.mekf import _apply_error
+
+    truth, geom = state_at(rng)
+    q, t = predicted_pose(truth, geom)
+    prior = initialize_state(
+        0.0, q, t, geom, sigma_pos_c=[0.005] * 3, sigma_att_c=np.deg2rad([0.3] * 3),
+        sigma_vel_c=[1e-3] * 3,
+    )  # fmt: skip
+    x = over * np.linalg.cholesky(prior.P) @ rng.standard_normal(prior.n_err)
+    est = replace(_apply_error(prior, x), P=prior.P)
+    cam = load_camera("prisma")
+    R = rot.dcm_from_quat(q)
+    p1, p2 = segments(rng, 6)
+    uv1 = cam.project(p1 @ R.T + t) + rng.normal(0, 1.0, (6, 2))
+    uv2 = cam.project(p2 @ R.T + t) + rng.normal(0, 1.0, (6, 2))
+    return est, geom, line_normals_from_pixels(uv1, uv2, cam, 1.0, p1, p2), q, t
+
+
+def _pose_nees(state, geom, q, t) -> float:
+    """NEES of the 6-D camera pose error (left perturbation [dt, dw], camera axes)."""
+    qe, te = predicted_pose(state, geom)
+    e = np.r_[t - te, rot.rotvec_from_quat(rot.quat_multiply(q, rot.quat_conj(qe)))]
+    return float(e @ np.linalg.solve(pose_covariance_camera(state, geom), e))
+
+
+def test_fading_factor_is_calibrated_and_makes_an_overconfident_update_honest():
+    """With a prior whose error matches its covariance the chi-square test fires at about its
+    false-alarm rate (1 - p) and the factor is 1. A prior 4 sigma off is detected (further off,
+    the update's own 5-sigma gate rejects the lines and the monitor's rejection test acts); on
+    the same lines the faded prior's statistic is at its expectation, and the faded update's
+    pose error lies inside its covariance (NEES below the 99 % chi-square bound of 6 dof)
+    where the plain update's mostly does not (measured: 6 % against 89 % beyond)."""
+    from spacepose.navigation.mekf import _faded, fading_factor
+
+    rng = np.random.default_rng(11)
+    cfg = FilterConfig(fading_probability=0.99, fading_max=1e4)
+    fired = 0
+    for _ in range(200):
+        est, geom, meas, _, _ = _fading_case(rng, 1.0)
+        fired += fading_factor(est, geom, meas, cfg) > 1.0
+    assert fired <= 8  # 1 % expected of 200: 2 (binomial 99.9th percentile ~ 7)
+    detected, beyond = 0, {"plain": 0, "faded": 0}
+    for _ in range(20):
+        est, geom, meas, q, t = _fading_case(rng, 4.0)
+        lam = fading_factor(est, geom, meas, cfg)
+        if lam == 1.0:
+            continue
+        detected += 1
+        wide = replace(cfg, gate_sigma=1e3)
+        lam_all = fading_factor(est, geom, meas, wide)
+        assert np.isclose(fading_factor(_faded(est, lam_all), geom, meas, wide), 1.0)
+        plain, _ = update_lines(est, geom, meas, FilterConfig())
+        faded, st = update_lines(est, geom, meas, cfg)
+        assert st.fading == lam
+        beyond["plain"] += _pose_nees(plain, geom, q, t) > 16.81
+        beyond["faded"] += _pose_nees(faded, geom, q, t) > 16.81
+    assert detected >= 15
+    assert beyond["faded"] <= 0.2 * detected and beyond["plain"] >= 0.6 * detected
+    assert fading_factor(est, geom, meas, FilterConfig()) == 1.0  # off by default
+    with pytest.raises(InputError, match="fading_probability"):
+        FilterConfig(fading_probability=1.0)

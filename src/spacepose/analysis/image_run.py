@@ -238,6 +238,9 @@ def _run_images(
     )
     if window_s is not None:
         settings = replace(settings, steady_state_window_s=float(window_s))
+    if params.fading_probability is not None:
+        fading = replace(settings.filter, fading_probability=float(params.fading_probability))
+        settings = replace(settings, filter=fading)
     out = None if out_dir is None else Path(out_dir)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -40,35 +40,35 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
 from ..camera import Camera, project_ideal
 from ..errors import InputError, SpaceposeError
-from ..rotations import (
-    dcm_from_quat,
-    quat_conj,
-    quat_from_dcm,
-    quat_from_rotvec,
-    quat_multiply,
-    quat_normalize,
-    rotvec_from_quat,
-    skew,
-)
-from ..simulation.camera_feed import FrameChecks, frame_condition, half_fov_diagonal_deg
-from ..vision.groups import model_symmetries
+from ..rotations import dcm_from_quat
+from ..simulation.camera_feed import frame_condition
+from ..vision.groups import model_symmetries, symmetry_residual
 from ..vision.tracker import (
     Detections,
     PoseHypothesis,
-    TrackerParams,
     detect,
     discriminate,
     initialize,
     pose_distance,
     track,
 )
-from .initiation import PoseFix, initiate
+from .hypotheses import (
+    Chain,
+    HypothesisSet,
+    asymmetry_cov,
+    extrapolate,
+    pose_fix,
+    symmetric_fix,
+    symmetric_pose,
+)
+from .image_loop_params import ImageLoopParams, NullObserver
+from .initiation import initiate
 from .mekf import (
     FilterConfig,
     FilterState,
@@ -81,206 +81,11 @@ from .mekf import (
     update_lines,
 )
 from .monitor import TrackMonitor, monitor_update
-from .track_manager import ManagerParams, Mode, ModeState, Quality, Reset, Update, step
+from .track_manager import Mode, ModeState, Quality, Reset, Update, step
 
 __all__ = ["CONFIRM", "ImageLoopParams", "ImageNavigator", "NullObserver", "symmetric_pose"]
 
 CONFIRM = "confirm"  # reported mode: TRACK with unresolved parallel filters (not tracking)
-
-
-@dataclass(frozen=True)
-class ImageLoopParams:
-    """Image-in-the-loop options (the defaults are the tuned values of docs/images_loop.md).
-
-    tracker: detection, association, pose initialisation and validation (TrackerParams);
-    manager: the track manager's lost-track rules (ManagerParams); frames: when a frame is
-        unusable (FrameChecks; half_fov_deg None: from the camera).
-    max_sigma_pos_m / max_sigma_att_deg: predicted 1-sigma (largest axis) above either -> lost
-        (the linearised update is not trusted that far from its prediction).
-    reacquire_sigma_pos_m / reacquire_sigma_att_deg: in ACQUIRE with a coasted state, the
-        prediction is a hypothesis too, tracked with its covariance capped at these.
-    init_every: in ACQUIRE after a lost track, the initialiser runs every that many usable
-        frames (the first acquisition: every usable frame).
-    initiate_fixes: pose fixes per track initiation; fix_sigma_pos_m / fix_sigma_att_deg: added
-        to the last fix's covariance for the fix-to-fix tracking prediction; fix_max_rms_px: a
-        tracked fix is valid up to this RMS (its covariance scaled, TrackResult.fix_covariance);
-        fix_prior_weight: a fix's covariance is its lines' alone (TrackResult.lines_fix), with
-        this weight of the prediction's information kept (directions the lines leave free get
-        1/sqrt(weight) = 5 times the prediction's sigma);
-        fix_floor_sigma_pos_m / fix_floor_sigma_att_deg: added to every fix's covariance (biases
-        of the model and the detector that the line noise does not describe).
-    llr_threshold / min_hypothesis_frames / max_hypothesis_frames: parallel filters are resolved
-        after at least min frames by the two tests below (or when the others lost their
-        track); after max frames the set is ambiguous.
-    edge_margin / edge_veto / edge_min_px: the parallel filters are also weighed on the image
-        edges where each rival's pose differs from the lead's (`vision.tracker.discriminate`,
-        Sun-aware, summed over the frames; a margin counts once the discriminative length
-        reaches edge_min_px reference pixels). The two tests must agree: a set is resolved for
-        the hypothesis that leads by llr_threshold on the lines and is not behind by edge_veto
-        on the edges, or that leads by edge_margin on the edges and is not behind by
-        llr_threshold on the lines (or the only one left); the veto is below the margin, an
-        indifference zone as in a sequential test. A rival displaces the lead only with its
-        edge margin measured and at least edge_veto (where the edges cannot tell a pose from
-        its flip, neither can the lines). A set still unresolved after
-        max_hypothesis_frames is ambiguous: the track is declared lost (no answer beats a
-        wrong one); until it is resolved the samples are marked "confirm" (not tracking).
-    agree_deg / agree_m: two hypotheses closer than both are the same.
-    clutter_factor: in TRACK a frame with more detected segments inside the predicted target's
-        box than this many times its visible model lines is "cluttered" (a glint on the solar
-        cells floods it with segments; gated matches there are likely clutter): not used, the
-        filter coasts (the predicted 1-sigma limit still ends a long coast); 0 = off. The
-        default 50 is above the busiest ordinary frames measured on roe3 (MLI texture, the
-        Earth behind the target: up to 40 segments per visible model line) and below a glint's
-        (50-150); docs/images_loop.md has the measurement (the filter's 3-sigma bounds hold
-        through the glints only with it).
-    symmetric_rivals: every initiation also starts, as parallel filters, the initiated
-        chain's fixes under each proper approximate symmetry of the model
-        (`vision.groups.model_symmetries`; Tango: 180 deg about its z axis) that no chain
-        holds; a rival that converges within agree_deg / agree_m of the lead is merged.
-    score_frames / min_track_score: in TRACK the lead's line track score
-        (`TrackResult.log_likelihood`: the log-likelihood ratio of "the matched lines are the
-        target's" against "they are clutter") summed over its last score_frames frames with
-        lines to match; below min_track_score the track is no better than clutter: lost (the
-        score-drop deletion of MHT, Blackman & Popoli 1999 sec. 6.2); score_frames 0 = off.
-    filter_sigma_px: the end-point noise (1-sigma, px) of the lines in the filter update (None:
-        the association's TrackParams.sigma_px).
-    filter_exclude_tags: model edge tags whose matched lines are left out of the filter update
-        (still associated, scored and seen by the hypothesis test). ("antenna",) removes a
-        systematic 1 px offset, and the black-sky campaign is more honest with it; it is off
-        because with the target partly out of the frame the antennae fix the range
-        (docs/images_loop.md, "End-point sigma").
-    """
-
-    tracker: TrackerParams = TrackerParams()
-    manager: ManagerParams = ManagerParams()
-    frames: FrameChecks = FrameChecks(half_fov_deg=None)
-    max_sigma_pos_m: float = 0.3
-    max_sigma_att_deg: float = 15.0
-    reacquire_sigma_pos_m: float = 0.1
-    reacquire_sigma_att_deg: float = 10.0
-    init_every: int = 3
-    initiate_fixes: int = 5
-    fix_sigma_pos_m: float = 0.02
-    fix_sigma_att_deg: float = 3.0
-    fix_max_rms_px: float = 3.0
-    fix_floor_sigma_pos_m: float = 0.01
-    fix_floor_sigma_att_deg: float = 1.0
-    llr_threshold: float = math.log(100.0)
-    min_hypothesis_frames: int = 5
-    max_hypothesis_frames: int = 60
-    edge_margin: float = 0.2
-    edge_veto: float = 0.1
-    edge_min_px: float = 200.0
-    agree_deg: float = 8.0
-    agree_m: float = 0.1
-    clutter_factor: float = 50.0
-    fix_prior_weight: float = 0.04
-    symmetric_rivals: bool = True
-    filter_sigma_px: float | None = None
-    filter_exclude_tags: tuple = ()
-    score_frames: int = 5
-    min_track_score: float = 0.0
-
-    def __post_init__(self):
-        if int(self.init_every) < 1 or int(self.min_hypothesis_frames) < 1:
-            raise InputError("ImageLoopParams.init_every and min_hypothesis_frames must be >= 1")
-        if int(self.max_hypothesis_frames) < int(self.min_hypothesis_frames):
-            raise InputError("ImageLoopParams.max_hypothesis_frames must be >= the minimum")
-        if int(self.initiate_fixes) < 2:
-            raise InputError("ImageLoopParams.initiate_fixes must be >= 2")
-
-    def checks(self, camera: Camera) -> FrameChecks:
-        """The frame checks with the camera's half field of view (unless given)."""
-        if self.frames.half_fov_deg is not None:
-            return self.frames
-        return replace(self.frames, half_fov_deg=half_fov_diagonal_deg(camera))
-
-
-class NullObserver:
-    """Discards the rows, events and images of the navigator."""
-
-    def row(self, **kw) -> dict:
-        return kw
-
-    def event(self, kind: str, k: int, t: float, **kw) -> None:
-        return None
-
-    def image(self, k: int, image, segments) -> None:
-        return None
-
-
-@dataclass
-class _Chain:
-    """A pose hypothesis collecting fixes (INITIATE), then a filter (TRACK)."""
-
-    fixes: list
-    flip: bool = False
-    rank: int = 0
-    prior: FilterState | None = None  # the coasted state at the first fix (a re-acquisition)
-    ll: float = 0.0
-    misses: int = 0
-    poor: int = 0
-    state: FilterState | None = None  # rivals only: the lead's state is the run's
-    geom: ServicerGeometry | None = None
-    few: int = 0
-    post_cov: np.ndarray | None = None  # the last fix's posterior covariance (its gates)
-    edge_net: float = 0.0  # rivals: sum over frames of (own - lead's) net edge evidence (px)
-    edge_w: float = 0.0  # rivals: sum of the discriminative lengths (px)
-
-    @property
-    def edge_margin(self) -> float | None:
-        """This rival's margin over the lead on the discriminating edges (None: none seen)."""
-        return self.edge_net / self.edge_w if self.edge_w > 0 else None
-
-    def measured_margin(self, min_px: float) -> float | None:
-        """edge_margin once at least min_px of discriminating edges were seen, else None."""
-        return self.edge_margin if self.edge_w >= min_px else None
-
-
-@dataclass
-class _Hypotheses:
-    """The parallel filters of one initiation: [lead, rivals...], started at t0."""
-
-    chains: list = field(default_factory=list)
-    t0: float = 0.0
-    frames: int = 0
-    had_flip: bool = False
-
-
-def _pose_fix(t, q_c_t, t_c, cov, geom) -> PoseFix:
-    return PoseFix(float(t), np.asarray(q_c_t, float), np.asarray(t_c, float),
-                   np.asarray(cov, float), geom)  # fmt: skip
-
-
-def symmetric_pose(R_c_t, t_c, A, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The symmetric pose (R A, t') of a model with the proper self-map x -> A (x - c) + c:
-    the point c stays where it was, t' = t + d with d = R (I - A) c. Returns (R', t', J), J
-    the (6, 6) map of the left perturbation [dt, dw] (camera axes): dt' = dt - [d]x dw,
-    dw' = dw."""
-    R = np.asarray(R_c_t, float)
-    d = R @ (np.asarray(c, float) - np.asarray(A, float) @ c)
-    J = np.eye(6)
-    J[:3, 3:] = -skew(d)
-    return R @ A, np.asarray(t_c, float) + d, J
-
-
-def _symmetric_fix(f: PoseFix, A: np.ndarray, c: np.ndarray) -> PoseFix:
-    """The fix of the symmetric pose (`symmetric_pose`), its covariance carried by J."""
-    R, t, J = symmetric_pose(dcm_from_quat(f.q_c_t), f.t_c, A, c)
-    return _pose_fix(f.t, quat_normalize(quat_from_dcm(R)), t, J @ f.cov @ J.T, f.geom)
-
-
-def _extrapolate(fixes, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """(q_c_t, t_c) at time t at the constant rates of the last two fixes (the last fix when
-    there is one): R(t) = exp(f log(R1 R0^T)) R1 with f = (t - t1) / (t1 - t0)."""
-    last = fixes[-1]
-    if len(fixes) < 2:
-        return np.asarray(last.q_c_t, float), np.asarray(last.t_c, float)
-    prev = fixes[-2]
-    f = (t - last.t) / max(last.t - prev.t, 1e-9)
-    w = rotvec_from_quat(quat_multiply(last.q_c_t, quat_conj(prev.q_c_t)))  # left, camera axes
-    q = quat_normalize(quat_multiply(quat_from_rotvec(f * w), last.q_c_t))
-    return q, np.asarray(last.t_c, float) + f * (np.asarray(last.t_c) - np.asarray(prev.t_c))
 
 
 class ImageNavigator:
@@ -318,10 +123,14 @@ class ImageNavigator:
         self.inertia_prior = inertia_prior
         c_sym, syms = model_symmetries(model)
         self.symmetry_centre = np.asarray(c_sym, float)
-        self.symmetries = [np.asarray(A, float) for A, proper in syms if proper]
+        self.symmetries = [
+            (np.asarray(A, float), asymmetry_cov(*symmetry_residual(model, A)))
+            for A, proper in syms
+            if proper
+        ]
         self.mode = ModeState(Mode(mode))
-        self.chains: list[_Chain] = []
-        self.bank: _Hypotheses | None = None
+        self.chains: list[Chain] = []
+        self.bank: HypothesisSet | None = None
         self.monitor = TrackMonitor()
         self.modes: list[tuple[int, str]] = []  # (step, mode after the frame)
         self.acquired = False
@@ -411,12 +220,11 @@ class ImageNavigator:
         # on renders, docs/pose_init.md): the hypothesis sigma of TrackerParams is added
         floor = self.tp.init_covariance
         chains = [
-            _Chain([_pose_fix(t, h.q_c_t, h.t_c, h.cov + floor, geom)], h.flip, h.rank)
-            for h in hyps
+            Chain([pose_fix(t, h.q_c_t, h.t_c, h.cov + floor, geom)], h.flip, h.rank) for h in hyps
         ]
         pred = self._prediction_fix(t, geom, state, det)
         if pred is not None and not any(self._same(pred, c.fixes[0]) for c in chains):
-            chains.append(_Chain([pred], rank=len(chains), prior=state))
+            chains.append(Chain([pred], rank=len(chains), prior=state))
         if chains:
             n_lines = [h.fit.n_associated for h in hyps if h.fit is not None]
             row["n_associated"] = n_lines[0] if n_lines else ""
@@ -447,7 +255,7 @@ class ImageNavigator:
         out, so that the batch of the initiation does not count it once per fix), plus the
         floor fix_floor_sigma_* (model and detection biases the line noise does not describe)."""
         q, tc, cov = res.lines_fix(self.p.fix_prior_weight)
-        return _pose_fix(t, q, tc, cov + self._floor(), geom)
+        return pose_fix(t, q, tc, cov + self._floor(), geom)
 
     def _floor(self) -> np.ndarray:
         s = np.r_[[self.p.fix_floor_sigma_pos_m] * 3, [self.p.fix_floor_sigma_att_deg] * 3]
@@ -469,7 +277,7 @@ class ImageNavigator:
         alive, notes = [], []
         results = []
         for c in self.chains:
-            q, tc = _extrapolate(c.fixes, t)
+            q, tc = extrapolate(c.fixes, t)
             last = c.post_cov if c.post_cov is not None else c.fixes[-1].cov
             P = self._fix_covariance() + np.asarray(last, float)
             results.append(track(det, q, tc, P, self.camera, self.model, self.tp))
@@ -520,7 +328,7 @@ class ImageNavigator:
         row["init_result"] = f"initiated: chi2 {ini.chi2:.1f} / {ini.dof}"
         return Quality(hypotheses=len(alive), initiation=ini)
 
-    def _symmetric_rivals(self, c: _Chain, chains: list, state) -> list:
+    def _symmetric_rivals(self, c: Chain, chains: list, state) -> list:
         """The initiated chain's fixes under each proper symmetry of the model that no chain
         holds already, initiated (a body and its near-symmetric 180 deg flip explain the
         shared lines about equally well and follow the same dynamics: pose initialization
@@ -528,15 +336,15 @@ class ImageNavigator:
         if not self.p.symmetric_rivals:
             return []
         out = []
-        for A in self.symmetries:
-            fixes = [_symmetric_fix(f, A, self.symmetry_centre) for f in c.fixes]
+        for A, extra in self.symmetries:
+            fixes = [symmetric_fix(f, A, self.symmetry_centre, extra) for f in c.fixes]
             if any(self._same(fixes[-1], o.fixes[-1]) for o in chains + out):
                 continue
             r = self.initiator(fixes[-self.p.initiate_fixes :], self.config, None,
                                self.inertia_prior)  # fmt: skip
             if r.ok:
                 rank = len(chains) + len(out)
-                out.append(_Chain(fixes, flip=True, rank=rank, state=carry_inertia(r.state, state)))
+                out.append(Chain(fixes, flip=True, rank=rank, state=carry_inertia(r.state, state)))
         self.counts["symmetric_rivals"] += len(out)
         return out
 
@@ -613,7 +421,7 @@ class ImageNavigator:
         return int(np.all((mid >= uv.min(axis=0)) & (mid <= uv.max(axis=0)), axis=1).sum())
 
     # ---- parallel filters ------------------------------------------------------------------
-    def _advance(self, c: _Chain, t: float, geom: ServicerGeometry):
+    def _advance(self, c: Chain, t: float, geom: ServicerGeometry):
         if c.state.t < t - 1e-9:
             c.state = predict(c.state, c.geom or geom, t - c.state.t, self.config)
         c.geom = geom
@@ -709,7 +517,7 @@ class ImageNavigator:
                 return cand, "edges"
         return None, ""
 
-    def _resolved(self, k, t, b: _Hypotheses, win, by: str) -> None:
+    def _resolved(self, k, t, b: HypothesisSet, win, by: str) -> None:
         lls = sorted((c.ll for c in b.chains), reverse=True)
         info = dict(
             hypotheses=len(b.chains),
@@ -807,6 +615,6 @@ class ImageNavigator:
         self.chains = []
         if len(ok) > 1:
             self.counts["hypothesis_sets"] += 1
-            self.bank = _Hypotheses(ok, t, 0, any(c.flip for c in ok) or ok[0].flip)
+            self.bank = HypothesisSet(ok, t, 0, any(c.flip for c in ok) or ok[0].flip)
         else:
             self.bank = None

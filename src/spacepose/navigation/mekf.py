@@ -92,6 +92,20 @@ class FilterConfig:
     adaptive_noise: scale the translational and rotational process noise by factors estimated
         on line from the innovations (`navigation.adaptive`, recursive maximum likelihood),
         within [adapt_min, adapt_max] of the nominal densities above, with memory adapt_time_s.
+    fading_probability: a fading-memory test before each line update (0 = off): when the
+        innovations of the lines that pass the gates at the prior are too large for the
+        predicted covariance (nu^T S^-1 nu above the chi-square quantile of this probability,
+        S = H P H^T + R over all their scalars), the prior covariance of the pose, rate and ROE
+        is scaled by the factor lambda > 1 that makes nu^T (lambda H P H^T + R)^-1 nu equal its
+        expectation (the number of scalars): the adaptive fading factor of Xia, Rao, Ying &
+        Shen 1994 ("Adaptive fading Kalman filter with an application", Automatica 30(8)) with
+        the chi-square detection of Ozbek & Efe 2004, over all but the worst line
+        (`fading_factor`). It reacts in one epoch where the recursive noise adaptation needs
+        minutes. `fading_max` caps lambda per epoch (the
+        inflation reaches the directions the lines do not see, the velocity, too: uncapped, one
+        epoch of a stand-in initiation's cm/s velocity error gave lambda 1000 and a 0.6 m
+        position sigma, and the track was declared lost; large innovations that persist still
+        compound, epoch after epoch).
     inertia_excitation_deg: with estimated inertia, Euler's equations are used (and the
         inertia states updated) only while the tumble excites them: the angle between the
         estimated rate and angular momentum (body axes) rises above this (and the rate is known
@@ -121,6 +135,8 @@ class FilterConfig:
     adapt_min: float = 1.0
     adapt_max: float = 1e3
     inertia_excitation_deg: float = 2.0
+    fading_probability: float = 0.0
+    fading_max: float = 10.0
 
     def __post_init__(self):
         check_fields(
@@ -144,6 +160,12 @@ class FilterConfig:
                 f"{self.adapt_max}"
             )
         check_fields(self, ("gate_sigma",), "filter", positive=True)
+        check_fields(self, ("fading_probability", "fading_max"), "filter")
+        if not 0.0 <= self.fading_probability < 1.0 or self.fading_max < 1.0:
+            raise InputError(
+                "filter.fading_probability must be in [0, 1) and filter.fading_max >= 1, got "
+                f"{self.fading_probability}, {self.fading_max}"
+            )
         object.__setattr__(
             self, "iterations", check_int(self.iterations, "filter.iterations", ge=1)
         )
@@ -267,6 +289,7 @@ class UpdateStats:
     used: int = 0
     rejected: dict = field(default_factory=lambda: dict.fromkeys(REJECT_REASONS, 0))
     nis: list = field(default_factory=list)
+    fading: float = 1.0  # the fading factor applied to the prior (FilterConfig.fading_*)
 
     @property
     def n_rejected(self) -> int:
@@ -745,6 +768,9 @@ def update_lines(
     check_geometry(geom)
     if len(meas) == 0:
         return state, UpdateStats() if stats is None else stats
+    lam = fading_factor(state, geom, meas, config)
+    if lam > 1.0:
+        state = _faded(state, lam)
     records = [] if state.adapt is not None else None
     x, P, used, st = _sequential_pass(
         state, geom, meas, config, np.zeros(state.n_err), None, records
@@ -757,7 +783,9 @@ def update_lines(
         adapt = adapt_after_update(
             adapt, records, state.t, config, config.adaptive_noise and not iterated
         )
+    st.fading = lam
     if stats is not None:
+        stats.fading = max(stats.fading, lam)
         stats.used += st.used
         for r, c in st.rejected.items():
             stats.rejected[r] += c
@@ -765,6 +793,72 @@ def update_lines(
         st = stats
     new = replace(_apply_error(state, x), P=_keep_positive_definite(P), adapt=adapt)
     return new, st
+
+
+def fading_factor(state: FilterState, geom: ServicerGeometry, meas: LineMeasurements,
+                  config: FilterConfig) -> float:  # fmt: skip
+    """The fading factor lambda >= 1 of the prior covariance (FilterConfig.fading_probability):
+    1 when the lines' innovations at the prior pass the chi-square test, else the root of
+    nu^T (lambda H P H^T + R)^-1 nu = m (m scalars; monotone in lambda, solved by bisection on
+    log lambda), capped at fading_max. Only lines that pass `update_lines`'s own checks and its
+    2-dof gate at the prior count, so an outlier that the update rejects moves nothing, and the
+    line with the largest innovation is left out (a covariance that is too small shows in all
+    the lines, one mis-associated line inside the gate must not inflate it; found on a test
+    where it did, by 1000 in one epoch); fewer than 4 lines: 1."""
+    from scipy.stats import chi2
+
+    if config.fading_probability <= 0.0 or len(meas) == 0:
+        return 1.0
+    N, H, sin_angle = measurement_jacobian(state, geom, meas.model_p1_t, meas.model_p2_t)
+    ok = (
+        np.isfinite(meas.normals_c).all(axis=1)
+        & np.isfinite(meas.variances).all(axis=1)
+        & (meas.length_px >= config.min_length_px)
+        & (sin_angle >= config.min_sin_angle)
+    )
+    signs = np.where(np.einsum("ki,ki->k", meas.normals_c, N) >= 0, 1.0, -1.0)
+    h = np.einsum("kaj,kjn->kan", meas.basis_c, H)  # (K, 2, n) decorrelated rows
+    z = np.einsum("kaj,kj->ka", meas.basis_c, signs[:, None] * meas.normals_c - N)
+    P = state.P
+    HPH2 = np.einsum("kan,nm,kbm->kab", h, P, h)
+    S2 = HPH2 + np.einsum("ka,ab->kab", meas.variances, np.eye(2))
+    det = S2[:, 0, 0] * S2[:, 1, 1] - S2[:, 0, 1] * S2[:, 1, 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d2 = (
+            S2[:, 1, 1] * z[:, 0] ** 2
+            - 2 * S2[:, 0, 1] * z[:, 0] * z[:, 1]
+            + S2[:, 0, 0] * z[:, 1] ** 2
+        ) / det
+    ok &= np.isfinite(d2) & (det > 0) & (d2 <= 2.0 * config.gate_sigma**2)
+    if ok.sum() < 4:
+        return 1.0
+    ok[np.flatnonzero(ok)[np.argmax(d2[ok])]] = False  # not one (mis-associated) line's doing
+    Hs = h[ok].reshape(-1, h.shape[-1])
+    nu = z[ok].reshape(-1)
+    R = np.diag(meas.variances[ok].reshape(-1))
+    HPH = Hs @ P @ Hs.T
+    m = len(nu)
+
+    def stat(lam: float) -> float:
+        return float(nu @ np.linalg.solve(lam * HPH + R, nu))
+
+    if stat(1.0) <= chi2.ppf(config.fading_probability, m):
+        return 1.0
+    lo, hi = 0.0, float(np.log(config.fading_max))
+    if stat(config.fading_max) > m:
+        return float(config.fading_max)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stat(float(np.exp(mid))) > m else (lo, mid)
+    return float(np.exp(hi))
+
+
+def _faded(state: FilterState, lam: float) -> FilterState:
+    """The state with its ROE, attitude and rate covariance (the first 12 error states) scaled
+    by lam, their cross-covariance with any further states (inertia) by sqrt(lam): D P D."""
+    d = np.ones(state.n_err)
+    d[:12] = np.sqrt(lam)
+    return replace(state, P=state.P * np.outer(d, d))
 
 
 def _keep_positive_definite(P: np.ndarray) -> np.ndarray:
@@ -815,6 +909,7 @@ __all__ = [
     "FilterState",
     "NavigationFilter",
     "carry_inertia",
+    "fading_factor",
     "ServicerGeometry",
     "UpdateStats",
     "initialize_state",

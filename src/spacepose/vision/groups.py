@@ -505,22 +505,17 @@ def _signed_permutations() -> list[np.ndarray]:
     return out
 
 
-def model_symmetries(model, tol_fraction: float = 0.04, samples: int = 400):
-    """Approximate symmetries of the model's solid part (antennae excluded): signed axis
-    permutations A (about the bounding-box centre c of the non-antenna vertices) that map the
-    sampled non-antenna edges within `tol_fraction` of the model diameter (RMS) of the edges.
-
-    Returns (c, ((A, proper), ...)). Proper ones are rotations (pose alternatives R A); improper
-    ones are mirrors (with a reflection along the line of sight they give the weak-perspective
-    "Necker" alternatives of a pose).
-    """
+def _solid_samples(model, samples: int):
+    """Points sampled along the model's solid edges (antennae excluded), about the
+    bounding-box centre c of their vertices: (c, P, a, d, diam) with the edges a -> a + d (all
+    relative to c), or None with fewer than three solid edges."""
     V = np.asarray(model.vertices, float)
     E = np.asarray(model.edges, int)
     radius = np.asarray(getattr(model, "edge_radius", np.zeros(len(E))), float)
     tags = list(getattr(model, "edge_tags", ["body"] * len(E)))
     solid = np.array([(r == 0) and (t != "antenna") for r, t in zip(radius, tags, strict=False)])
     if solid.sum() < 3:
-        return np.zeros(3), ()
+        return None
     Es = E[solid]
     used = np.unique(Es)
     c = 0.5 * (V[used].min(axis=0) + V[used].max(axis=0))
@@ -532,17 +527,47 @@ def model_symmetries(model, tol_fraction: float = 0.04, samples: int = 400):
     tt = (np.arange(e.size) - st[e] + 0.5) / k[e]
     P = a[e] + tt[:, None] * (b - a)[e]
     diam = float(np.linalg.norm(V[used].max(axis=0) - V[used].min(axis=0)))
-    d = b - a
+    return c, P, a, b - a, diam
+
+
+def _rms_under(A, P, a, d) -> float:
+    """RMS distance (m) of the sample points mapped by A to the nearest model edge."""
     L2 = np.maximum((d**2).sum(1), 1e-18)
+    rel = (P @ A.T)[:, None, :] - a[None]
+    s = np.clip((rel * d[None]).sum(-1) / L2[None], 0, 1)
+    dist = np.linalg.norm(rel - s[..., None] * d[None], axis=-1).min(axis=1)
+    return float(np.sqrt(np.mean(dist**2)))
+
+
+def model_symmetries(model, tol_fraction: float = 0.04, samples: int = 400):
+    """Approximate symmetries of the model's solid part (antennae excluded): signed axis
+    permutations A (about the bounding-box centre c of the non-antenna vertices) that map the
+    sampled non-antenna edges within `tol_fraction` of the model diameter (RMS) of the edges.
+
+    Returns (c, ((A, proper), ...)). Proper ones are rotations (pose alternatives R A); improper
+    ones are mirrors (with a reflection along the line of sight they give the weak-perspective
+    "Necker" alternatives of a pose). `symmetry_residual` says how far from exact each is.
+    """
+    got = _solid_samples(model, samples)
+    if got is None:
+        return np.zeros(3), ()
+    c, P, a, d, diam = got
     out = []
     for A in _signed_permutations():
-        Q = P @ A.T
-        rel = Q[:, None, :] - a[None]
-        s = np.clip((rel * d[None]).sum(-1) / L2[None], 0, 1)
-        dist = np.linalg.norm(rel - s[..., None] * d[None], axis=-1).min(axis=1)
-        if np.sqrt(np.mean(dist**2)) < tol_fraction * diam:
+        if _rms_under(A, P, a, d) < tol_fraction * diam:
             out.append((A, bool(np.linalg.det(A) > 0)))
     return c, tuple(out)
+
+
+def symmetry_residual(model, A, samples: int = 400) -> tuple[float, float]:
+    """(rms_m, radius_m): the RMS distance of the model's solid edges mapped by the
+    `model_symmetries` map A to the nearest edge (0 for an exact symmetry), and the RMS
+    distance of the samples from the centre (the lever arm that turns rms_m into an angle)."""
+    got = _solid_samples(model, samples)
+    if got is None:
+        return 0.0, 0.0
+    _, P, a, d, _ = got
+    return _rms_under(np.asarray(A, float), P, a, d), float(np.sqrt(np.mean((P**2).sum(1))))
 
 
 def _point_segment_distance(p, a, b):

@@ -28,21 +28,27 @@ Steps (all vectorised over the N detected x M model lines):
 Pixels: the segments and `camera` must agree; when the detector rectified the image
 (`Segments.rectified`) pass `ideal_camera(camera)` (same K, no distortion). Layering: this module
 uses models/camera/lines only (no navigation import); the pose covariance is a plain (6,6) array.
+
+Parts: `track_params` (TrackParams), `model_lines` (step 1 and the gates' uncertainty),
+`line_detection` (the detector of the frames: EDLines); this module holds the association
+(steps 2-5) and re-exports the others' public names.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..camera import Camera, line_pose_jacobian
-from ..errors import InputError, as_array, check_fields
+from ..camera import Camera
+from ..errors import InputError, as_array
 from ..lines import LineMeasurements, line_normals_from_pixels
-from ..models import Wireframe, visible_segments
+from ..models import Wireframe
 from ..rotations import dcm_from_quat, quat_from_dcm, rot_exp, rot_log
+from .line_detection import DETECTORS, DetectParams, detect_lines, ideal_camera, stretch_contrast
+from .model_lines import ModelLines, model_lines
+from .track_params import TrackParams
 
 REJECT_REASONS = ("short", "angle", "distance", "overlap", "ambiguous", "duplicate")
 _BIG = 1e6
@@ -60,147 +66,6 @@ __all__ = [
     "stretch_contrast",
     "model_lines",
 ]
-
-DETECTORS = ("edlines", "spacepose")
-
-
-@dataclass(frozen=True)
-class TrackParams:
-    """Association gates and options (pixels of the image the segments come from).
-
-    angle_gate_deg / distance_gate_px: base gates (certain prediction); the distance is the RMS
-        perpendicular distance of the two detected end-points to the projected model line.
-    gate_sigma: gates grow to hypot(base, gate_sigma * predicted 1-sigma) with P_pose.
-    max_angle_gate_deg / max_distance_gate_px: caps of the widened gates.
-    min_overlap: fraction of the detected segment that must lie on the model segment (extended
-        by `overlap_margin_px` at both ends).
-    min_segment_px: shorter detected segments are rejected ("short").
-    min_model_px: shorter visible model segments are not matched.
-    ambiguity_ratio: a detected segment whose best model line has cost c1 and second-best c2
-        with c2 < ambiguity_ratio * c1 + ambiguity_floor is rejected ("ambiguous"); 0 = off.
-    coverage_weight: cost term (1 - covered fraction of the model segment): prefers the longest
-        of several fragments of one edge.
-    silhouette_min_px: thick edges whose radius projects to more are "thick" in the image.
-    thick_edges: "skip" (default) drops thick edges (rendered or real cylinders show facet and
-        shading edges inside their silhouette that are mistaken for it, measured up to 12 px
-        off), "silhouettes" tracks their two silhouette lines. Thin ones keep their axis.
-    sigma_px: end-point noise (1-sigma, px) of the line measurements; measured residuals of the
-        detected lines at the true pose, see docs/images_loop.md.
-    max_lines: keep at most this many associations (lowest cost first); 0 = all.
-    assignment: "hungarian" (globally optimal one-to-one) or "greedy" (best-first).
-    exclude_tags: model edge tags not tracked (e.g. ("antenna",)).
-    refine_iterations: pose corrections from the matches followed by re-association (0 = off).
-    refine_min_lines: fewest matches for a correction.
-    refine_keep_fraction: a correction is kept only if the new association keeps this fraction
-        of the previous matches.
-    huber_k: Huber threshold of the correction (units of sigma_px).
-    prior_position_m / prior_attitude_deg: prior 1-sigma of the correction when P_pose is None.
-    """
-
-    angle_gate_deg: float = 4.0
-    distance_gate_px: float = 4.0
-    gate_sigma: float = 3.0
-    max_angle_gate_deg: float = 20.0
-    max_distance_gate_px: float = 60.0
-    min_overlap: float = 0.6
-    overlap_margin_px: float = 6.0
-    min_segment_px: float = 15.0
-    min_model_px: float = 15.0
-    ambiguity_ratio: float = 1.5
-    ambiguity_floor: float = 0.25
-    coverage_weight: float = 0.3
-    silhouette_min_px: float = 2.0
-    thick_edges: str = "skip"
-    sigma_px: float = 1.0
-    max_lines: int = 0
-    assignment: str = "hungarian"
-    exclude_tags: tuple = ()
-    refine_iterations: int = 2
-    refine_min_lines: int = 4
-    refine_keep_fraction: float = 0.8
-    huber_k: float = 2.0
-    prior_position_m: float = 0.05
-    prior_attitude_deg: float = 3.0
-
-    def __post_init__(self):
-        check_fields(
-            self,
-            (
-                "angle_gate_deg",
-                "distance_gate_px",
-                "gate_sigma",
-                "max_angle_gate_deg",
-                "max_distance_gate_px",
-                "min_overlap",
-                "overlap_margin_px",
-                "min_segment_px",
-                "min_model_px",
-                "ambiguity_ratio",
-                "ambiguity_floor",
-                "coverage_weight",
-                "silhouette_min_px",
-                "sigma_px",
-                "refine_keep_fraction",
-                "huber_k",
-                "prior_position_m",
-                "prior_attitude_deg",
-            ),
-            "TrackParams",
-        )
-        if self.sigma_px <= 0 or self.angle_gate_deg <= 0 or self.distance_gate_px <= 0:
-            raise InputError("TrackParams.sigma_px and the base gates must be > 0")
-        if self.thick_edges not in ("skip", "silhouettes"):
-            raise InputError(
-                f"TrackParams.thick_edges must be 'skip' or 'silhouettes', got {self.thick_edges!r}"
-            )
-        if self.assignment not in ("hungarian", "greedy"):
-            raise InputError(
-                f"TrackParams.assignment must be 'hungarian' or 'greedy', got {self.assignment!r}"
-            )
-        if int(self.max_lines) < 0 or int(self.refine_iterations) < 0:
-            raise InputError("TrackParams.max_lines and refine_iterations must be >= 0")
-        if self.huber_k <= 0 or self.prior_position_m <= 0 or self.prior_attitude_deg <= 0:
-            raise InputError("TrackParams.huber_k and the priors must be > 0")
-
-
-def ideal_camera(camera: Camera) -> Camera:
-    """The same camera without lens distortion (pixels of a rectified image)."""
-    if not camera.has_distortion:
-        return camera
-    return Camera(
-        K=camera.K, width=camera.width, height=camera.height, dist=np.zeros(5), name=camera.name
-    )
-
-
-@dataclass(frozen=True, eq=False)
-class ModelLines:
-    """Projected model lines at one pose (M rows).
-
-    edge_index (M,); side (M,) 0 for an edge, -1/+1 for the two silhouettes of a thick edge;
-    p1_t, p2_t (M,3) 3-D line end-points in the target frame (the full edge, offset for
-    silhouettes); uv1, uv2 (M,2) visible part in the image; sigma1, sigma2 (M,) predicted 1-sigma
-    of the perpendicular image position of uv1, uv2 (px); sigma_angle (M,) of the direction (rad);
-    J1, J2 (M,6) Jacobians of the perpendicular image position of uv1, uv2 (px) with respect to
-    the pose error [dt_c (m), dw (rad)] (left perturbation, camera axes); extra_px (M,) extra
-    end-point noise of thin edges modelled by their axis (radius in px: the detector may find
-    either side of the thin bright line), 0 otherwise.
-    """
-
-    edge_index: np.ndarray
-    side: np.ndarray
-    p1_t: np.ndarray
-    p2_t: np.ndarray
-    uv1: np.ndarray
-    uv2: np.ndarray
-    sigma1: np.ndarray
-    sigma2: np.ndarray
-    sigma_angle: np.ndarray
-    J1: np.ndarray
-    J2: np.ndarray
-    extra_px: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.edge_index)
 
 
 @dataclass(frozen=True, eq=False)
@@ -300,195 +165,6 @@ class Association:
             zi, zi.copy(), zi.copy(), z2, z2.copy(), z3, z3.copy(), z1, z1.copy(), z1.copy(),
             n_detected, n_model, rejected, sigma_px, z1.copy(),
         )  # fmt: skip
-
-
-@dataclass(frozen=True)
-class DetectParams:
-    """Line detection for tracking (`detect_lines`).
-
-    method: "edlines" (OpenCV ximgproc EdgeDrawing / EDLines, Akinlar & Topal 2011: a few ms per
-        frame, sub-pixel line fits, no region of interest) or "spacepose" (the pose
-        initialisation's detector, `vision.edges.detect_segments` with `edge_params`: WGE, ROI,
-        two Hough streams, solar-cell texture removal; slower, made for single images).
-    gradient_threshold / anchor_threshold / min_length_px / line_fit_error_px: EDLines
-        parameters (gradient magnitude threshold of edge pixels, anchor threshold, shortest line,
-        largest RMS distance of a line's pixels to its fit). Low thresholds: the tracker's gates
-        reject the extra clutter, a missed dark edge cannot be recovered.
-    edge_params: `vision.edges.EdgeParams` for method="spacepose" (None = defaults).
-    stretch_percentile / stretch_target_dn / stretch_max_gain: contrast stretch before EDLines
-        (its thresholds are absolute gradients): a dim frame (back-lit target) is scaled so that
-        its `stretch_percentile` maps to `stretch_target_dn`, by at most `stretch_max_gain`;
-        frames that are already bright are left alone (0 gain = off). On roe3's back-lit phase
-        it raises the lines associated at the true pose from 6.0 to 8.5 per frame.
-    """
-
-    method: str = "edlines"
-    gradient_threshold: float = 8.0
-    anchor_threshold: float = 3.0
-    min_length_px: float = 15.0
-    line_fit_error_px: float = 1.0
-    edge_params: object = None
-    stretch_percentile: float = 99.5
-    stretch_target_dn: float = 200.0
-    stretch_max_gain: float = 8.0
-
-    def __post_init__(self):
-        if self.method not in DETECTORS:
-            raise InputError(f"DetectParams.method must be one of {DETECTORS}, got {self.method!r}")
-        check_fields(
-            self,
-            (
-                "gradient_threshold",
-                "anchor_threshold",
-                "min_length_px",
-                "line_fit_error_px",
-            ),
-            "DetectParams",
-            positive=True,
-        )
-        check_fields(
-            self, ("stretch_percentile", "stretch_target_dn", "stretch_max_gain"), "DetectParams"
-        )
-        if not 0 < self.stretch_percentile <= 100:
-            raise InputError("DetectParams.stretch_percentile must be in (0, 100]")
-
-
-def stretch_contrast(img: np.ndarray, params: DetectParams = DetectParams()) -> np.ndarray:
-    """Scale a dim uint8 image up (DetectParams.stretch_*); bright images are returned as is."""
-    if params.stretch_max_gain <= 1.0:
-        return img
-    sub = img[::4, ::4]
-    p = float(np.percentile(sub, params.stretch_percentile))
-    gain = min(params.stretch_max_gain, params.stretch_target_dn / max(p, 1.0))
-    if gain <= 1.05:
-        return img
-    return cv2.convertScaleAbs(img, alpha=gain)
-
-
-def detect_lines(image: np.ndarray, camera: Camera, params: DetectParams = DetectParams()):
-    """Line segments (N,4) [u1, v1, u2, v2] of a uint8 image and the camera their pixels belong
-    to: with lens distortion the image is rectified first and the segments are in ideal pixels
-    of `ideal_camera(camera)`."""
-    from .edges import EdgeParams, check_image_size, detect_segments, load_image, rectify_image
-
-    img = load_image(image)
-    check_image_size(img, camera)
-    if params.method == "spacepose":
-        seg = detect_segments(img, camera, params.edge_params or EdgeParams())
-        cam = ideal_camera(camera) if seg.rectified else camera
-        return np.asarray(seg.endpoints, float).reshape(-1, 4), cam
-    cam = camera
-    if camera.has_distortion:
-        img, _ = rectify_image(img, camera)
-        cam = ideal_camera(camera)
-    img = stretch_contrast(img, params)
-    ed = cv2.ximgproc.createEdgeDrawing()
-    ep = cv2.ximgproc.EdgeDrawing.Params()
-    ep.GradientThresholdValue = int(round(params.gradient_threshold))
-    ep.AnchorThresholdValue = int(round(params.anchor_threshold))
-    ep.MinLineLength = int(round(params.min_length_px))
-    ep.LineFitErrorThreshold = float(params.line_fit_error_px)
-    ed.setParams(ep)
-    ed.detectEdges(img)
-    lines = ed.detectLines()
-    if lines is None:
-        return np.zeros((0, 4)), cam
-    return np.asarray(lines, float).reshape(-1, 4), cam
-
-
-# ---------------------------------------------------------------------------------------------
-def _perp_sigma(X_c, t_c, n_img, camera: Camera, P_pose):
-    """1-sigma (K,) of the perpendicular (along n_img (K,2)) image displacement of camera points
-    X_c (K,3) under the pose covariance P_pose (6,6) [dt_c, dw] (camera axes); also the (K,6)
-    row Jacobians (`camera.line_pose_jacobian`, ideal pinhole: distortion neglected for the
-    gates)."""
-    J = line_pose_jacobian(camera, X_c, t_c, n_img)
-    if P_pose is None:
-        return np.zeros(len(X_c)), J
-    var = np.einsum("ki,ij,kj->k", J, P_pose, J)
-    return np.sqrt(np.clip(var, 0.0, None)), J
-
-
-def model_lines(
-    model: Wireframe,
-    camera: Camera,
-    R_c_t: np.ndarray,
-    t_c: np.ndarray,
-    P_pose: np.ndarray | None = None,
-    params: TrackParams = TrackParams(),
-) -> ModelLines:
-    """Visible model lines at the pose (R_c_t, t_c) with their predicted image uncertainty."""
-    vis = visible_segments(model, R_c_t, t_c, camera, params.min_model_px)
-    e = vis.edge_index
-    if params.exclude_tags and len(e):
-        tags = np.asarray(model.edge_tags, dtype=object)[e]
-        keep = ~np.isin(tags, list(params.exclude_tags))
-        vis_sel = np.flatnonzero(keep)
-    else:
-        vis_sel = np.arange(len(e))
-    e = e[vis_sel]
-    p1c, p2c = vis.p1_c[vis_sel], vis.p2_c[vis_sel]
-    uv1, uv2 = vis.uv1[vis_sel], vis.uv2[vis_sel]
-    V = np.asarray(model.vertices)
-    E = np.asarray(model.edges)
-    B1, B2 = V[E[e, 0]], V[E[e, 1]]
-    side = np.zeros(len(e), np.int64)
-    radius = np.asarray(getattr(model, "edge_radius", np.zeros(len(E))), float)[e]
-    mid = 0.5 * (p1c + p2c)
-    thick = radius * camera.fx / np.maximum(mid[:, 2], 1e-9) > params.silhouette_min_px
-    if thick.any() and params.thick_edges == "skip":
-        keep = ~thick
-        e, side, B1, B2, uv1, uv2, p1c, p2c = (
-            x[keep] for x in (e, side, B1, B2, uv1, uv2, p1c, p2c)
-        )
-    elif thick.any():
-        i = np.flatnonzero(thick)
-        d = p2c[i] - p1c[i]
-        o = np.cross(d, mid[i])
-        o /= np.maximum(np.linalg.norm(o, axis=1), 1e-12)[:, None]
-        off_c = radius[i, None] * o  # camera frame
-        off_t = off_c @ R_c_t  # R_c_t^T off_c, row-wise
-        rows = []
-        for s in (-1.0, 1.0):
-            q1, q2 = p1c[i] + s * off_c, p2c[i] + s * off_c
-            ok = (q1[:, 2] > 1e-3) & (q2[:, 2] > 1e-3)
-            j = i[ok]
-            rows.append(
-                (
-                    e[j],
-                    np.full(len(j), int(s)),
-                    B1[j] + s * off_t[ok],
-                    B2[j] + s * off_t[ok],
-                    camera.project(q1[ok]) if len(j) else np.zeros((0, 2)),
-                    camera.project(q2[ok]) if len(j) else np.zeros((0, 2)),
-                    q1[ok],
-                    q2[ok],
-                )
-            )
-        keep = ~thick
-        parts = [tuple(x[keep] for x in (e, side, B1, B2, uv1, uv2, p1c, p2c)), *rows]
-        e, side, B1, B2, uv1, uv2, p1c, p2c = (np.concatenate(x) for x in zip(*parts, strict=True))
-    d = uv2 - uv1
-    L = np.linalg.norm(d, axis=1)
-    ok = L >= max(params.min_model_px, 1e-6)
-    e, side, B1, B2, uv1, uv2, p1c, p2c, d, L = (
-        a[ok] for a in (e, side, B1, B2, uv1, uv2, p1c, p2c, d, L)
-    )
-    rad_all = np.asarray(getattr(model, "edge_radius", np.zeros(len(E))), float)[e]
-    z_mid = np.maximum(0.5 * (p1c[:, 2] + p2c[:, 2]), 1e-9)
-    extra = np.where(side == 0, rad_all * camera.fx / z_mid, 0.0)
-    dirn = d / np.maximum(L, 1e-12)[:, None]
-    n_img = np.column_stack([-dirn[:, 1], dirn[:, 0]])
-    s1, J1 = _perp_sigma(p1c, t_c, n_img, camera, P_pose)
-    s2, J2 = _perp_sigma(p2c, t_c, n_img, camera, P_pose)
-    if P_pose is None:
-        sa = np.zeros(len(e))
-    else:
-        Jd = J2 - J1
-        sa = np.sqrt(np.clip(np.einsum("ki,ij,kj->k", Jd, P_pose, Jd), 0, None)) / np.maximum(
-            L, 1e-9
-        )
-    return ModelLines(e.astype(np.int64), side, B1, B2, uv1, uv2, s1, s2, sa, J1, J2, extra)
 
 
 def _check_segments(segments) -> np.ndarray:

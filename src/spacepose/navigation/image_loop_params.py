@@ -1,0 +1,143 @@
+"""Options of the image loop (`navigation.image_nav.ImageNavigator`) and its null observer."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from ..camera import Camera
+from ..errors import InputError
+from ..simulation.camera_feed import FrameChecks, half_fov_diagonal_deg
+from ..vision.tracker import TrackerParams
+from .track_manager import ManagerParams
+
+__all__ = ["ImageLoopParams", "NullObserver"]
+
+
+@dataclass(frozen=True)
+class ImageLoopParams:
+    """Image-in-the-loop options (the defaults are the tuned values of docs/images_loop.md).
+
+    tracker: detection, association, pose initialisation and validation (TrackerParams);
+    manager: the track manager's lost-track rules (ManagerParams); frames: when a frame is
+        unusable (FrameChecks; half_fov_deg None: from the camera).
+    max_sigma_pos_m / max_sigma_att_deg: predicted 1-sigma (largest axis) above either -> lost
+        (the linearised update is not trusted that far from its prediction).
+    reacquire_sigma_pos_m / reacquire_sigma_att_deg: in ACQUIRE with a coasted state, the
+        prediction is a hypothesis too, tracked with its covariance capped at these.
+    init_every: in ACQUIRE after a lost track, the initialiser runs every that many usable
+        frames (the first acquisition: every usable frame).
+    initiate_fixes: pose fixes per track initiation; fix_sigma_pos_m / fix_sigma_att_deg: added
+        to the last fix's covariance for the fix-to-fix tracking prediction; fix_max_rms_px: a
+        tracked fix is valid up to this RMS (its covariance scaled, TrackResult.fix_covariance);
+        fix_prior_weight: a fix's covariance is its lines' alone (TrackResult.lines_fix), with
+        this weight of the prediction's information kept (directions the lines leave free get
+        1/sqrt(weight) = 5 times the prediction's sigma);
+        fix_floor_sigma_pos_m / fix_floor_sigma_att_deg: added to every fix's covariance (biases
+        of the model and the detector that the line noise does not describe).
+    llr_threshold / min_hypothesis_frames / max_hypothesis_frames: parallel filters are resolved
+        after at least min frames by the two tests below (or when the others lost their
+        track); after max frames the set is ambiguous.
+    edge_margin / edge_veto / edge_min_px: the parallel filters are also weighed on the image
+        edges where each rival's pose differs from the lead's (`vision.tracker.discriminate`,
+        Sun-aware, summed over the frames; a margin counts once the discriminative length
+        reaches edge_min_px reference pixels). The two tests must agree: a set is resolved for
+        the hypothesis that leads by llr_threshold on the lines and is not behind by edge_veto
+        on the edges, or that leads by edge_margin on the edges and is not behind by
+        llr_threshold on the lines (or the only one left); the veto is below the margin, an
+        indifference zone as in a sequential test. A rival displaces the lead only with its
+        edge margin measured and at least edge_veto (where the edges cannot tell a pose from
+        its flip, neither can the lines). A set still unresolved after
+        max_hypothesis_frames is ambiguous: the track is declared lost (no answer beats a
+        wrong one); until it is resolved the samples are marked "confirm" (not tracking).
+    agree_deg / agree_m: two hypotheses closer than both are the same.
+    clutter_factor: in TRACK a frame with more detected segments inside the predicted target's
+        box than this many times its visible model lines is "cluttered" (a glint on the solar
+        cells floods it with segments; gated matches there are likely clutter): not used, the
+        filter coasts (the predicted 1-sigma limit still ends a long coast); 0 = off. The
+        default 50 is above the busiest ordinary frames measured on roe3 (MLI texture, the
+        Earth behind the target: up to 40 segments per visible model line) and below a glint's
+        (50-150); docs/images_loop.md has the measurement (the filter's 3-sigma bounds hold
+        through the glints only with it).
+    symmetric_rivals: every initiation also starts, as parallel filters, the initiated
+        chain's fixes under each proper approximate symmetry of the model
+        (`vision.groups.model_symmetries`; Tango: 180 deg about its z axis) that no chain
+        holds; a rival that converges within agree_deg / agree_m of the lead is merged.
+    score_frames / min_track_score: in TRACK the lead's line track score
+        (`TrackResult.log_likelihood`: the log-likelihood ratio of "the matched lines are the
+        target's" against "they are clutter") summed over its last score_frames frames with
+        lines to match; below min_track_score the track is no better than clutter: lost (the
+        score-drop deletion of MHT, Blackman & Popoli 1999 sec. 6.2); score_frames 0 = off.
+    filter_sigma_px: the end-point noise (1-sigma, px) of the lines in the filter update (None:
+        the association's TrackParams.sigma_px).
+    filter_exclude_tags: model edge tags whose matched lines are left out of the filter update
+        (still associated, scored and seen by the hypothesis test). ("antenna",) removes a
+        systematic 1 px offset, and the black-sky campaign is more honest with it; it is off
+        because with the target partly out of the frame the antennae fix the range
+        (docs/images_loop.md, "End-point sigma").
+    fading_probability: the filter's fading-memory test (FilterConfig.fading_probability) in
+        the image loop (None: the scenario's filter setting). The lines of rendered and real
+        images carry errors that persist from frame to frame (a panel's cell gap, a thin
+        antenna's side); a filter that took them as white noise was measured 3-5 cm off in
+        range under a 1.2 cm 3-sigma for 100 s after an initiation (docs/images_loop.md).
+    """
+
+    tracker: TrackerParams = TrackerParams()
+    manager: ManagerParams = ManagerParams()
+    frames: FrameChecks = FrameChecks(half_fov_deg=None)
+    max_sigma_pos_m: float = 0.3
+    max_sigma_att_deg: float = 15.0
+    reacquire_sigma_pos_m: float = 0.1
+    reacquire_sigma_att_deg: float = 10.0
+    init_every: int = 3
+    initiate_fixes: int = 5
+    fix_sigma_pos_m: float = 0.02
+    fix_sigma_att_deg: float = 3.0
+    fix_max_rms_px: float = 3.0
+    fix_floor_sigma_pos_m: float = 0.01
+    fix_floor_sigma_att_deg: float = 1.0
+    llr_threshold: float = math.log(100.0)
+    min_hypothesis_frames: int = 5
+    max_hypothesis_frames: int = 60
+    edge_margin: float = 0.2
+    edge_veto: float = 0.1
+    edge_min_px: float = 200.0
+    agree_deg: float = 8.0
+    agree_m: float = 0.1
+    clutter_factor: float = 50.0
+    fix_prior_weight: float = 0.04
+    symmetric_rivals: bool = True
+    filter_sigma_px: float | None = None
+    filter_exclude_tags: tuple = ()
+    score_frames: int = 5
+    min_track_score: float = 0.0
+    fading_probability: float | None = 0.999
+
+    def __post_init__(self):
+        if int(self.init_every) < 1 or int(self.min_hypothesis_frames) < 1:
+            raise InputError("ImageLoopParams.init_every and min_hypothesis_frames must be >= 1")
+        if int(self.max_hypothesis_frames) < int(self.min_hypothesis_frames):
+            raise InputError("ImageLoopParams.max_hypothesis_frames must be >= the minimum")
+        if int(self.initiate_fixes) < 2:
+            raise InputError("ImageLoopParams.initiate_fixes must be >= 2")
+        if self.fading_probability is not None and not 0 <= self.fading_probability < 1:
+            raise InputError("ImageLoopParams.fading_probability must be in [0, 1) or None")
+
+    def checks(self, camera: Camera) -> FrameChecks:
+        """The frame checks with the camera's half field of view (unless given)."""
+        if self.frames.half_fov_deg is not None:
+            return self.frames
+        return replace(self.frames, half_fov_deg=half_fov_diagonal_deg(camera))
+
+
+class NullObserver:
+    """Discards the rows, events and images of the navigator."""
+
+    def row(self, **kw) -> dict:
+        return kw
+
+    def event(self, kind: str, k: int, t: float, **kw) -> None:
+        return None
+
+    def image(self, k: int, image, segments) -> None:
+        return None

@@ -1,0 +1,108 @@
+"""Options of model-based line tracking (`vision.tracking.associate`, `vision.model_lines`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..errors import InputError, check_fields
+
+__all__ = ["TrackParams"]
+
+
+@dataclass(frozen=True)
+class TrackParams:
+    """Association gates and options (pixels of the image the segments come from).
+
+    angle_gate_deg / distance_gate_px: base gates (certain prediction); the distance is the RMS
+        perpendicular distance of the two detected end-points to the projected model line.
+    gate_sigma: gates grow to hypot(base, gate_sigma * predicted 1-sigma) with P_pose.
+    max_angle_gate_deg / max_distance_gate_px: caps of the widened gates.
+    min_overlap: fraction of the detected segment that must lie on the model segment (extended
+        by `overlap_margin_px` at both ends).
+    min_segment_px: shorter detected segments are rejected ("short").
+    min_model_px: shorter visible model segments are not matched.
+    ambiguity_ratio: a detected segment whose best model line has cost c1 and second-best c2
+        with c2 < ambiguity_ratio * c1 + ambiguity_floor is rejected ("ambiguous"); 0 = off.
+    coverage_weight: cost term (1 - covered fraction of the model segment): prefers the longest
+        of several fragments of one edge.
+    silhouette_min_px: thick edges whose radius projects to more are "thick" in the image.
+    thick_edges: "skip" (default) drops thick edges (rendered or real cylinders show facet and
+        shading edges inside their silhouette that are mistaken for it, measured up to 12 px
+        off), "silhouettes" tracks their two silhouette lines. Thin ones keep their axis.
+    sigma_px: end-point noise (1-sigma, px) of the line measurements; measured residuals of the
+        detected lines at the true pose, see docs/images_loop.md.
+    max_lines: keep at most this many associations (lowest cost first); 0 = all.
+    assignment: "hungarian" (globally optimal one-to-one) or "greedy" (best-first).
+    exclude_tags: model edge tags not tracked (e.g. ("antenna",)).
+    refine_iterations: pose corrections from the matches followed by re-association (0 = off).
+    refine_min_lines: fewest matches for a correction.
+    refine_keep_fraction: a correction is kept only if the new association keeps this fraction
+        of the previous matches.
+    huber_k: Huber threshold of the correction (units of sigma_px).
+    prior_position_m / prior_attitude_deg: prior 1-sigma of the correction when P_pose is None.
+    """
+
+    angle_gate_deg: float = 4.0
+    distance_gate_px: float = 4.0
+    gate_sigma: float = 3.0
+    max_angle_gate_deg: float = 20.0
+    max_distance_gate_px: float = 60.0
+    min_overlap: float = 0.6
+    overlap_margin_px: float = 6.0
+    min_segment_px: float = 15.0
+    min_model_px: float = 15.0
+    ambiguity_ratio: float = 1.5
+    ambiguity_floor: float = 0.25
+    coverage_weight: float = 0.3
+    silhouette_min_px: float = 2.0
+    thick_edges: str = "skip"
+    sigma_px: float = 1.0
+    max_lines: int = 0
+    assignment: str = "hungarian"
+    exclude_tags: tuple = ()
+    refine_iterations: int = 2
+    refine_min_lines: int = 4
+    refine_keep_fraction: float = 0.8
+    huber_k: float = 2.0
+    prior_position_m: float = 0.05
+    prior_attitude_deg: float = 3.0
+
+    def __post_init__(self):
+        check_fields(
+            self,
+            (
+                "angle_gate_deg",
+                "distance_gate_px",
+                "gate_sigma",
+                "max_angle_gate_deg",
+                "max_distance_gate_px",
+                "min_overlap",
+                "overlap_margin_px",
+                "min_segment_px",
+                "min_model_px",
+                "ambiguity_ratio",
+                "ambiguity_floor",
+                "coverage_weight",
+                "silhouette_min_px",
+                "sigma_px",
+                "refine_keep_fraction",
+                "huber_k",
+                "prior_position_m",
+                "prior_attitude_deg",
+            ),
+            "TrackParams",
+        )
+        if self.sigma_px <= 0 or self.angle_gate_deg <= 0 or self.distance_gate_px <= 0:
+            raise InputError("TrackParams.sigma_px and the base gates must be > 0")
+        if self.thick_edges not in ("skip", "silhouettes"):
+            raise InputError(
+                f"TrackParams.thick_edges must be 'skip' or 'silhouettes', got {self.thick_edges!r}"
+            )
+        if self.assignment not in ("hungarian", "greedy"):
+            raise InputError(
+                f"TrackParams.assignment must be 'hungarian' or 'greedy', got {self.assignment!r}"
+            )
+        if int(self.max_lines) < 0 or int(self.refine_iterations) < 0:
+            raise InputError("TrackParams.max_lines and refine_iterations must be >= 0")
+        if self.huber_k <= 0 or self.prior_position_m <= 0 or self.prior_attitude_deg <= 0:
+            raise InputError("TrackParams.huber_k and the priors must be > 0")
