@@ -196,3 +196,37 @@ def test_run_set_option_overrides_fields_with_clear_errors(tmp_path):
         lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
         assert res.exit_code == 2 and len(lines) == 1 and word in lines[0], res.output
         assert not bad.exists()
+
+
+def test_loop_set_reaches_the_image_loop_options_and_names_bad_ones():
+    """`--loop-set KEY=VALUE` (run --images, montecarlo --images) sets ImageLoopParams fields,
+    dotted into its groups; an unknown key, a group or a bad value is one error line naming it."""
+    import pytest
+
+    from spacepose.analysis.image_campaign import image_jobs
+    from spacepose.errors import InputError
+    from spacepose.navigation.image_loop_params import ImageLoopParams, with_loop_overrides
+
+    p = with_loop_overrides(
+        ImageLoopParams(),
+        {"clutter_factor": 0, "tracker.track.sigma_px": 1.5, "filter_exclude_tags": ["antenna"]},
+    )
+    assert p.clutter_factor == 0 and p.tracker.track.sigma_px == 1.5
+    assert p.filter_exclude_tags == ("antenna",)
+    assert p.tracker.detect == ImageLoopParams().tracker.detect
+    for bad, what in (
+        ({"nope": 1}, "unknown image-loop option 'nope'"),
+        ({"tracker.track.nope": 1}, "TrackParams has"),
+        ({"tracker": 1}, "is a group"),
+        ({"tracker.track.sigma_px": -1}, "sigma_px"),
+    ):
+        with pytest.raises(InputError, match=what):
+            with_loop_overrides(ImageLoopParams(), bad)
+    jobs = image_jobs("roe3", 2, loop={"clutter_factor": 0})
+    assert all(j.spec()["meta"]["loop"] == {"clutter_factor": 0} for j in jobs)
+    with pytest.raises(InputError, match="unknown image-loop option"):
+        image_jobs("roe3", 2, loop={"nope": 1})
+    r = runner.invoke(app, ["run", "--loop-set", "clutter_factor=3"])
+    assert r.exit_code == 2 and "--loop-set needs --images" in r.output
+    r = runner.invoke(app, ["run", "--images", "--loop-set", "nope=3"])
+    assert r.exit_code == 2 and "unknown image-loop option 'nope'" in r.output

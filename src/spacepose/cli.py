@@ -193,6 +193,12 @@ def run(
     contact_sheet: bool = typer.Option(
         True, "--contact-sheet/--no-contact-sheet", help="with --images: write contact_sheet.png"
     ),
+    loop_set: list[str] = typer.Option(
+        [],
+        "--loop-set",
+        help="with --images: an image-loop option, repeatable: "
+        "--loop-set tracker.track.sigma_px=1.5 (ImageLoopParams, dotted for its groups)",
+    ),
 ):
     """Simulate truth, measurements and the navigation filter; write CSV/JSON/PNG and report.md.
 
@@ -215,6 +221,11 @@ def run(
         check_run(sc, seed)
         if every < 0:
             raise SpaceposeError(f"--every must be >= 0, got {every}")
+        if loop_set and not images:
+            raise SpaceposeError("--loop-set needs --images")
+        from .navigation.image_loop_params import ImageLoopParams, with_loop_overrides
+
+        params = with_loop_overrides(ImageLoopParams(), parse_sets(loop_set))
         out = check_output_dir(out or Path("runs") / (f"{sc.name}-images" if images else sc.name))
     except SpaceposeError as exc:
         _fail(exc)
@@ -229,6 +240,7 @@ def run(
             every=every,
             contact_sheet=contact_sheet,
             eclipses=not no_eclipse,
+            params=params,
         )
     try:
         with _progress() as bar:

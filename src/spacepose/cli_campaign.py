@@ -117,15 +117,23 @@ def montecarlo(
     ),
     earth: bool = typer.Option(False, "--earth", help="with --images: the physical Earth"),
     clutter: bool = typer.Option(False, "--clutter", help="with --images: Earth behind target"),
+    loop_set: list[str] = typer.Option(
+        [],
+        "--loop-set",
+        help="with --images: an image-loop option, repeatable: "
+        "--loop-set clutter_factor=0 (ImageLoopParams, dotted for its groups)",
+    ),
 ):
     """Monte Carlo over noise seeds and a-priori errors: error statistics and NEES consistency.
     With --images: the image loop per seed (first track, flips resolved, losses, steady state)."""
     from .analysis.montecarlo import montecarlo as run_mc
     from .cli import parse_sets
 
+    if loop_set and not images:
+        _fail(SpaceposeError("--loop-set needs --images"))
     if images:
         return _image_campaign(
-            scenario, seeds, workers, scheduler, out, window, set_, earth, clutter
+            scenario, seeds, workers, scheduler, out, window, set_, earth, clutter, loop_set
         )
     try:
         _positive("seeds", seeds)
@@ -162,7 +170,9 @@ def montecarlo(
     typer.echo(f"report: {res.files['md']}")
 
 
-def _image_campaign(scenario, seeds, workers, scheduler, out, window, set_, earth, clutter):
+def _image_campaign(
+    scenario, seeds, workers, scheduler, out, window, set_, earth, clutter, loop_set=()
+):
     """`montecarlo --images`: analysis.image_campaign with a progress bar."""
     from .analysis.image_campaign import image_campaign
     from .cli import parse_sets
@@ -175,10 +185,12 @@ def _image_campaign(scenario, seeds, workers, scheduler, out, window, set_, eart
     try:
         _positive("seeds", seeds)
         overrides = parse_sets(set_)
+        loop = parse_sets(loop_set)
         with _Bar("image-loop campaign") as bar:
             res = image_campaign(
-                scenario, seeds, out, sky, workers, scheduler, window, overrides or None, bar
-            )
+                scenario, seeds, out, sky, workers, scheduler, window, overrides or None, bar,
+                loop=loop or None,
+            )  # fmt: skip
     except CampaignError as exc:
         _fail(exc, 1)
     except SpaceposeError as exc:

@@ -20,11 +20,14 @@ def run_images_on(
     every: int = 0,
     contact_sheet: bool = True,
     eclipses: bool = True,
+    params=None,
 ):
-    """Run `analysis.image_run.run_images` on the Scenario `sc` with a progress bar and print the
-    headline figures; a SpaceposeError becomes one `error:` line and exit code 2."""
+    """Run `analysis.image_run.run_images` on the Scenario `sc` (with the ImageLoopParams
+    `params`, None: the defaults) with a progress bar and print the headline figures; a
+    SpaceposeError becomes one `error:` line and exit code 2."""
     from .analysis.image_run import run_images
     from .cli import _fail, _progress, _stage_callback, report_status
+    from .navigation.image_loop_params import ImageLoopParams
 
     try:
         out = out or Path("runs") / f"{sc.name}-images"
@@ -38,6 +41,7 @@ def run_images_on(
                 contact_sheet=contact_sheet,
                 progress=_stage_callback(bar),
                 eclipses=eclipses,
+                params=params or ImageLoopParams(),
             )
     except FilterDiverged as exc:
         _fail(exc, 1)

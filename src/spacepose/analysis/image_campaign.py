@@ -30,8 +30,15 @@ from .errors import steady_state_stats
 __all__ = ["ImageCampaignResult", "image_campaign", "image_jobs", "run_image_job"]
 
 
-def image_jobs(scenario, seeds: int, earth=False, window_s: float = 1000.0, overrides=None):
-    """One Job per seed (run ids ``images-<earth>-s<seed>``); `earth` as run_images."""
+def image_jobs(
+    scenario, seeds: int, earth=False, window_s: float = 1000.0, overrides=None, loop=None
+):
+    """One Job per seed (run ids ``images-<earth>-s<seed>``); `earth` as run_images; `loop`:
+    image-loop option overrides (`navigation.image_loop_params.with_loop_overrides`, checked
+    here; kept in each job so that a resume with other options is refused)."""
+    from ..navigation.image_loop_params import ImageLoopParams, with_loop_overrides
+
+    with_loop_overrides(ImageLoopParams(), loop)
     from ..simulation.scenario import load_scenario, with_overrides
 
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
@@ -46,7 +53,7 @@ def image_jobs(scenario, seeds: int, earth=False, window_s: float = 1000.0, over
             base + i,
             sc,
             window_s,
-            meta={"earth": earth, "kind": "images"},
+            meta={"earth": earth, "kind": "images", **({"loop": dict(loop)} if loop else {})},
         )
         for i in range(seeds)
     ]
@@ -57,6 +64,7 @@ def run_image_job(
 ) -> dict:
     """Worker function: one image-loop run -> its record (JSON-able). `initializer` /
     `initiator` replace the vision / initiation functions (tests)."""
+    from ..navigation.image_loop_params import ImageLoopParams, with_loop_overrides
     from ..simulation.scenario import with_overrides
     from .image_run import run_images
     from .run import settings_from_scenario
@@ -73,6 +81,7 @@ def run_image_job(
                 sc, None, earth=earth, seed=job.seed, truth=truth, contact_sheet=False,
                 compare_simulated=False, initializer=initializer, initiator=initiator,
                 window_s=float(job.window_s),
+                params=with_loop_overrides(ImageLoopParams(), job.meta.get("loop")),
             )  # fmt: skip
     except (NoPoseFound, FilterDiverged, np.linalg.LinAlgError) as exc:
         rec.update(status="no_track", error=f"{type(exc).__name__}: {exc}", converged=False)
@@ -285,11 +294,13 @@ def image_campaign(
     overrides: dict | None = None,
     progress=None,
     task: Callable | None = None,
+    loop: dict | None = None,
 ) -> ImageCampaignResult:
     """Run (or resume) `seeds` image-loop runs of `scenario` and write the aggregate
     (image_campaign.json, image_campaign.md) in `out_dir`. `task` replaces `run_image_job`
-    (e.g. a partial with stand-ins, serial `workers=0` only)."""
-    jobs = image_jobs(scenario, seeds, earth, window_s, overrides)
+    (e.g. a partial with stand-ins, serial `workers=0` only); `loop`: image-loop option
+    overrides (`image_jobs`)."""
+    jobs = image_jobs(scenario, seeds, earth, window_s, overrides, loop)
     records = run_campaign(
         jobs, out_dir, workers, scheduler_address, progress, task=task or run_image_job
     )

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, is_dataclass, replace
 
 from ..camera import Camera
 from ..errors import InputError
@@ -11,7 +11,7 @@ from ..simulation.camera_feed import FrameChecks, half_fov_diagonal_deg
 from ..vision.tracker import TrackerParams
 from .track_manager import ManagerParams
 
-__all__ = ["ImageLoopParams", "NullObserver"]
+__all__ = ["ImageLoopParams", "NullObserver", "with_loop_overrides"]
 
 
 @dataclass(frozen=True)
@@ -75,11 +75,15 @@ class ImageLoopParams:
         systematic 1 px offset, and the black-sky campaign is more honest with it; it is off
         because with the target partly out of the frame the antennae fix the range
         (docs/images_loop.md, "End-point sigma").
+    rival_asymmetry: a symmetric rival's fixes also carry the model's asymmetry as covariance
+        (`hypotheses.asymmetry_cov`, `vision.groups.symmetry_residual`: 2.4 cm and 3.5 deg for
+        Tango's z flip). Off: on fresh seeds 201-210 it changed one run of ten, for the worse (a
+        flip won a later hypothesis set and was tracked for 10 s; docs/images_loop.md).
     fading_probability: the filter's fading-memory test (FilterConfig.fading_probability) in
-        the image loop (None: the scenario's filter setting). The lines of rendered and real
-        images carry errors that persist from frame to frame (a panel's cell gap, a thin
-        antenna's side); a filter that took them as white noise was measured 3-5 cm off in
-        range under a 1.2 cm 3-sigma for 100 s after an initiation (docs/images_loop.md).
+        the image loop (None: the scenario's filter setting, off by default). Measured with
+        0.999 on fresh seeds 201-210 (docs/images_loop.md, "Fading memory"): black sky 9.6 %
+        of the tracking samples beyond 3 sigma against 7.6 %, a flip tracked 37 s instead of
+        10 s; with the Earth behind the target no change. Kept as an option.
     """
 
     tracker: TrackerParams = TrackerParams()
@@ -111,7 +115,8 @@ class ImageLoopParams:
     filter_exclude_tags: tuple = ()
     score_frames: int = 5
     min_track_score: float = 0.0
-    fading_probability: float | None = 0.999
+    rival_asymmetry: bool = False
+    fading_probability: float | None = None
 
     def __post_init__(self):
         if int(self.init_every) < 1 or int(self.min_hypothesis_frames) < 1:
@@ -141,3 +146,35 @@ class NullObserver:
 
     def image(self, k: int, image, segments) -> None:
         return None
+
+
+def with_loop_overrides(params: ImageLoopParams, overrides: dict | None) -> ImageLoopParams:
+    """`params` with dotted-key overrides, e.g. {"clutter_factor": 0, "tracker.track.sigma_px":
+    1.5, "manager.lost_after": 20} (the CLI's `--loop-set KEY=VALUE`). Lists become tuples; the
+    dataclasses check their own values. An unknown key is an InputError naming the valid ones."""
+    out = params
+    for key, value in (overrides or {}).items():
+        out = _set(out, str(key).split("."), value, str(key))
+    return out
+
+
+def _set(obj, path: list[str], value, key: str):
+    names = [f.name for f in fields(obj)]
+    head = path[0]
+    if head not in names:
+        raise InputError(
+            f"unknown image-loop option {key!r}: {type(obj).__name__} has {', '.join(names)}"
+        )
+    cur = getattr(obj, head)
+    if len(path) > 1:
+        if not is_dataclass(cur):
+            raise InputError(f"image-loop option {key!r}: {head} has no fields")
+        return replace(obj, **{head: _set(cur, path[1:], value, key)})
+    if is_dataclass(cur):
+        raise InputError(f"image-loop option {key!r} is a group: set one of its fields")
+    if isinstance(value, list):
+        value = tuple(value)
+    try:
+        return replace(obj, **{head: value})
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"image-loop option {key!r} = {value!r}: {exc}") from None

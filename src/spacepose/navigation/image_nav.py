@@ -67,7 +67,7 @@ from .hypotheses import (
     symmetric_fix,
     symmetric_pose,
 )
-from .image_loop_params import ImageLoopParams, NullObserver
+from .image_loop_params import ImageLoopParams, NullObserver, with_loop_overrides
 from .initiation import initiate
 from .mekf import (
     FilterConfig,
@@ -83,7 +83,14 @@ from .mekf import (
 from .monitor import TrackMonitor, monitor_update
 from .track_manager import Mode, ModeState, Quality, Reset, Update, step
 
-__all__ = ["CONFIRM", "ImageLoopParams", "ImageNavigator", "NullObserver", "symmetric_pose"]
+__all__ = [
+    "CONFIRM",
+    "ImageLoopParams",
+    "ImageNavigator",
+    "NullObserver",
+    "symmetric_pose",
+    "with_loop_overrides",
+]
 
 CONFIRM = "confirm"  # reported mode: TRACK with unresolved parallel filters (not tracking)
 
@@ -124,7 +131,10 @@ class ImageNavigator:
         c_sym, syms = model_symmetries(model)
         self.symmetry_centre = np.asarray(c_sym, float)
         self.symmetries = [
-            (np.asarray(A, float), asymmetry_cov(*symmetry_residual(model, A)))
+            (
+                np.asarray(A, float),
+                asymmetry_cov(*symmetry_residual(model, A)) if params.rival_asymmetry else None,
+            )
             for A, proper in syms
             if proper
         ]
@@ -140,6 +150,7 @@ class ImageNavigator:
                 "init_attempts", "init_failures", "initiations", "initiation_failures",
                 "lost_events", "hypothesis_sets", "hypotheses_resolved", "flips_resolved",
                 "switches", "reacquisitions", "ambiguous_sets", "symmetric_rivals", "merged",
+                "faded_updates",
             ),
             0,
         )  # fmt: skip
@@ -190,8 +201,10 @@ class ImageNavigator:
         return action
 
     def updated(self, t: float, stats: UpdateStats) -> None:
-        """The run's UpdateStats of an update this source asked for (the monitor's input)."""
+        """The run's UpdateStats of an update this source asked for (the monitor's input; the
+        updates whose prior the fading-memory test inflated are counted)."""
         monitor_update(self.monitor, t, stats.used, stats.n_rejected, stats.nis)
+        self.counts["faded_updates"] += int(getattr(stats, "fading", 1.0) > 1.0)
 
     # ---- quality of the frame, by mode -----------------------------------------------------
     def _quality(self, k, t, geom, state, frame, why, det, row):
