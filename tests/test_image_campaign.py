@@ -52,6 +52,10 @@ def test_image_campaign_records_aggregates_and_resumes(tmp_path):
     for r in res.records:
         acq = r["acquisition"]
         assert acq["first_lit_k"] >= 90 and 4 <= acq["frames_from_first_lit_to_track"] <= 30
+        # the penumbra: the target is fully lit ~14 s after the first lit frame
+        assert acq["first_fully_lit_k"] >= acq["first_lit_k"] + 5
+        assert acq["frames_from_fully_lit_to_track"] < acq["frames_from_first_lit_to_track"]
+        assert 1 <= acq["init_attempts_before_track"] <= acq["frames_from_first_lit_to_track"]
         assert r["tracking"]["lost_events"] == 0 and r["modes"]["track"] > 0.2
         assert r["position_error_m"]["rms_3d"] < 0.1 and r["runtime_s"]["total"] > 0
         # (the first 5 s of the track weigh the model's symmetric flip: mode "confirm")
@@ -62,6 +66,7 @@ def test_image_campaign_records_aggregates_and_resumes(tmp_path):
     s = res.summary
     assert s["n_runs"] == s["n_tracked"] == 2 and s["track_losses"]["max"] == 0
     assert s["frames_from_first_lit_to_track"]["n"] == 2
+    assert s["frames_from_fully_lit_to_track"]["n"] == s["init_attempts_before_track"]["n"] == 2
     # the stand-in gives no alternatives: each initiation weighs the model's symmetric flip
     assert s["flips_resolved"]["count"] == 2 and s["flips_resolved"]["switched_to_rival"] == 0
     assert all(r["tracking"]["symmetric_rivals"] == 1 for r in res.records)

@@ -567,6 +567,8 @@ def test_run_images_writes_outputs(roe3_window, tmp_path):
     acq = s["images"]["acquisition"]
     assert 5 <= acq["first_track_k"] == res.k0 <= 10  # >= 1 + 5 fixes - 1
     assert acq["first_lit_k"] == 1 and acq["frames_from_first_lit_to_track"] == res.k0 - 1
+    assert acq["first_fully_lit_k"] == 1 and acq["frames_from_fully_lit_to_track"] == res.k0 - 1
+    assert acq["init_attempts_before_track"] >= 1
     # the first min_hypothesis_frames after the initiation weigh the model's symmetric flip;
     # the glint's frames are coasted
     modes = s["images"]["modes"]

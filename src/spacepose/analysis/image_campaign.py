@@ -191,6 +191,12 @@ def aggregate(records: list[dict]) -> dict:
         ),
         "hypothesis_sets": len(res),
         "ambiguous_sets": sum(h.get("by") == "ambiguous" for h in res),
+        "frames_from_fully_lit_to_track": _stats(
+            [r["acquisition"].get("frames_from_fully_lit_to_track") for r in ok]
+        ),
+        "init_attempts_before_track": _stats(
+            [r["acquisition"].get("init_attempts_before_track") for r in ok]
+        ),
         "frames_from_first_lit_to_confirmed_track": _stats(
             [r["acquisition"].get("frames_from_first_lit_to_confirmed_track") for r in ok]
         ),
@@ -230,6 +236,10 @@ def _markdown(agg: dict, records: list[dict], title: str) -> str:
         "|---|---|",
         f"| frames from the first lit frame to the first track | "
         f"{f(agg['frames_from_first_lit_to_track'], 0)} |",
+        f"| the same from the first fully lit frame (illumination >= 0.9) | "
+        f"{f(agg['frames_from_fully_lit_to_track'], 0)} |",
+        f"| pose-initialization attempts before the first track | "
+        f"{f(agg['init_attempts_before_track'], 0)} |",
         f"| flips resolved (count {agg['flips_resolved']['count']}): after [s] | "
         f"{f(agg['flips_resolved']['after_s'], 0)} |",
         f"| track losses per run ({agg['runs_with_losses']} runs with any) | "

@@ -91,20 +91,35 @@ def _window_stats(t, e_t, e_r_deg, t_end, window_s):
     return s
 
 
+FULL_LIGHT = 0.9  # illumination of a "fully lit" frame (the penumbra has ended)
+
+
 def acquisition_figures(record, k0: int) -> dict:
     """First lit frame (illuminated, whatever the other conditions), first usable one, the
     first tracked step (k0: the filter starts) and how many measurement frames after the first
-    lit one it came; the first *confirmed* track (mode "track": no unresolved flip) likewise."""
-    lit = [r for r in record.rows if isinstance(r["illumination"], float) and r["illumination"] > 0]
+    lit one it came; the first *confirmed* track (mode "track": no unresolved flip) likewise.
+    The same from the first fully lit frame (illumination >= `FULL_LIGHT`: the end of the
+    penumbra, 14 s after the first lit frame on roe3), and the initialization attempts made
+    before the first track."""
+    ill = [r for r in record.rows if isinstance(r["illumination"], float)]
+    lit = [r for r in ill if r["illumination"] > 0]
+    full = [r for r in ill if r["illumination"] >= FULL_LIGHT]
     k_lit = int(lit[0]["k"]) if lit else None
+    k_full = int(full[0]["k"]) if full else None
     frames = sum(1 for r in record.rows if k_lit is not None and k_lit <= r["k"] < k0)
     conf = [int(r["k"]) for r in record.rows if r.get("mode") == "track"]
     k_conf = conf[0] if conf else None
+    attempts = sum(1 for r in record.rows if r["k"] < k0 and r.get("init_ms") not in (None, ""))
     return {
         "first_lit_k": k_lit,
         "first_lit_t_s": float(lit[0]["t_s"]) if lit else None,
+        "first_fully_lit_k": k_full,
         "first_track_k": int(k0),
         "frames_from_first_lit_to_track": frames if k_lit is not None else None,
+        "frames_from_fully_lit_to_track": None
+        if k_full is None
+        else sum(1 for r in record.rows if k_full <= r["k"] < k0),
+        "init_attempts_before_track": attempts,
         "first_confirmed_track_k": k_conf,
         "frames_from_first_lit_to_confirmed_track": None
         if k_lit is None or k_conf is None
