@@ -90,13 +90,14 @@ def _symmetric_nav(calls):
         symmetry_centre=np.asarray(c),
         config=None,
         inertia_prior=None,
-        counts={"symmetric_rivals": 0},
+        counts={"symmetric_rivals": 0, "correlated_initiations": 0},
     )
     nav._same = lambda a, b: ImageNavigator._same(nav, a, b)
+    nav._batch = lambda fixes, prior: ImageNavigator._batch(nav, fixes, prior)
 
     def initiator(fixes, config, prior, inertia_prior):
         calls.append(fixes)
-        return Initiation(state=object(), ok=True, chi2=1.0, dof=30, reason="")
+        return Initiation(state=object(), ok=True, chi2=30.0, dof=30, reason="")
 
     nav.initiator = initiator
     return nav
@@ -197,3 +198,28 @@ def test_filter_exclude_tags_leaves_those_lines_out_of_the_update_only():
     np.testing.assert_array_equal(cut.normals_c, full.normals_c[keep])
     np.testing.assert_array_equal(cut.variances, full.variances[keep])
     assert np.all(tags[np.asarray(cut.edge_index)] != "antenna")
+
+
+def test_an_initiation_whose_fixes_agree_too_well_counts_them_once():
+    """A batch residual chi-square below the lower 0.1 % quantile of its dof says the fixes'
+    errors are correlated (not the independent measurements the batch assumes): the initiated
+    ROE / attitude / rate covariance is scaled by the number of fixes; a typical chi-square,
+    or the option off, leaves it alone."""
+    from dataclasses import replace
+
+    from spacepose.navigation import ServicerGeometry, initialize_state
+    from spacepose.orbits import KeplerianElements
+
+    chief = KeplerianElements(7078100.0, 0.001, np.deg2rad(98.2), 0.0, 0.0, 0.3)
+    geom = ServicerGeometry(chief=chief, R_c_rtn=np.array([[0.0, 0, -1], [1, 0, 0], [0, -1, 0]]))
+    st = initialize_state(0.0, [1.0, 0, 0, 0], [0.0, 0.0, 4.0], geom)
+    for chi2, on, scaled in ((0.3, True, True), (25.0, True, False), (0.3, False, False)):
+        nav = SimpleNamespace(
+            p=replace(P, correlated_fixes=on), config=None, inertia_prior=None,
+            counts={"correlated_initiations": 0},
+            initiator=lambda f, c, p, i, chi2=chi2: Initiation(st, True, chi2, 30),
+        )  # fmt: skip
+        out = ImageNavigator._batch(nav, [None] * 5, None)
+        k = 5.0 if scaled else 1.0
+        np.testing.assert_allclose(out.state.P[:12, :12], k * st.P[:12, :12])
+        assert nav.counts["correlated_initiations"] == int(scaled)

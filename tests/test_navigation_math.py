@@ -337,7 +337,8 @@ def test_fading_factor_is_calibrated_and_makes_an_overconfident_update_honest():
     the same lines the faded prior's statistic is at its expectation, and the faded update's
     pose error lies inside its covariance (NEES below the 99 % chi-square bound of 6 dof)
     where the plain update's mostly does not (measured: 6 % against 89 % beyond)."""
-    from spacepose.navigation.mekf import _faded, fading_factor
+    from spacepose.navigation.mekf import fading_factor
+    from spacepose.navigation.mekf import scale_kinematic_covariance as _faded
 
     rng = np.random.default_rng(11)
     cfg = FilterConfig(fading_probability=0.99, fading_max=1e4)

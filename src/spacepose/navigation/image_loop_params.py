@@ -75,6 +75,11 @@ class ImageLoopParams:
         systematic 1 px offset, and the black-sky campaign is more honest with it; it is off
         because with the target partly out of the frame the antennae fix the range
         (docs/images_loop.md, "End-point sigma").
+    correlated_fixes / correlated_fixes_probability: an initiation whose residual chi-square
+        is below this lower-tail quantile of its dof has its kinematic covariance scaled by the
+        number of fixes (`ImageNavigator._batch`): the loop's initiations were measured at
+        chi-square 0.3-2 of 30 while the initiated range rate was 1-2 cm/s off under a few
+        mm/s (docs/images_loop.md, "Over-confidence after an initiation").
     rival_asymmetry: a symmetric rival's fixes also carry the model's asymmetry as covariance
         (`hypotheses.asymmetry_cov`, `vision.groups.symmetry_residual`: 2.4 cm and 3.5 deg for
         Tango's z flip). Off: on fresh seeds 201-210 it changed one run of ten, for the worse (a
@@ -115,6 +120,8 @@ class ImageLoopParams:
     filter_exclude_tags: tuple = ()
     score_frames: int = 5
     min_track_score: float = 0.0
+    correlated_fixes: bool = True
+    correlated_fixes_probability: float = 0.001
     rival_asymmetry: bool = False
     fading_probability: float | None = None
 
@@ -125,6 +132,8 @@ class ImageLoopParams:
             raise InputError("ImageLoopParams.max_hypothesis_frames must be >= the minimum")
         if int(self.initiate_fixes) < 2:
             raise InputError("ImageLoopParams.initiate_fixes must be >= 2")
+        if not 0 < self.correlated_fixes_probability < 1:
+            raise InputError("ImageLoopParams.correlated_fixes_probability must be in (0, 1)")
         if self.fading_probability is not None and not 0 <= self.fading_probability < 1:
             raise InputError("ImageLoopParams.fading_probability must be in [0, 1) or None")
 

@@ -43,6 +43,7 @@ from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
+from scipy.stats import chi2 as chi2_dist
 
 from ..camera import Camera, project_ideal
 from ..errors import InputError, SpaceposeError
@@ -78,6 +79,7 @@ from .mekf import (
     pose_covariance_camera,
     predict,
     predicted_pose,
+    scale_kinematic_covariance,
     update_lines,
 )
 from .monitor import TrackMonitor, monitor_update
@@ -150,7 +152,7 @@ class ImageNavigator:
                 "init_attempts", "init_failures", "initiations", "initiation_failures",
                 "lost_events", "hypothesis_sets", "hypotheses_resolved", "flips_resolved",
                 "switches", "reacquisitions", "ambiguous_sets", "symmetric_rivals", "merged",
-                "faded_updates",
+                "faded_updates", "correlated_initiations",
             ),
             0,
         )  # fmt: skip
@@ -318,7 +320,7 @@ class ImageNavigator:
                 continue
             fixes = c.fixes[-self.p.initiate_fixes :]
             prior = c.prior if c.prior is not None and c.prior.t <= fixes[0].t else None
-            ini = self.initiator(fixes, self.config, prior, self.inertia_prior)
+            ini = self._batch(fixes, prior)
             if ini.ok:
                 c.state = carry_inertia(ini.state, state)
                 if best is None or c.ll > best[0].ll:
@@ -332,7 +334,7 @@ class ImageNavigator:
             return Quality(hypotheses=len(alive))
         for o in alive:  # the others join the parallel filters with the fixes they have
             if o.state is None and len(o.fixes) >= 3:
-                r = self.initiator(o.fixes, self.config, None, self.inertia_prior)
+                r = self._batch(o.fixes, None)
                 o.state = carry_inertia(r.state, state) if r.ok else None
         c, ini = best
         alive += self._symmetric_rivals(c, alive, state)
@@ -340,6 +342,20 @@ class ImageNavigator:
         ini = replace(ini, state=c.state)  # with the inertia carried over
         row["init_result"] = f"initiated: chi2 {ini.chi2:.1f} / {ini.dof}"
         return Quality(hypotheses=len(alive), initiation=ini)
+
+    def _batch(self, fixes, prior):
+        """The initiator on these fixes; with `correlated_fixes`, a batch whose residual
+        chi-square falls below the lower `correlated_fixes_probability` quantile of its dof
+        (the fixes agree far better than their covariance says: each was refined from the
+        chain's own extrapolation, their errors are correlated) has the covariance of its ROE,
+        attitude and rate scaled by the number of fixes (their information counted once)."""
+        ini = self.initiator(fixes, self.config, prior, self.inertia_prior)
+        if not (ini.ok and self.p.correlated_fixes and ini.dof > 0):
+            return ini
+        if ini.chi2 >= chi2_dist.ppf(self.p.correlated_fixes_probability, ini.dof):
+            return ini
+        self.counts["correlated_initiations"] += 1
+        return replace(ini, state=scale_kinematic_covariance(ini.state, float(len(fixes))))
 
     def _symmetric_rivals(self, c: Chain, chains: list, state) -> list:
         """The initiated chain's fixes under each proper symmetry of the model that no chain
@@ -353,8 +369,7 @@ class ImageNavigator:
             fixes = [symmetric_fix(f, A, self.symmetry_centre, extra) for f in c.fixes]
             if any(self._same(fixes[-1], o.fixes[-1]) for o in chains + out):
                 continue
-            r = self.initiator(fixes[-self.p.initiate_fixes :], self.config, None,
-                               self.inertia_prior)  # fmt: skip
+            r = self._batch(fixes[-self.p.initiate_fixes :], None)
             if r.ok:
                 rank = len(chains) + len(out)
                 out.append(Chain(fixes, flip=True, rank=rank, state=carry_inertia(r.state, state)))

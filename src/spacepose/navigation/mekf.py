@@ -770,7 +770,7 @@ def update_lines(
         return state, UpdateStats() if stats is None else stats
     lam = fading_factor(state, geom, meas, config)
     if lam > 1.0:
-        state = _faded(state, lam)
+        state = scale_kinematic_covariance(state, lam)
     records = [] if state.adapt is not None else None
     x, P, used, st = _sequential_pass(
         state, geom, meas, config, np.zeros(state.n_err), None, records
@@ -853,7 +853,7 @@ def fading_factor(state: FilterState, geom: ServicerGeometry, meas: LineMeasurem
     return float(np.exp(hi))
 
 
-def _faded(state: FilterState, lam: float) -> FilterState:
+def scale_kinematic_covariance(state: FilterState, lam: float) -> FilterState:
     """The state with its ROE, attitude and rate covariance (the first 12 error states) scaled
     by lam, their cross-covariance with any further states (inertia) by sqrt(lam): D P D."""
     d = np.ones(state.n_err)
@@ -910,6 +910,7 @@ __all__ = [
     "NavigationFilter",
     "carry_inertia",
     "fading_factor",
+    "scale_kinematic_covariance",
     "ServicerGeometry",
     "UpdateStats",
     "initialize_state",
