@@ -77,9 +77,11 @@ class ImageLoopParams:
         (docs/images_loop.md, "End-point sigma").
     correlated_fixes / correlated_fixes_probability: an initiation whose residual chi-square
         is below this lower-tail quantile of its dof has its kinematic covariance scaled by the
-        number of fixes (`ImageNavigator._batch`): the loop's initiations were measured at
-        chi-square 0.3-2 of 30 while the initiated range rate was 1-2 cm/s off under a few
-        mm/s (docs/images_loop.md, "Over-confidence after an initiation").
+        number of fixes (`ImageNavigator._batch`): the loop's initiations end at chi-square
+        0.3-2 of 30. Off: it fixed the one silent run of the Earth campaign (seed 208) but on
+        the black sky one run of the first five tracked a rival 32 samples wrong and the
+        hypothesis sets took longer (docs/images_loop.md, "Over-confidence after an
+        initiation").
     rival_asymmetry: a symmetric rival's fixes also carry the model's asymmetry as covariance
         (`hypotheses.asymmetry_cov`, `vision.groups.symmetry_residual`: 2.4 cm and 3.5 deg for
         Tango's z flip). Off: on fresh seeds 201-210 it changed one run of ten, for the worse (a
@@ -120,7 +122,7 @@ class ImageLoopParams:
     filter_exclude_tags: tuple = ()
     score_frames: int = 5
     min_track_score: float = 0.0
-    correlated_fixes: bool = True
+    correlated_fixes: bool = False
     correlated_fixes_probability: float = 0.001
     rival_asymmetry: bool = False
     fading_probability: float | None = None
