@@ -416,12 +416,14 @@ def test_killed_run_leaves_a_consistent_folder(tmp_path):
             p.send_signal(sig)
             rc = p.wait(timeout=60)
         now = snapshot(out)
-        if rc == 130 and "complete and kept" not in log.read_text():
-            assert now == old, f"{sig!r} during {when}: folder changed"
-            assert "interrupted" in log.read_text()
+        text = log.read_text()
+        # the folder is all old or all new, never a mix, whenever the signal lands
+        assert set(now) == set(old), (rc, text)
+        if now == old:  # interrupted before the swap: it must say so (not exit 0)
+            assert rc != 0, f"{sig!r} during {when}: exit 0 but the old folder is left"
+            assert rc != 130 or "interrupted" in text, text
         else:  # finished (or swapped in) before the signal took effect: all new
-            assert set(now) == set(old), (rc, log.read_text())
-            assert all(now[f] != old[f] for f in ("summary.json", "errors.csv"))
+            assert all(now[f] != old[f] for f in ("summary.json", "errors.csv")), (rc, text)
             old = now
         no_partials(tmp_path)
 
