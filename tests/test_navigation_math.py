@@ -337,8 +337,7 @@ def test_fading_factor_is_calibrated_and_makes_an_overconfident_update_honest():
     the same lines the faded prior's statistic is at its expectation, and the faded update's
     pose error lies inside its covariance (NEES below the 99 % chi-square bound of 6 dof)
     where the plain update's mostly does not (measured: 6 % against 89 % beyond)."""
-    from spacepose.navigation.mekf import fading_factor
-    from spacepose.navigation.mekf import scale_kinematic_covariance as _faded
+    from spacepose.navigation.mekf import fading_factor, scale_kinematic_covariance
 
     rng = np.random.default_rng(11)
     cfg = FilterConfig(fading_probability=0.99, fading_max=1e4)
@@ -356,7 +355,8 @@ def test_fading_factor_is_calibrated_and_makes_an_overconfident_update_honest():
         detected += 1
         wide = replace(cfg, gate_sigma=1e3)
         lam_all = fading_factor(est, geom, meas, wide)
-        assert np.isclose(fading_factor(_faded(est, lam_all), geom, meas, wide), 1.0)
+        faded_prior = scale_kinematic_covariance(est, lam_all)
+        assert np.isclose(fading_factor(faded_prior, geom, meas, wide), 1.0)
         plain, _ = update_lines(est, geom, meas, FilterConfig())
         faded, st = update_lines(est, geom, meas, cfg)
         assert st.fading == lam

@@ -206,7 +206,7 @@ class ImageNavigator:
         """The run's UpdateStats of an update this source asked for (the monitor's input; the
         updates whose prior the fading-memory test inflated are counted)."""
         monitor_update(self.monitor, t, stats.used, stats.n_rejected, stats.nis)
-        self.counts["faded_updates"] += int(getattr(stats, "fading", 1.0) > 1.0)
+        self.counts["faded_updates"] += int(stats.fading > 1.0)
 
     # ---- quality of the frame, by mode -----------------------------------------------------
     def _quality(self, k, t, geom, state, frame, why, det, row):

@@ -577,6 +577,20 @@ def _apply_error(state: FilterState, x: np.ndarray) -> FilterState:
     )
 
 
+def _gate_d2(S2: np.ndarray, nu: np.ndarray):
+    """Squared Mahalanobis distance nu^T S2^-1 nu of 2-D innovations (..., 2) with covariances
+    (..., 2, 2), in closed form; inf where S2 is not positive definite (the per-line gate of
+    `_sequential_pass` and `fading_factor`)."""
+    det = S2[..., 0, 0] * S2[..., 1, 1] - S2[..., 0, 1] * S2[..., 1, 0]
+    q = (
+        S2[..., 1, 1] * nu[..., 0] ** 2
+        - 2 * S2[..., 0, 1] * nu[..., 0] * nu[..., 1]
+        + S2[..., 0, 0] * nu[..., 1] ** 2
+    )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(det > 0, q / np.where(det > 0, det, 1.0), np.inf)
+
+
 def _sequential_pass(
     prior: FilterState,
     geom: ServicerGeometry,
@@ -624,13 +638,7 @@ def _sequential_pass(
         var = meas.variances[k]
         if accept is None:
             # gate on the 2-D innovation of this line (chi-square, 2 dof) before using it
-            S2 = hk @ P @ hk.T
-            S2[0, 0] += var[0]
-            S2[1, 1] += var[1]
-            nu2 = zk - hk @ x
-            det = S2[0, 0] * S2[1, 1] - S2[0, 1] * S2[1, 0]
-            d2 = S2[1, 1] * nu2[0] ** 2 - 2 * S2[0, 1] * nu2[0] * nu2[1] + S2[0, 0] * nu2[1] ** 2
-            d2 = d2 / det if det > 0 else np.inf
+            d2 = _gate_d2(hk @ P @ hk.T + np.diag(var), zk - hk @ x)
             if not d2 <= 2.0 * gate2:
                 stats.rejected["gated"] += 1
                 continue
@@ -822,14 +830,8 @@ def fading_factor(state: FilterState, geom: ServicerGeometry, meas: LineMeasurem
     P = state.P
     HPH2 = np.einsum("kan,nm,kbm->kab", h, P, h)
     S2 = HPH2 + np.einsum("ka,ab->kab", meas.variances, np.eye(2))
-    det = S2[:, 0, 0] * S2[:, 1, 1] - S2[:, 0, 1] * S2[:, 1, 0]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d2 = (
-            S2[:, 1, 1] * z[:, 0] ** 2
-            - 2 * S2[:, 0, 1] * z[:, 0] * z[:, 1]
-            + S2[:, 0, 0] * z[:, 1] ** 2
-        ) / det
-    ok &= np.isfinite(d2) & (det > 0) & (d2 <= 2.0 * config.gate_sigma**2)
+    d2 = _gate_d2(S2, z)
+    ok &= np.isfinite(d2) & (d2 <= 2.0 * config.gate_sigma**2)
     if ok.sum() < 4:
         return 1.0
     ok[np.flatnonzero(ok)[np.argmax(d2[ok])]] = False  # not one (mis-associated) line's doing
