@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
+from spacepose.errors import InputError
 from spacepose.navigation.monitor import (
     MonitorConfig,
     TrackMonitor,
     monitor_covariance,
     monitor_update,
+    time_averaged_nis,
 )
 
 
@@ -49,6 +52,57 @@ def test_a_covariance_that_no_longer_knows_where_the_target_is_declares_it_lost(
 def test_a_healthy_window_is_not_lost():
     healthy = [(4, 0, [1.2, 0.7] * 4)] * 50 + [(3, 1, [2.0] * 6)] * 10
     assert not _feed(TrackMonitor(), healthy).lost
+
+
+def _consistent_epochs(rng, n, scalars, scale=1.0):
+    """Update epochs of a filter whose innovations are `scale`^0.5 x its prediction: per-scalar
+    NIS scale * chi-square(1)."""
+    return [(scalars // 2, 0, list(scale * rng.chisquare(1, scalars))) for _ in range(n)]
+
+
+def test_time_averaged_nis_fires_at_its_false_alarm_rate_and_catches_inconsistency():
+    """On consistent innovations the 5-epoch test fires at ~nis_alpha per epoch (it needs no
+    full 60-epoch window); on innovations whose variance is twice the filter's prediction (3
+    sigma bounds too tight by 1.4x) it fires within a few epochs; off by default."""
+    cfg = MonitorConfig(nis_window=5, nis_alpha=0.01)
+    rng = np.random.default_rng(3)
+    alarms = epochs = 0
+    mon = TrackMonitor(cfg)
+    for k, (u, r, nis) in enumerate(_consistent_epochs(rng, 6000, 12)):
+        monitor_update(mon, float(k), u, r, nis)
+        epochs += len(mon.window) >= cfg.nis_window
+        if mon.lost:
+            assert "time-averaged NIS" in mon.reason and "3-sigma" in mon.reason
+            alarms += 1
+            mon = TrackMonitor(cfg)
+    assert 0.4 * cfg.nis_alpha < alarms / epochs < 1.8 * cfg.nis_alpha, alarms / epochs
+    first = []
+    for _ in range(40):
+        mon = _feed(TrackMonitor(cfg), _consistent_epochs(rng, 30, 12, scale=2.0))
+        assert mon.lost
+        first.append(mon.lost_at_s + 1)
+    assert np.median(first) <= 8
+    assert not _feed(TrackMonitor(), _consistent_epochs(rng, 30, 12, scale=2.0)).lost  # off
+
+
+def test_time_averaged_nis_sum_and_bound():
+    mon = _feed(TrackMonitor(MonitorConfig(nis_window=3)), [(2, 0, [1.0] * 4)] * 2)
+    assert np.isnan(time_averaged_nis(mon)[0]) and not mon.lost  # the window is not full
+    _feed(mon, [(2, 0, [1.0] * 4)])
+    s, bound, beyond = time_averaged_nis(mon)
+    assert s == 12.0 and bound == pytest.approx(chi2.ppf(0.999, 12)) and not beyond
+    assert _feed(TrackMonitor(MonitorConfig(nis_window=3)), [(2, 0, [4.0] * 4)] * 3).lost
+    # an epoch without accepted lines adds no dof; NaN counts as beyond
+    assert not time_averaged_nis(
+        _feed(TrackMonitor(MonitorConfig(nis_window=2)), [(0, 3, [])] * 2)
+    )[2]
+    assert _feed(TrackMonitor(MonitorConfig(nis_window=1)), [(1, 0, [float("nan")] * 2)]).lost
+    with pytest.raises(InputError, match="nis_window"):
+        MonitorConfig(nis_window=-1)
+    with pytest.raises(InputError, match="nis_window"):
+        MonitorConfig(window_epochs=10, nis_window=11)
+    with pytest.raises(InputError, match="nis_alpha"):
+        MonitorConfig(nis_alpha=0.0)
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from ..camera import Camera
 from ..errors import InputError
 from ..simulation.camera_feed import FrameChecks, half_fov_diagonal_deg
 from ..vision.tracker import TrackerParams
+from .monitor import MonitorConfig
 from .track_manager import ManagerParams
 
 __all__ = ["ImageLoopParams", "NullObserver", "with_loop_overrides"]
@@ -19,8 +20,13 @@ class ImageLoopParams:
     """Image-in-the-loop options (the defaults are the tuned values of docs/images_loop.md).
 
     tracker: detection, association, pose initialisation and validation (TrackerParams);
-    manager: the track manager's lost-track rules (ManagerParams); frames: when a frame is
-        unusable (FrameChecks; half_fov_deg None: from the camera).
+    manager: the track manager's lost-track rules (ManagerParams); monitor: the divergence
+        monitor of every track (MonitorConfig; here with the time-averaged NIS test over the
+        last 5 updates at a 1e-3 false-alarm probability: a track whose innovations its own
+        covariance does not explain is lost); nis_innovations: whose innovations that test
+        weighs: "filter" (the scalars the filter's update accepted, after its gate) or
+        "tracker" (every line the tracker associated, at the prediction); frames: when a
+        frame is unusable (FrameChecks; half_fov_deg None: from the camera).
     max_sigma_pos_m / max_sigma_att_deg: predicted 1-sigma (largest axis) above either -> lost
         (the linearised update is not trusted that far from its prediction).
     reacquire_sigma_pos_m / reacquire_sigma_att_deg: in ACQUIRE with a coasted state, the
@@ -95,6 +101,8 @@ class ImageLoopParams:
 
     tracker: TrackerParams = TrackerParams()
     manager: ManagerParams = ManagerParams()
+    monitor: MonitorConfig = MonitorConfig(nis_window=5, nis_alpha=1e-3)
+    nis_innovations: str = "filter"
     frames: FrameChecks = FrameChecks(half_fov_deg=None)
     max_sigma_pos_m: float = 0.3
     max_sigma_att_deg: float = 15.0
@@ -132,6 +140,8 @@ class ImageLoopParams:
             raise InputError("ImageLoopParams.init_every and min_hypothesis_frames must be >= 1")
         if int(self.max_hypothesis_frames) < int(self.min_hypothesis_frames):
             raise InputError("ImageLoopParams.max_hypothesis_frames must be >= the minimum")
+        if self.nis_innovations not in ("filter", "tracker"):
+            raise InputError('ImageLoopParams.nis_innovations must be "filter" or "tracker"')
         if int(self.initiate_fixes) < 2:
             raise InputError("ImageLoopParams.initiate_fixes must be >= 2")
         if not 0 < self.correlated_fixes_probability < 1:

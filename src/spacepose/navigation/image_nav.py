@@ -82,7 +82,7 @@ from .mekf import (
     scale_kinematic_covariance,
     update_lines,
 )
-from .monitor import TrackMonitor, monitor_update
+from .monitor import MonitorConfig, TrackMonitor, monitor_update
 from .track_manager import Mode, ModeState, Quality, Reset, Update, step
 
 __all__ = [
@@ -143,7 +143,7 @@ class ImageNavigator:
         self.mode = ModeState(Mode(mode))
         self.chains: list[Chain] = []
         self.bank: HypothesisSet | None = None
-        self.monitor = TrackMonitor()
+        self.monitor = self._new_monitor()
         self.modes: list[tuple[int, str]] = []  # (step, mode after the frame)
         self.acquired = False
         self.since_init = 10**9
@@ -201,6 +201,18 @@ class ImageNavigator:
         self._row = row if isinstance(action, Update) else None
         self._t_return = time.perf_counter()
         return action
+
+    def _new_monitor(self) -> TrackMonitor:
+        """The divergence monitor of a new track; with nis_innovations "tracker" its
+        time-averaged NIS test weighs the tracker's associations instead (`_track`)."""
+        if self.p.nis_innovations == "filter":
+            return TrackMonitor(self.p.monitor)
+        c = self.p.monitor
+        self.assoc_monitor = TrackMonitor(
+            MonitorConfig(window_epochs=max(c.nis_window, 1), nis_window=c.nis_window,
+                          nis_alpha=c.nis_alpha, max_mean_nis=math.inf, min_lines=10**9)
+        )  # fmt: skip
+        return TrackMonitor(replace(c, nis_window=0))
 
     def updated(self, t: float, stats: UpdateStats) -> None:
         """The run's UpdateStats of an update this source asked for (the monitor's input; the
@@ -406,6 +418,11 @@ class ImageNavigator:
             # the gates is likely clutter, so the frame is not used (coast)
             self._coast_rivals(t, geom)
             return Quality(frame="cluttered", monitor_lost=self.monitor.lost), None
+        if self.p.nis_innovations == "tracker" and len(a) >= self.mp.min_lines:
+            monitor_update(self.assoc_monitor, t, len(a), 0, np.repeat(a.nis, 2))
+            if self.assoc_monitor.lost and not self.monitor.lost:
+                self.monitor.lost_at_s = self.assoc_monitor.lost_at_s
+                self.monitor.reason = self.assoc_monitor.reason
         switch, ambiguous = self._hypothesis_test(k, t, geom, det, res, frame)
         row["track_score"] = res.log_likelihood
         n = self.p.score_frames
@@ -577,7 +594,7 @@ class ImageNavigator:
         if isinstance(action, Reset) or m is not Mode.TRACK:
             self.scores = []
         if isinstance(action, Reset):
-            self.monitor = TrackMonitor()
+            self.monitor = self._new_monitor()
             self.acquired = True
             if before is Mode.INITIATE:
                 self._start_bank(k, t, geom, quality)

@@ -16,6 +16,16 @@ lost when
   `max_sigma_range_fraction` of the range: it no longer knows where the target is, whatever
   its innovations say (a long coast, or a covariance blown up by the adaptive noise).
 
+- (`nis_window` > 0, the image loop's setting) the **time-averaged NIS** of the last
+  `nis_window` update epochs exceeds its chi-square bound: for a consistent filter the
+  innovations of successive epochs are independent and the sum of the per-scalar NIS of the
+  accepted lines over the window is chi-square with as many dof as scalars (Bar-Shalom, Li &
+  Kirubarajan 2001, sec. 5.4.2); beyond its upper `1 - nis_alpha` quantile the filter's own
+  covariance does not explain its innovations, so its 3-sigma bounds do not hold, whatever
+  the estimate is. This test needs no full 60-epoch window (an image-loop track starts from a
+  batch initiation, not from the paper's a-priori errors); it is off (0) for the simulated
+  runs, whose damped IEKF absorbs the paper's 1 m/s a-priori error through large innovations.
+
 An innovation-bias test is not made: the decorrelated scalar directions of a line's noise are
 eigenvectors whose sign is arbitrary from one epoch to the next, so a mean signed innovation
 carries no information.
@@ -29,7 +39,17 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-__all__ = ["MonitorConfig", "TrackMonitor", "monitor_covariance", "monitor_update"]
+from scipy.stats import chi2 as chi2_dist
+
+from ..errors import InputError
+
+__all__ = [
+    "MonitorConfig",
+    "TrackMonitor",
+    "monitor_covariance",
+    "monitor_update",
+    "time_averaged_nis",
+]
 
 
 @dataclass(frozen=True)
@@ -40,6 +60,14 @@ class MonitorConfig:
     min_scalars: int = 60
     max_mean_nis: float = 5.0
     max_sigma_range_fraction: float = 0.25
+    nis_window: int = 0
+    nis_alpha: float = 1e-3
+
+    def __post_init__(self):
+        if int(self.nis_window) < 0 or int(self.nis_window) > int(self.window_epochs):
+            raise InputError("MonitorConfig.nis_window must be in [0, window_epochs] (0 = off)")
+        if not 0.0 < float(self.nis_alpha) < 1.0:
+            raise InputError("MonitorConfig.nis_alpha must be in (0, 1)")
 
 
 @dataclass
@@ -65,6 +93,16 @@ def monitor_update(mon: TrackMonitor, t: float, used: int, rejected: int, nis) -
     mon.window.append((int(used), int(rejected), float(sum(nis)), len(nis)))
     while len(mon.window) > c.window_epochs:
         mon.window.popleft()
+    s, bound, beyond = time_averaged_nis(mon)
+    if beyond:
+        mon.lost_at_s, mon.reason = (
+            float(t),
+            (
+                f"time-averaged NIS {s:.0f} of the last {c.nis_window} updates above its "
+                f"{1 - c.nis_alpha:.1%} bound {bound:.0f} (the 3-sigma bounds do not hold)"
+            ),
+        )
+        return mon
     if len(mon.window) < c.window_epochs:
         return mon  # no verdict on a partial window (the convergence transient)
     u = sum(w[0] for w in mon.window)
@@ -82,6 +120,20 @@ def monitor_update(mon: TrackMonitor, t: float, used: int, rejected: int, nis) -
             (f"mean NIS per scalar {s / m:.1f} over the last {m} scalars (> {c.max_mean_nis:g})"),
         )
     return mon
+
+
+def time_averaged_nis(mon: TrackMonitor) -> tuple[float, float, bool]:
+    """(sum of the per-scalar NIS of the last `nis_window` update epochs, its chi-square bound
+    at 1 - nis_alpha for as many dof as scalars, whether the sum is beyond it); (nan, nan,
+    False) when the test is off, the window is not full or it holds no scalar."""
+    c = mon.config
+    last = list(mon.window)[-c.nis_window :] if c.nis_window > 0 else []
+    m = sum(w[3] for w in last)
+    if len(last) < c.nis_window or c.nis_window == 0 or m == 0:
+        return float("nan"), float("nan"), False
+    s = float(sum(w[2] for w in last))
+    bound = float(chi2_dist.ppf(1.0 - c.nis_alpha, m))
+    return s, bound, not (s <= bound)  # NaN counts as beyond
 
 
 def monitor_covariance(mon: TrackMonitor, t: float, sigma_pos_3d: float, range_m: float):
