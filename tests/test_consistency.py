@@ -24,7 +24,7 @@ with the inertial rate, Keplerian ROE dynamics, iterated update.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -132,9 +132,12 @@ def two_body_run(
     sigma_px: float = 2.0,
     n_lines: int = 4,
     mount: Mount = IDENTITY_MOUNT,
+    scale_sigma: float = 0.0,
 ) -> dict:
     """One seeded closed loop; per step the posterior NEES of the 12-D error state, of its ROE
-    block (6) and of the 6-D camera pose, the NIS of every scalar update and the pose error."""
+    block (6) and of the 6-D camera pose, the NIS of every scalar update and the pose error.
+    `scale_sigma`: each step's lines are seen at (1 + s) times the true position, s ~ N(0,
+    scale_sigma^2) drawn per step (an error common to the lines of a frame)."""
     rng = np.random.default_rng([seed, 15])
     q_acc, q_alpha = config.accel_noise_m_s2**2, config.alpha_noise_rad_s2**2
     chief = CHIEF0
@@ -178,7 +181,8 @@ def two_body_run(
         geom, roe, q_s_t, q_c_t, t_c = _truth_view(chief, deputy, q_i_t, mount)
         # filter
         est = predict(est, geom_prev, dt, config)
-        est, stats = update_lines(est, geom, _lines(rng, q_c_t, t_c, sigma_px, n_lines), config)
+        t_seen = t_c * (1.0 + scale_sigma * rng.normal()) if scale_sigma > 0 else t_c
+        est, stats = update_lines(est, geom, _lines(rng, q_c_t, t_seen, sigma_px, n_lines), config)
         out["nis"].extend(stats.nis)
         a_err = rot.mrp_from_quat(rot.quat_multiply(rot.quat_conj(est.q_s_t), q_s_t))
         x = np.r_[est.a_ref * (roe - est.roe), a_err, w_t - est.omega_t]
@@ -329,3 +333,17 @@ def test_covariance_stays_positive_definite_without_the_repair(monkeypatch):
     res = two_body_run(7, n_steps=30)
     assert np.all(np.isfinite(res["nees"]))
     assert repaired == []
+
+
+def test_a_range_scale_error_common_to_a_frame_is_consistent_only_when_modelled():
+    """Lines of each frame seen at (1 + s) times the true position, s ~ N(0, 1.5 %^2) per
+    frame (at 10 m: 15 cm, ~1.5 px at the model's edges, beside 1 px of end-point noise):
+    with FilterConfig.line_scale_sigma = 1.5 % the camera-pose ANEES is inside its two-sided
+    band; taken as white line noise alone the filter is over-confident."""
+    kw = dict(n_steps=40, sigma_px=1.0, n_lines=6, scale_sigma=0.015)
+    seeds = range(100, 110)
+    band = chi2_band(len(seeds), 6)
+    modelled = campaign(seeds, config=replace(CONFIG, line_scale_sigma=0.015), **kw)
+    _assert_inside(float(modelled["nees_pose"].mean()), band, "ANEES (pose, scale modelled)")
+    white = campaign(seeds, **kw)
+    assert float(white["nees_pose"].mean()) > band[1]

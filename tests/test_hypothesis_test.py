@@ -1,4 +1,4 @@
-"""The resolution rule of the image loop's parallel filters (navigation.image_nav): the line
+"""The resolution rule of the image loop's parallel filters (navigation.hypotheses): the line
 log-likelihood and the edge evidence must agree (ImageLoopParams.llr_threshold, edge_margin,
 edge_veto, edge_min_px). One row per case: the chains' log-likelihoods, each rival's edge
 margin over the lead (None: not measured), and the expected winner (index) and test."""
@@ -14,8 +14,11 @@ import pytest
 from spacepose.models import load_wireframe
 from spacepose.navigation.hypotheses import (
     Chain,
+    HypothesisSet,
+    agreed_winner,
     asymmetry_cov,
     pose_fix,
+    resolution_info,
     symmetric_fix,
     symmetric_pose,
 )
@@ -27,6 +30,10 @@ from spacepose.vision.tracker import pose_distance
 
 P = ImageLoopParams()
 T = P.llr_threshold
+
+
+def _winner(chains):
+    return agreed_winner(chains, P.llr_threshold, P.edge_margin, P.edge_veto, P.edge_min_px)
 
 
 def _chains(lls, margins):
@@ -63,21 +70,35 @@ CASES = [
 @pytest.mark.parametrize("lls, margins, winner, by", CASES)
 def test_the_two_tests_must_agree(lls, margins, winner, by):
     chains = _chains(lls, margins)
-    nav = SimpleNamespace(p=P)
-    win, how = ImageNavigator._agreed_winner(nav, chains)
+    win, how = _winner(chains)
     assert (None if win is None else chains.index(win)) == winner
     assert how == by
+    # the navigator decides with the same rule and its own parameters
+    assert ImageNavigator._agreed_winner(SimpleNamespace(p=P), chains) == (win, how)
+
+
+def test_resolution_info_reports_the_set():
+    chains = _chains((0.0, T + 2, 1.0), (0.25, None))
+    chains[1].rank, chains[1].flip = 2, True
+    info = resolution_info(HypothesisSet(chains, 100.0, 7, True), chains[1], "lines", 107.0,
+                           P.edge_min_px)  # fmt: skip
+    assert info["hypotheses"] == 3 and info["after_s"] == 7.0 and info["frames"] == 7
+    assert info["llr"] == pytest.approx(T + 1.0) and info["edge_margins"] == [0.25, None]
+    assert info["switched"] and info["winner_flip"] and info["winner_rank"] == 2
+    assert info["flip_involved"] and info["by"] == "lines"
+    alone = resolution_info(HypothesisSet(chains[:1], 0.0, 1), None, "ambiguous", 1.0, 200.0)
+    assert alone["llr"] == math.inf and not alone["switched"] and alone["winner_rank"] is None
 
 
 def test_edge_margin_needs_enough_discriminative_length():
     c = Chain([], ll=1.0, edge_net=0.25 * P.edge_min_px, edge_w=P.edge_min_px / 2)
     lead = Chain([], ll=0.0)
-    win, how = ImageNavigator._agreed_winner(SimpleNamespace(p=P), [lead, c])
+    win, how = _winner([lead, c])
     assert math.isclose(c.edge_margin, 0.5)
     assert win is None and how == ""  # margin 0.5 on too little length: nothing decided
     c.edge_w = P.edge_min_px
     c.edge_net = 0.5 * c.edge_w
-    win, how = ImageNavigator._agreed_winner(SimpleNamespace(p=P), [lead, c])
+    win, how = _winner([lead, c])
     assert win is c and how == "edges"
     assert P.edge_veto < P.edge_margin
 

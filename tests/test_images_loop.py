@@ -35,6 +35,7 @@ from spacepose.camera import Camera, load_camera
 from spacepose.errors import InputError, NoPoseFound
 from spacepose.models import load_mesh, load_wireframe
 from spacepose.navigation import initialize_state, predicted_pose
+from spacepose.navigation.monitor import MonitorConfig
 from spacepose.navigation.track_manager import ManagerParams, Reset, Skip
 from spacepose.render import EarthView, render
 from spacepose.rotations import (
@@ -497,7 +498,10 @@ def test_acquisition_skips_unusable_frames_and_counts_failures(roe3_window, mode
         return type("P", (), {"q_c_t": tr.q_c_t[k], "t_c": tr.t_c[k]})()
 
     rec = FrameRecorder()
-    p = replace(ImageLoopParams(), initiate_fixes=4)
+    # the stand-in initiator's finite-difference state is not consistent (its first updates'
+    # NIS reach 4 per scalar): the time-averaged NIS test, tested on its own
+    # (tests/test_monitor.py), would end its track; this test counts the acquisition
+    p = replace(ImageLoopParams(), initiate_fixes=4, monitor=MonitorConfig(nis_window=0))
     nav = ImageNavigator(
         frames, model, cam, tr.t_s, settings.filter, p, rec, stand_in_initializer,
         stand_in_initiator, settings.inertia_prior,

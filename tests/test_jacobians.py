@@ -264,6 +264,23 @@ def case_mekf_measurement(rng, mounted: bool = False):
     return H.reshape(-1, state.n_err), central(normals, state.n_err, steps), 1e-6
 
 
+def case_mekf_measurement_scale(rng):
+    """measurement_jacobian with the update's range-scale error s (FilterConfig.
+    line_scale_sigma): the lines modelled at (1 + s) t_c, dN/d[x_err, s] at s = 0.003."""
+    state, geom = _filter_state(rng, True)
+    p1, p2 = rng.uniform(-0.4, 0.4, (6, 3)), rng.uniform(-0.4, 0.4, (6, 3))
+    s0, n = 0.003, state.n_err
+    N, H, _ = measurement_jacobian(state, geom, p1, p2, scale=s0)
+
+    def normals(xa):
+        q_c_t, t_c = predicted_pose(_apply_error(state, xa[:n]), geom)
+        return predict_normals(rot.dcm_from_quat(q_c_t), (1 + s0 + xa[n]) * t_c, p1, p2)[0]
+
+    np.testing.assert_allclose(N, normals(np.zeros(n + 1)), atol=1e-12)
+    steps = np.r_[np.full(6, 1e-4), np.full(6, 1e-6), 1e-6]
+    return H.reshape(-1, n + 1), central(normals, n + 1, steps), 1e-6
+
+
 def case_mekf_predict_covariance(rng):
     """predict's covariance P+ = F P F^T with F the central-difference Jacobian of predict's own
     state propagation (12-D error, correlations included; no STM code), each entry relative to
@@ -515,6 +532,7 @@ CASES = {
     "lines.line_normals_from_pixels dn/duv": case_lines_pixel_noise,
     "mekf.measurement_jacobian": case_mekf_measurement,
     "mekf.measurement_jacobian (mounted camera)": lambda rng: case_mekf_measurement(rng, True),
+    "mekf.measurement_jacobian (range-scale column)": case_mekf_measurement_scale,
     "mekf.predict covariance (F P F^T)": case_mekf_predict_covariance,
     "orbits.roe_to_rtn_matrix": case_roe_to_rtn_matrix,
     "orbits.stm_keplerian": case_stm_keplerian,

@@ -3,6 +3,7 @@ parallel filters, and the model-symmetric poses that start rivals (`ImageNavigat
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,6 +24,8 @@ from .mekf import FilterState, ServicerGeometry
 __all__ = [
     "Chain",
     "HypothesisSet",
+    "agreed_winner",
+    "resolution_info",
     "asymmetry_cov",
     "extrapolate",
     "pose_fix",
@@ -67,6 +70,67 @@ class HypothesisSet:
     t0: float = 0.0
     frames: int = 0
     had_flip: bool = False
+
+
+def agreed_winner(chains, llr_threshold, edge_margin, edge_veto, edge_min_px) -> tuple:
+    """The hypothesis both tests accept among the parallel filters [lead, rivals...]: (chain,
+    "lines" / "edges" / "alone") or (None, ""). A candidate wins on the lines when it leads
+    every other by llr_threshold in cumulative log-likelihood and is not behind by edge_veto on
+    the edges; on the edges when it leads by edge_margin over every other and is not behind by
+    llr_threshold on the lines (ImageLoopParams). Edge margins are measured rival vs lead only
+    (two rivals are not compared), once edge_min_px of discriminating edges were seen."""
+    if len(chains) == 1:
+        return chains[0], "alone"
+    lead = chains[0]
+
+    def edge(a, b) -> float | None:  # a's edge margin over b
+        if a is b:
+            return 0.0
+        c, sign = (a, 1.0) if b is lead else (b, -1.0) if a is lead else (None, 0.0)
+        m = None if c is None else c.measured_margin(edge_min_px)
+        return None if m is None else sign * m
+
+    for cand in sorted(chains, key=lambda c: -c.ll):
+        others = [o for o in chains if o is not cand]
+        ll_lead = min(cand.ll - o.ll for o in others)
+        ll_behind = max(o.ll - cand.ll for o in others)
+        known = [m for m in (edge(cand, o) for o in others) if m is not None]
+        edge_behind = any(m <= -edge_veto for m in known)
+        own = cand.measured_margin(edge_min_px)
+        if cand is not lead and (own is None or own < edge_veto):
+            # a rival displaces the lead only when the edges favour it beyond the
+            # indifference zone: where the edges cannot tell a pose from its flip, the
+            # lines cannot either (they differ on the same parts); their difference is then
+            # the two filters' convergence (on a target partly out of the frame the lines
+            # gave a poorly initiated lead's flip log(100) with the edges at -0.03 to +0.02)
+            edge_behind = True
+        edge_lead = len(known) == len(others) and all(m >= edge_margin for m in known)
+        if ll_lead >= llr_threshold and not edge_behind:
+            return cand, "lines"
+        if edge_lead and ll_behind < llr_threshold:
+            return cand, "edges"
+    return None, ""
+
+
+def resolution_info(b: HypothesisSet, win, by: str, t: float, edge_min_px: float) -> dict:
+    """The figures of a hypothesis set's resolution (the `hypotheses_resolved` / `ambiguous`
+    event): its size, time and frames, the log-likelihood ratio of the best two, the rivals'
+    edge margins, how it was decided and whether a flip was involved or won."""
+    lls = sorted((c.ll for c in b.chains), reverse=True)
+    return dict(
+        hypotheses=len(b.chains),
+        after_s=t - b.t0,
+        frames=b.frames,
+        llr=float(lls[0] - lls[1]) if len(lls) > 1 else math.inf,
+        edge_margins=[
+            None if c.edge_w < edge_min_px else round(c.edge_margin, 3) for c in b.chains[1:]
+        ],
+        by=by,
+        flip_involved=b.had_flip,
+        winner_rank=None if win is None else win.rank,
+        winner_flip=None if win is None else win.flip,
+        switched=win is not None and win is not b.chains[0],
+    )
 
 
 def pose_fix(t, q_c_t, t_c, cov, geom) -> PoseFix:

@@ -24,9 +24,20 @@ class ImageLoopParams:
         monitor of every track (MonitorConfig; here with the time-averaged NIS test over the
         last 5 updates at a 1e-3 false-alarm probability: a track whose innovations its own
         covariance does not explain is lost); nis_innovations: whose innovations that test
-        weighs: "filter" (the scalars the filter's update accepted, after its gate) or
-        "tracker" (every line the tracker associated, at the prediction); frames: when a
+        weighs: "tracker" (every line the tracker associated, at the prediction and its
+        covariance: also the lines the filter's gate would reject, which a wrong pose
+        produces) or "filter" (the scalars the filter's update accepted; on the development
+        and 201-210 seeds it left 33 wrong samples where "tracker" left 9); frames: when a
         frame is unusable (FrameChecks; half_fov_deg None: from the camera).
+    line_bias_sigma / line_bias_tau_s: the one-frame range error of the detected lines as a
+        first-order Gauss-Markov process (fraction of the range, correlation time): the range
+        of a one-frame fit at the true pose wanders by -4 to +10 mm at 3.6 m over ~10 s
+        (docs/images_loop.md). The filter takes it as the range-scale error common to the
+        lines of each update (FilterConfig.line_scale_sigma) at its white-equivalent level
+        `line_scale_sigma(interval_s)`, so that the rate it infers from many frames is not
+        over-confident; sigma 0 = off (with 0.001 the range 3-sigma of development seed 203
+        grew 1.3x and its samples beyond 3 sigma went from 45 to 44; seed 101 then kept a
+        wrong track 53 samples that the NIS test had ended: not kept).
     max_sigma_pos_m / max_sigma_att_deg: predicted 1-sigma (largest axis) above either -> lost
         (the linearised update is not trusted that far from its prediction).
     reacquire_sigma_pos_m / reacquire_sigma_att_deg: in ACQUIRE with a coasted state, the
@@ -102,7 +113,9 @@ class ImageLoopParams:
     tracker: TrackerParams = TrackerParams()
     manager: ManagerParams = ManagerParams()
     monitor: MonitorConfig = MonitorConfig(nis_window=5, nis_alpha=1e-3)
-    nis_innovations: str = "filter"
+    nis_innovations: str = "tracker"
+    line_bias_sigma: float = 0.0
+    line_bias_tau_s: float = 10.0
     frames: FrameChecks = FrameChecks(half_fov_deg=None)
     max_sigma_pos_m: float = 0.3
     max_sigma_att_deg: float = 15.0
@@ -140,6 +153,8 @@ class ImageLoopParams:
             raise InputError("ImageLoopParams.init_every and min_hypothesis_frames must be >= 1")
         if int(self.max_hypothesis_frames) < int(self.min_hypothesis_frames):
             raise InputError("ImageLoopParams.max_hypothesis_frames must be >= the minimum")
+        if not (self.line_bias_sigma >= 0 and self.line_bias_tau_s > 0):
+            raise InputError("ImageLoopParams.line_bias_sigma must be >= 0, line_bias_tau_s > 0")
         if self.nis_innovations not in ("filter", "tracker"):
             raise InputError('ImageLoopParams.nis_innovations must be "filter" or "tracker"')
         if int(self.initiate_fixes) < 2:
@@ -154,6 +169,18 @@ class ImageLoopParams:
         if self.frames.half_fov_deg is not None:
             return self.frames
         return replace(self.frames, half_fov_deg=half_fov_diagonal_deg(camera))
+
+    def line_scale_sigma(self, interval_s: float) -> float:
+        """The white-equivalent 1-sigma of the lines' range-scale error for updates every
+        interval_s: sigma sqrt((1 + phi) / (1 - phi)), phi = exp(-interval_s / tau). The mean
+        of N >> tau / interval_s samples of a first-order Gauss-Markov sequence has the
+        variance sigma^2 (1 + phi) / ((1 - phi) N): N independent errors of this sigma average
+        to the same, so what the filter infers from many frames (the range rate) is not
+        over-confident."""
+        if self.line_bias_sigma <= 0:
+            return 0.0
+        phi = math.exp(-float(interval_s) / float(self.line_bias_tau_s))
+        return float(self.line_bias_sigma) * math.sqrt((1.0 + phi) / (1.0 - phi))
 
 
 class NullObserver:

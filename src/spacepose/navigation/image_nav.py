@@ -62,9 +62,11 @@ from ..vision.tracker import (
 from .hypotheses import (
     Chain,
     HypothesisSet,
+    agreed_winner,
     asymmetry_cov,
     extrapolate,
     pose_fix,
+    resolution_info,
     symmetric_fix,
     symmetric_pose,
 )
@@ -527,58 +529,11 @@ class ImageNavigator:
         return win.state, False
 
     def _agreed_winner(self, chains) -> tuple:
-        """(the chain both tests accept, "lines" / "edges" / "alone") or (None, "")."""
-        if len(chains) == 1:
-            return chains[0], "alone"
-        lead = chains[0]
-
-        def edge(a, b) -> float | None:  # a's edge margin over b (rivals are measured
-            # against the lead only; two rivals are not compared)
-            if a is b:
-                return 0.0
-            c, sign = (a, 1.0) if b is lead else (b, -1.0) if a is lead else (None, 0.0)
-            m = None if c is None else c.measured_margin(self.p.edge_min_px)
-            return None if m is None else sign * m
-
-        for cand in sorted(chains, key=lambda c: -c.ll):
-            others = [o for o in chains if o is not cand]
-            ll_lead = min(cand.ll - o.ll for o in others)
-            ll_behind = max(o.ll - cand.ll for o in others)
-            margins = [edge(cand, o) for o in others]
-            known = [m for m in margins if m is not None]
-            edge_behind = any(m <= -self.p.edge_veto for m in known)
-            own = cand.measured_margin(self.p.edge_min_px)
-            if cand is not lead and (own is None or own < self.p.edge_veto):
-                # a rival displaces the lead only when the edges favour it beyond the
-                # indifference zone: where the edges cannot tell a pose from its flip, the
-                # lines cannot either (they differ on the same parts); their difference is then
-                # the two filters' convergence (on a target partly out of the frame the lines
-                # gave a poorly initiated lead's flip log(100) with the edges at -0.03 to +0.02)
-                edge_behind = True
-            edge_lead = len(known) == len(others) and all(m >= self.p.edge_margin for m in known)
-            if ll_lead >= self.p.llr_threshold and not edge_behind:
-                return cand, "lines"
-            if edge_lead and ll_behind < self.p.llr_threshold:
-                return cand, "edges"
-        return None, ""
+        p = self.p
+        return agreed_winner(chains, p.llr_threshold, p.edge_margin, p.edge_veto, p.edge_min_px)
 
     def _resolved(self, k, t, b: HypothesisSet, win, by: str) -> None:
-        lls = sorted((c.ll for c in b.chains), reverse=True)
-        info = dict(
-            hypotheses=len(b.chains),
-            after_s=t - b.t0,
-            frames=b.frames,
-            llr=float(lls[0] - lls[1]) if len(lls) > 1 else math.inf,
-            edge_margins=[
-                None if c.edge_w < self.p.edge_min_px else round(c.edge_margin, 3)
-                for c in b.chains[1:]
-            ],  # fmt: skip
-            by=by,
-            flip_involved=b.had_flip,
-            winner_rank=None if win is None else win.rank,
-            winner_flip=None if win is None else win.flip,
-            switched=win is not None and win is not b.chains[0],
-        )
+        info = resolution_info(b, win, by, t, self.p.edge_min_px)
         if win is not None:
             self.counts["hypotheses_resolved"] += 1
             self.counts["flips_resolved"] += int(b.had_flip)

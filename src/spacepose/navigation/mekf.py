@@ -115,6 +115,15 @@ class FilterConfig:
         near-pure spin, where the ratios are unobservable, invents information about them from
         its own linearisation (measured on roe3: ratios 70 % off with 3 % sigma, and a worse
         attitude than the constant-rate model). 0 = always Euler.
+    line_scale_sigma: 1-sigma (a fraction of the range) of an error common to all the lines of
+        one update: the image as if the target were at (1 + s) times its range, s ~ N(0,
+        sigma^2), estimated with the pose in that update and then marginalised (equivalent to
+        a line noise correlated across the lines of a frame through the range; `_scale_prior`).
+        Real edge detection has such errors and they drift slowly (measured in the image loop:
+        the one-frame range at the true pose wanders by 0.1-0.3 % of the range over ~10 s);
+        taken as independent frame to frame, sigma is their white-equivalent level
+        (`navigation.image_loop_params.ImageLoopParams.line_bias_*`). 0 (simulated lines,
+        whose noise is white) = off.
     """
 
     accel_noise_m_s2: float = 5e-6
@@ -137,6 +146,7 @@ class FilterConfig:
     inertia_excitation_deg: float = 2.0
     fading_probability: float = 0.0
     fading_max: float = 10.0
+    line_scale_sigma: float = 0.0
 
     def __post_init__(self):
         check_fields(
@@ -150,6 +160,7 @@ class FilterConfig:
                 "min_sin_angle",
                 "inertia_walk",
                 "inertia_excitation_deg",
+                "line_scale_sigma",
             ),
             "filter",
         )
@@ -537,19 +548,25 @@ def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: Fi
     return new, Phi, Q_units
 
 
-def measurement_jacobian(state: FilterState, geom: ServicerGeometry, p1_t, p2_t):
-    """Modelled normals N (K,3), dN/dx_err (K,3,12), image-independent degeneracy sin(angle)."""
+def measurement_jacobian(state: FilterState, geom: ServicerGeometry, p1_t, p2_t, scale=None):
+    """Modelled normals N (K,3), dN/dx_err (K,3,n_err), image-independent degeneracy
+    sin(angle). With `scale` (a float s, FilterConfig.line_scale_sigma) the lines are modelled
+    at the position (1 + s) t_c and dN/ds is appended as a last column (K,3,n_err+1)."""
     T_pos, _ = _position_map(geom, state.a_ref)
     R_c_t = geom.R_c_s @ dcm_from_quat(state.q_s_t)
     t_c = geom.R_c_rtn @ (geom.roe_map[:3] @ state.roe) - geom.R_c_s @ geom.r_cam_s
-    N, dN1, dN2, _, _, sin_angle = predict_normals(R_c_t, t_c, p1_t, p2_t)
+    t_lines = t_c if scale is None else (1.0 + float(scale)) * t_c
+    N, dN1, dN2, _, _, sin_angle = predict_normals(R_c_t, t_lines, p1_t, p2_t)
     dP_droe = geom.R_c_rtn @ T_pos  # (3,6), the same for both end-points
     # body-frame (right) error: R_true = R_ref (I + [a x]) -> dP/da = -R_c_t [B x]
     dP1_da = -np.einsum("ij,kjl->kil", R_c_t, _skew_rows(p1_t))
     dP2_da = -np.einsum("ij,kjl->kil", R_c_t, _skew_rows(p2_t))
-    H = np.zeros((len(N), 3, state.n_err))
-    H[:, :, :6] = (dN1 + dN2) @ dP_droe
+    n = state.n_err
+    H = np.zeros((len(N), 3, n if scale is None else n + 1))
+    H[:, :, :6] = (1.0 if scale is None else 1.0 + float(scale)) * (dN1 + dN2) @ dP_droe
     H[:, :, 6:9] = dN1 @ dP1_da + dN2 @ dP2_da
+    if scale is not None:
+        H[:, :, n] = (dN1 + dN2) @ t_c
     return N, H, sin_angle
 
 
@@ -566,7 +583,7 @@ def _apply_error(state: FilterState, x: np.ndarray) -> FilterState:
     q = quat_normalize(quat_multiply(state.q_s_t, quat_from_mrp(x[6:9])))
     extra = {}
     if state.inertia_l is not None:
-        l, q_t_p = apply_inertia_error(state.inertia_l, state.q_t_p, x[N_ERR:])
+        l, q_t_p = apply_inertia_error(state.inertia_l, state.q_t_p, x[N_ERR : N_ERR + N_INERTIA])
         extra = dict(inertia_l=l, q_t_p=q_t_p)
     return replace(
         state,
@@ -605,15 +622,18 @@ def _sequential_pass(
     Measurement k, row j: z = e_kj . (s n_k - N_k(x_lin)) + h_kj x_lin  (IEKF form; with
     x_lin = 0 it is the plain EKF update). `accept` fixes which lines are used (None: decide
     here with the gates). `records` (a list) receives (h, K, S, nu) of every scalar update.
-    Returns (x, P, accepted mask, stats).
+    With FilterConfig.line_scale_sigma the error x, x_lin and P carry the update's range-scale
+    error as a last component (`_scale_prior`). Returns (x, P, accepted mask, stats).
     """
-    lin = prior if not np.any(x_lin) else _apply_error(prior, x_lin)
-    N, H, sin_angle = measurement_jacobian(lin, geom, meas.model_p1_t, meas.model_p2_t)
+    n0 = prior.n_err
+    lin = prior if not np.any(x_lin[:n0]) else _apply_error(prior, x_lin[:n0])
+    P = _scale_prior(prior.P, config)
+    n = len(P)
+    scale = None if n == n0 else float(x_lin[n0])
+    N, H, sin_angle = measurement_jacobian(lin, geom, meas.model_p1_t, meas.model_p2_t, scale)
     stats = UpdateStats()
-    n = prior.n_err
     consider = _consider_states(prior, config)
     x = np.zeros(n)
-    P = prior.P.copy()
     eye = np.eye(n)
     gate2 = config.gate_sigma**2
     finite = np.isfinite(meas.normals_c).all(axis=1) & np.isfinite(meas.variances).all(axis=1)
@@ -661,6 +681,19 @@ def _sequential_pass(
     return x, 0.5 * (P + P.T), used, stats
 
 
+def _scale_prior(P: np.ndarray, config: FilterConfig) -> np.ndarray:
+    """The prior covariance of an update, with the range-scale error of its lines appended
+    (variance line_scale_sigma^2, uncorrelated with the state) when that option is on."""
+    sig = float(config.line_scale_sigma)
+    if sig <= 0.0:
+        return P.copy()
+    n = len(P)
+    Pa = np.zeros((n + 1, n + 1))
+    Pa[:n, :n] = P
+    Pa[n, n] = sig * sig
+    return Pa
+
+
 def excitation_angle(state: FilterState) -> float:
     """Angle (rad) between the estimated rate and the angular momentum direction in body axes:
     0 for a spin about a principal axis (where the moment ratios are unobservable)."""
@@ -701,9 +734,12 @@ def _map_cost(
     x: np.ndarray,
     P_inv: np.ndarray,
 ) -> float:
-    """MAP cost x^T P^-1 x + sum_k |r_k(x)|^2_R of the error x for the accepted lines."""
-    lin = _apply_error(prior, x)
-    N, _, _ = measurement_jacobian(lin, geom, meas.model_p1_t[used], meas.model_p2_t[used])
+    """MAP cost x^T P^-1 x + sum_k |r_k(x)|^2_R of the error x for the accepted lines (x and
+    P_inv with the range-scale error appended when it is on)."""
+    n0 = prior.n_err
+    lin = _apply_error(prior, x[:n0])
+    scale = float(x[n0]) if len(x) > n0 else None
+    N, _, _ = measurement_jacobian(lin, geom, meas.model_p1_t[used], meas.model_p2_t[used], scale)
     n = meas.normals_c[used]
     s = np.where(np.einsum("ki,ki->k", n, N) >= 0, 1.0, -1.0)
     r = np.einsum("kji,ki->kj", meas.basis_c[used], s[:, None] * n - N)
@@ -732,8 +768,8 @@ def _damped_iterations(
     """Damped iterated update: Gauss-Newton on the MAP cost (prior + accepted lines), each
     relinearised step halved until the cost decreases, so a large first correction cannot
     overshoot. Returns (x, P) with P from the pass linearised at the final x."""
-    P_inv = np.linalg.inv(prior.P)
-    x = np.zeros(prior.n_err)
+    P_inv = np.linalg.inv(_scale_prior(prior.P, config))
+    x = np.zeros(len(P_inv))
     cost = _map_cost(prior, geom, meas, used, x, P_inv)
     proposal = x_first
     for _ in range(config.iterations):
@@ -780,12 +816,15 @@ def update_lines(
     if lam > 1.0:
         state = scale_kinematic_covariance(state, lam)
     records = [] if state.adapt is not None else None
-    x, P, used, st = _sequential_pass(
-        state, geom, meas, config, np.zeros(state.n_err), None, records
-    )
+    n_upd = state.n_err + int(config.line_scale_sigma > 0.0)
+    x, P, used, st = _sequential_pass(state, geom, meas, config, np.zeros(n_upd), None, records)
     iterated = config.iterations > 1 and used.any() and _nonlinear_step(state, geom, x)
     if iterated:
         x, P = _damped_iterations(state, geom, meas, config, used, x)
+    n = state.n_err
+    x, P = x[:n], P[:n, :n]  # the range-scale error of these lines is marginalised
+    if records is not None and n_upd > n:
+        records = [(h[:n], K[:n], S, nu) for h, K, S, nu in records]
     adapt = state.adapt
     if adapt is not None:
         adapt = adapt_after_update(
