@@ -230,3 +230,23 @@ def test_loop_set_reaches_the_image_loop_options_and_names_bad_ones():
     assert r.exit_code == 2 and "--loop-set needs --images" in r.output
     r = runner.invoke(app, ["run", "--images", "--loop-set", "nope=3"])
     assert r.exit_code == 2 and "unknown image-loop option 'nope'" in r.output
+
+
+def test_image_stress_options_are_checked_with_one_error_line(tmp_path):
+    """`stress KIND --images` and `reproduce stress --images`: a kind the image loop has no
+    meaning for, a level that is not a multiple of the step, or sky options without --images
+    get one error line (no run starts)."""
+    for args, word in (
+        (["stress", "init-error", "--images"], "initialises itself"),
+        (["stress", "interval", "--images", "--levels", "1.5"], "multiple"),
+        (["stress", "noise", "--images", "--levels", "-5"], "noise levels must be > 0"),
+        (["stress", "noise", "--clutter"], "need --images"),
+        (["stress", "noise", "--images", "--loop-set", "nope=1"], "unknown image-loop option"),
+        (["reproduce", "stress", "--earth"], "need --images"),
+    ):
+        r = runner.invoke(app, [*args, "--out", str(tmp_path / "s")])
+        lines = [ln for ln in r.output.strip().splitlines() if ln.strip()]
+        assert r.exit_code == 2 and len(lines) == 1 and word in lines[0], (args, r.output)
+        assert not (tmp_path / "s" / "runs").exists() or not any(
+            (tmp_path / "s" / "runs").iterdir()
+        )

@@ -22,6 +22,7 @@ from spacepose.vision.tracker import (
     Detections,
     TrackerParams,
     detect,
+    detections_in_box,
     discriminate,
     initialize,
     pose_distance,
@@ -245,3 +246,20 @@ def test_lines_fix_takes_the_prediction_out(scene):
     assert np.all(np.linalg.eigvalsh(Cw - res.fix_covariance()) > -1e-15)
     none = track(Detections(np.zeros((0, 4)), cam), q0, t0, P_PRIOR, cam, model)
     assert np.array_equal(none.lines_fix()[2], none.fix_covariance())
+
+
+def test_detections_in_box_counts_midpoints_inside_the_projected_model():
+    cam = load_camera("prisma")
+    model = load_wireframe("tango")
+    R = dcm_from_quat(Q_C_T)
+    uv = (np.asarray(model.vertices) @ R.T + T_C) @ cam.K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    c = 0.5 * (lo + hi)
+    inside = np.r_[c - 5, c + 5]  # midpoint at the box centre
+    straddle = np.r_[lo - 50, hi + 40]  # end-points outside, midpoint inside
+    outside = np.r_[hi + 10, hi + 30]
+    det = Detections(np.array([inside, straddle, outside]), cam)
+    assert detections_in_box(det, model, Q_C_T, T_C) == 2
+    assert detections_in_box(Detections(np.zeros((0, 4)), cam), model, Q_C_T, T_C) == 0
+    assert detections_in_box(det, model, Q_C_T, -T_C) == 0  # behind the camera

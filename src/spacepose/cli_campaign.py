@@ -73,18 +73,41 @@ def stress(
     scheduler: str = typer.Option(None, help=_SCHEDULER_HELP),
     out: Path = typer.Option(Path("runs/stress"), help="output folder (run files in out/runs)"),
     window: float = typer.Option(1000.0, help="steady-state window [s]"),
+    images: bool = typer.Option(
+        False,
+        "--images",
+        help="the image loop (rendered frames): kinds noise (sensor read "
+        "noise, e-) and interval (frame interval, s)",
+    ),  # fmt: skip
+    earth: bool = typer.Option(False, "--earth", help="with --images: the physical Earth"),
+    clutter: bool = typer.Option(False, "--clutter", help="with --images: Earth behind target"),
+    set_: list[str] = typer.Option([], "--set", help="override a scenario field, repeatable"),
+    loop_set: list[str] = typer.Option(
+        [], "--loop-set", help="with --images: an image-loop option, repeatable"
+    ),
 ):
     """Stress-test the filter against pixel noise, update interval or a-priori position error
-    (paper Figures 15-19); resumable: re-running skips finished runs."""
+    (paper Figures 15-19); with --images the image loop against sensor noise or the frame
+    interval. Resumable: re-running skips finished runs."""
     from .analysis.stress import check_kind, parse_levels
     from .analysis.stress import stress as run_stress
+    from .cli import parse_sets
 
+    if (loop_set or earth or clutter) and not images:
+        _fail(SpaceposeError("--loop-set, --earth and --clutter need --images"))
     try:
-        check_kind(kind)
         _positive("seeds", seeds)
         lv = parse_levels(levels)
+        overrides = parse_sets(set_) or None
         with _Bar(f"stress {kind}") as bar:
-            res = run_stress(kind, scenario, lv, seeds, out, workers, scheduler, window, None, bar)
+            if images:
+                res = _image_stress(kind, scenario, lv, seeds, out, workers, scheduler, window,
+                                    overrides, earth, clutter, loop_set, bar)[kind]  # fmt: skip
+            else:
+                check_kind(kind)
+                res = run_stress(
+                    kind, scenario, lv, seeds, out, workers, scheduler, window, overrides, bar
+                )
     except CampaignError as exc:  # some runs raised: not an input problem
         _fail(exc, 1)
     except SpaceposeError as exc:
@@ -93,7 +116,8 @@ def stress(
         typer.echo(
             f"{r['series']:9s} {r['level']:8g}: E_T C3 {r['et_mean'][2]:+.4f} ± "
             f"{r['et_std'][2]:.4f} m, 3D rms {r['et_rms_median']:.4f} m, "
-            f"converged {r['n_converged']}/{r['n_runs']}"
+            f"converged {r['n_converged']}/{r['n_runs']}, lost (said so) {r['n_lost']}, "
+            f"silent {r['n_silent']}"
         )
     typer.echo(f"report: {res.files['md']}")
 
@@ -204,19 +228,46 @@ def _image_campaign(
     typer.echo(f"report: {res.files['md']}")
 
 
+def _image_stress(kinds, scenario, levels, seeds, out, workers, scheduler, window, overrides,
+                  earth, clutter, loop_set, bar):  # fmt: skip
+    from .analysis.image_stress import image_stress
+    from .cli import parse_sets
+
+    sky = "background" if clutter else bool(earth)
+    return image_stress(kinds, scenario, levels, seeds, out, sky, workers, scheduler, window,
+                        overrides, parse_sets(loop_set) or None, bar)  # fmt: skip
+
+
 def reproduce_stress(
     out: Path = typer.Option(Path("runs/stress"), help="output folder"),
     seeds: int = typer.Option(10, help="measurement-noise seeds per level"),
     workers: int = typer.Option(2, help=_WORKERS_HELP),
     scheduler: str = typer.Option(None, help=_SCHEDULER_HELP),
+    images: bool = typer.Option(
+        False, "--images", help="the image loop's two sweeps (sensor noise, frame interval)"
+    ),
+    earth: bool = typer.Option(False, "--earth", help="with --images: the physical Earth"),
+    clutter: bool = typer.Option(False, "--clutter", help="with --images: Earth behind target"),
+    set_: list[str] = typer.Option([], "--set", help="override a scenario field, repeatable"),
+    window: float = typer.Option(1000.0, help="steady-state window [s]"),
 ):
-    """The paper's three stress sweeps (Figures 15-19) with the default levels, one campaign."""
+    """The paper's three stress sweeps (Figures 15-19) with the default levels, one campaign;
+    with --images the image loop's noise and interval sweeps, one campaign."""
     from .analysis.stress import reproduce_stress as run_all
+    from .cli import parse_sets
 
+    if (earth or clutter) and not images:
+        _fail(SpaceposeError("--earth and --clutter need --images"))
     try:
         _positive("seeds", seeds)
+        overrides = parse_sets(set_) or None
         with _Bar("stress sweeps") as bar:
-            results = run_all(out, seeds, workers, scheduler, progress=bar)
+            if images:
+                kinds = ("noise", "interval")
+                results = _image_stress(kinds, "roe3", None, seeds, out, workers, scheduler,
+                                        window, overrides, earth, clutter, (), bar)  # fmt: skip
+            else:
+                results = run_all(out, seeds, workers, scheduler, "roe3", window, overrides, bar)
     except CampaignError as exc:  # some runs raised: not an input problem
         _fail(exc, 1)
     except SpaceposeError as exc:

@@ -63,8 +63,11 @@ def run_image_job(
     job: Job, initializer: Callable | None = None, initiator: Callable | None = None
 ) -> dict:
     """Worker function: one image-loop run -> its record (JSON-able). `initializer` /
-    `initiator` replace the vision / initiation functions (tests)."""
+    `initiator` replace the vision / initiation functions (tests). job.meta: "earth", "loop"
+    (ImageLoopParams overrides) and "render" (RenderSettings overrides, dotted: the image-loop
+    stress sweeps' {"sensor.read_noise_e": 90})."""
     from ..navigation.image_loop_params import ImageLoopParams, with_loop_overrides
+    from ..render import RenderSettings
     from ..simulation.scenario import with_overrides
     from .image_run import run_images
     from .run import settings_from_scenario
@@ -82,6 +85,7 @@ def run_image_job(
                 compare_simulated=False, initializer=initializer, initiator=initiator,
                 window_s=float(job.window_s),
                 params=with_loop_overrides(ImageLoopParams(), job.meta.get("loop")),
+                render_settings=with_loop_overrides(RenderSettings(), job.meta.get("render")),
             )  # fmt: skip
     except (NoPoseFound, FilterDiverged, np.linalg.LinAlgError) as exc:
         rec.update(status="no_track", error=f"{type(exc).__name__}: {exc}", converged=False)

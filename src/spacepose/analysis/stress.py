@@ -61,6 +61,22 @@ _INFO = {
     ),
 }
 
+# the image loop's sweeps (analysis.image_stress) report through the same writer
+_INFO["images-noise"] = dict(
+    key="sensor.read_noise_e",
+    unit="e",
+    label="sensor read noise 1-sigma [e-]",
+    title="image loop: sensor read noise",
+    figures="Figures 15-16, with rendered images,",
+)
+_INFO["images-interval"] = dict(
+    key="measurements.interval_s",
+    unit="s",
+    label="frame interval [s]",
+    title="image loop: frame interval",
+    figures="Figures 17-18, with rendered images,",
+)
+
 AXES = ("c1", "c2", "c3")
 RUN_COLUMNS = (
     ["kind", "series", "level", "seed", "run_id", "status", "converged"]

@@ -45,15 +45,15 @@ from dataclasses import replace
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
-from ..camera import Camera, project_ideal
+from ..camera import Camera
 from ..errors import InputError, SpaceposeError
-from ..rotations import dcm_from_quat
 from ..simulation.camera_feed import frame_condition
 from ..vision.groups import model_symmetries, symmetry_residual
 from ..vision.tracker import (
     Detections,
     PoseHypothesis,
     detect,
+    detections_in_box,
     discriminate,
     initialize,
     pose_distance,
@@ -412,7 +412,7 @@ class ImageNavigator:
             associate_ms=1e3 * res.seconds,
             **{f"rejected_{r}": c for r, c in a.rejected.items()},
         )
-        in_box = self._detections_in_box(det, q, tc)
+        in_box = detections_in_box(det, self.model, q, tc)
         row["n_detected_in_box"] = in_box
         f = float(self.p.clutter_factor)
         if f > 0 and in_box > f * max(res.n_model, 4):
@@ -454,18 +454,6 @@ class ImageNavigator:
         e = np.asarray(meas.edge_index, int)
         keep = (e < 0) | ~np.isin(tags[np.clip(e, 0, None)], list(self.p.filter_exclude_tags))
         return meas.subset(keep)
-
-    def _detections_in_box(self, det: Detections, q, tc) -> int:
-        """Detected segments (end-point midpoints) inside the predicted target's box: a frame
-        with more than clutter_factor times the visible model lines is cluttered."""
-        if len(det) == 0:
-            return 0
-        Xc = np.asarray(self.model.vertices, float) @ dcm_from_quat(q).T + tc
-        if np.any(Xc[:, 2] <= 1e-3):
-            return 0
-        uv = project_ideal(det.camera.K, Xc)
-        mid = 0.5 * (det.segments[:, :2] + det.segments[:, 2:])
-        return int(np.all((mid >= uv.min(axis=0)) & (mid <= uv.max(axis=0)), axis=1).sum())
 
     # ---- parallel filters ------------------------------------------------------------------
     def _advance(self, c: Chain, t: float, geom: ServicerGeometry):

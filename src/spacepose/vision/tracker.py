@@ -52,6 +52,7 @@ __all__ = [
     "TrackerParams",
     "Discrimination",
     "detect",
+    "detections_in_box",
     "discriminate",
     "initialize",
     "pose_distance",
@@ -398,6 +399,20 @@ class Discrimination:
     @property
     def margin(self) -> float:
         return (self.net_a - self.net_b) / self.weight if self.weight > 0 else 0.0
+
+
+def detections_in_box(det: Detections, model, q_c_t, t_c) -> int:
+    """Detected segments (end-point midpoints) inside the box of the model projected at the
+    pose (q_c_t, t_c): the image loop calls a frame with more than clutter_factor times the
+    visible model lines there cluttered (a glint). 0 when a vertex is behind the camera."""
+    if len(det) == 0:
+        return 0
+    Xc = np.asarray(model.vertices, float) @ dcm_from_quat(q_c_t).T + np.asarray(t_c, float)
+    if np.any(Xc[:, 2] <= 1e-3):
+        return 0
+    uv = project_ideal(det.camera.K, Xc)
+    mid = 0.5 * (det.segments[:, :2] + det.segments[:, 2:])
+    return int(np.all((mid >= uv.min(axis=0)) & (mid <= uv.max(axis=0)), axis=1).sum())
 
 
 def discriminate(
