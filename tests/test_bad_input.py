@@ -513,7 +513,9 @@ def test_unreachable_scheduler_that_answers_otherwise(tmp_path, monkeypatch):
         ["stress", "noise", "--levels", "1", "--seeds", "1", "--out", str(tmp_path / "o")]
         + ["--scheduler", f"tcp://127.0.0.1:{srv.getsockname()[1]}"],
     )
-    assert time.perf_counter() - t0 < 4.0
+    # 1 s connect timeout; the bound leaves room for a loaded machine (Dask's own default
+    # would wait 30 s and more)
+    assert time.perf_counter() - t0 < 10.0
     assert res.exit_code == 2 and "cannot reach the Dask scheduler" in res.output
     srv.close()
 

@@ -110,14 +110,17 @@ def _as_stress_record(rec: dict, kind: str) -> dict:
     job = dict(rec["job"])
     job["meta"] = {**job["meta"], "kind": f"images-{kind}"}
     tr = rec.get("tracking") or {}
-    status = "ok" if rec.get("status") in ("ok", "warning") else rec.get("status", "failed")
+    # an image-loop run that did not track ("failed": not tracking in part of the window,
+    # "no_track": never) said so: its outcome is decided by the tracking fraction ("lost")
+    said = ("ok", "warning", "failed", "no_track")
+    status = "ok" if rec.get("status") in said else rec.get("status", "error")
     return {
         **rec,
         "job": job,
         "status": status,
         "duration_s": rec.get("duration_s", float("nan")),
         "track": {
-            "window_tracking_fraction": rec.get("tracking_fraction_window", 0.0),
+            "window_tracking_fraction": float(rec.get("tracking_fraction_window") or 0.0),
             "losses": tr.get("lost_events", 0),
             "lost": bool(tr.get("lost_events")),
         },
@@ -159,5 +162,40 @@ def image_stress(
     for k, js in per_kind.items():
         recs = [_as_stress_record(by_id[j.run_id], k) for j in js]
         files = write_stress_report(f"images-{k}", recs, Path(out_dir), js[0].scenario.name)
+        _append_image_section(files["md"], recs, _UNIT[k])
         out[k] = StressResult(f"images-{k}", recs, files)
     return out
+
+
+def _append_image_section(md: Path, recs: list[dict], unit: str) -> None:
+    """Add the image loop's own figures per level to the sweep's report: tracking samples,
+    wrong while tracking (> 10 deg or > 5 % of the range) and of those silent (beyond the
+    filter's 3 sigma), all samples beyond 3 sigma, track losses, frames from the first lit
+    frame to the first track (`image_campaign.tracking_errors`)."""
+    rows = [
+        "## Image loop per level",
+        "",
+        "| series | level | runs | tracking samples | wrong while tracking (silent) | beyond 3 "
+        "sigma | track losses | first track after first lit [frames], median |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    groups: dict[tuple, list[dict]] = {}
+    for r in recs:
+        m = r["job"]["meta"]
+        groups.setdefault((m["series"], float(m["level"])), []).append(r)
+    for (ser, lv), rs in sorted(groups.items()):
+        te = [r.get("tracking_errors") or {} for r in rs]
+        n = sum(t.get("tracking_samples", 0) for t in te)
+        wrong = sum(t.get("wrong_tracking_samples", 0) for t in te)
+        silent = sum(t.get("silent_wrong_samples", 0) for t in te)
+        out3 = sum(t.get("outside_3sigma_samples", 0) for t in te)
+        losses = sum((r.get("tracking") or {}).get("lost_events", 0) for r in rs)
+        first = [(r.get("acquisition") or {}).get("frames_from_first_lit_to_track") for r in rs]
+        first = sorted(f for f in first if f is not None)
+        med = f"{first[len(first) // 2]}" if first else "n/a"
+        share = f" ({100 * out3 / n:.1f} %)" if n else ""
+        rows.append(
+            f"| {ser} | {lv:g} {unit} | {len(rs)} | {n} | {wrong} ({silent}) | {out3}{share} | "
+            f"{losses} | {med} |"
+        )
+    md.write_text(md.read_text() + "\n" + "\n".join(rows) + "\n")
