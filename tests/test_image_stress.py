@@ -77,6 +77,7 @@ def test_image_stress_reports_outcomes_and_resumes(tmp_path):
     md = (tmp_path / "stress_images-interval.md").read_text()
     assert "image loop: frame interval" in md and "silent divergences" in md
     assert "## Image loop per level" in md and "| black | 2 s | 1 |" in md
+    assert "Series = the sky" in md and "sensor-noise seeds" in md
     assert "numerical error" not in md or "0 stopped by a numerical error" in md
     assert (tmp_path / "stress_images-interval_levels.csv").exists()
     again = image_stress("interval", sc, "1,2", 1, tmp_path, workers=0, window_s=10.0, task=counted)

@@ -63,6 +63,8 @@ _INFO = {
 
 # the image loop's sweeps (analysis.image_stress) report through the same writer
 _INFO["images-noise"] = dict(
+    series="the sky (black, earth, clutter: the Earth behind the target)",
+    seeds="sensor-noise",
     key="sensor.read_noise_e",
     unit="e",
     label="sensor read noise 1-sigma [e-]",
@@ -70,6 +72,8 @@ _INFO["images-noise"] = dict(
     figures="Figures 15-16, with rendered images,",
 )
 _INFO["images-interval"] = dict(
+    series="the sky (black, earth, clutter: the Earth behind the target)",
+    seeds="sensor-noise",
     key="measurements.interval_s",
     unit="s",
     label="frame interval [s]",
@@ -495,8 +499,10 @@ def _write_stress_report(kind: str, records: list[dict], out: Path, scenario_nam
         f"# Stress test: {info['title']} ({info['figures']} of Sharma & D'Amico)",
         "",
         f"Scenario `{scenario_name}`, {r0['duration_s']:.0f} s per run, statistics over the last "
-        f"{window:g} s; `{info['key']}` swept, {len(seeds)} measurement-noise seeds "
-        f"({seeds[0]}..{seeds[-1]}) per level; {len(records)} runs. Series = filter dynamics. "
+        f"{window:g} s; `{info['key']}` swept, {len(seeds)} "
+        f"{info.get('seeds', 'measurement-noise')} seeds ({seeds[0]}..{seeds[-1]}) per level; "
+        f"{len(records)} runs. "
+        f"Series = {info.get('series', 'filter dynamics')}. "
         f"Converged: steady-state 3D rms position < {CONVERGED_RMS_M:g} m and finite.",
         "",
         "Per level, over the **converged** runs (`conv.` = converged / all): mean of the runs' "
