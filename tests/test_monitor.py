@@ -87,15 +87,15 @@ def test_time_averaged_nis_fires_at_its_false_alarm_rate_and_catches_inconsisten
 
 def test_time_averaged_nis_sum_and_bound():
     mon = _feed(TrackMonitor(MonitorConfig(nis_window=3)), [(2, 0, [1.0] * 4)] * 2)
-    assert np.isnan(time_averaged_nis(mon)[0]) and not mon.lost  # the window is not full
+    assert np.isnan(time_averaged_nis(mon.window, 3, 1e-3)[0]) and not mon.lost  # not full
     _feed(mon, [(2, 0, [1.0] * 4)])
-    s, bound, beyond = time_averaged_nis(mon)
+    s, bound, beyond = time_averaged_nis(mon.window, 3, 1e-3)
     assert s == 12.0 and bound == pytest.approx(chi2.ppf(0.999, 12)) and not beyond
     assert _feed(TrackMonitor(MonitorConfig(nis_window=3)), [(2, 0, [4.0] * 4)] * 3).lost
     # an epoch without accepted lines adds no dof; NaN counts as beyond
-    assert not time_averaged_nis(
-        _feed(TrackMonitor(MonitorConfig(nis_window=2)), [(0, 3, [])] * 2)
-    )[2]
+    empty = _feed(TrackMonitor(MonitorConfig(nis_window=2)), [(0, 3, [])] * 2)
+    assert not time_averaged_nis(empty.window, 2, 1e-3)[2] and not empty.lost
+    assert not time_averaged_nis(mon.window, 0, 1e-3)[2]  # window 0: off
     assert _feed(TrackMonitor(MonitorConfig(nis_window=1)), [(1, 0, [float("nan")] * 2)]).lost
     with pytest.raises(InputError, match="nis_window"):
         MonitorConfig(nis_window=-1)

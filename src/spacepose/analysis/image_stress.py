@@ -28,7 +28,7 @@ from .campaign import Job, run_campaign
 from .image_campaign import run_image_job
 from .stress import StressResult, _check_level, _check_seeds, parse_levels, write_stress_report
 
-__all__ = ["IMAGE_KINDS", "IMAGE_LEVELS", "image_stress", "image_stress_jobs", "run_stress_job"]
+__all__ = ["IMAGE_KINDS", "IMAGE_LEVELS", "image_stress", "image_stress_jobs"]
 
 IMAGE_KINDS = ("noise", "interval")
 IMAGE_LEVELS = {"noise": (20.0, 45.0, 90.0, 180.0), "interval": (1.0, 2.0, 3.0, 5.0)}
@@ -73,7 +73,7 @@ def image_stress_jobs(
     sky = _SKY.get(earth, str(earth))
     jobs = []
     for lv in levels:
-        _check_level("noise" if kind == "noise" else "interval", lv, eff.step_s)
+        _check_level(kind, lv, eff.step_s)  # the simulated sweeps' kinds of the same names
         ov = dict(overrides)
         meta = {"kind": "images", "earth": earth, "stress": kind, "series": sky, "level": lv}
         if kind == "interval":
@@ -96,11 +96,6 @@ def image_stress_jobs(
                 )  # fmt: skip
             )
     return jobs
-
-
-def run_stress_job(job: Job) -> dict:
-    """Worker function: one image-loop run (`run_image_job`, with the job's render settings)."""
-    return run_image_job(job)
 
 
 def _as_stress_record(rec: dict, kind: str) -> dict:
@@ -155,7 +150,7 @@ def image_stress(
     }
     jobs = [j for js in per_kind.values() for j in js]
     records = run_campaign(
-        jobs, out_dir, workers, scheduler_address, progress, task=task or run_stress_job
+        jobs, out_dir, workers, scheduler_address, progress, task=task or run_image_job
     )
     by_id = {r["run_id"]: r for r in records}
     out = {}

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -84,7 +85,7 @@ from .mekf import (
     scale_kinematic_covariance,
     update_lines,
 )
-from .monitor import MonitorConfig, TrackMonitor, monitor_update
+from .monitor import TrackMonitor, monitor_update, nis_verdict
 from .track_manager import Mode, ModeState, Quality, Reset, Update, step
 
 __all__ = [
@@ -205,15 +206,13 @@ class ImageNavigator:
         return action
 
     def _new_monitor(self) -> TrackMonitor:
-        """The divergence monitor of a new track; with nis_innovations "tracker" its
-        time-averaged NIS test weighs the tracker's associations instead (`_track`)."""
-        if self.p.nis_innovations == "filter":
-            return TrackMonitor(self.p.monitor)
+        """The divergence monitor of a new track. With nis_innovations "tracker" its
+        time-averaged NIS test weighs the tracker's associations (`_track`, `assoc_nis`)
+        instead of the filter's accepted scalars."""
         c = self.p.monitor
-        self.assoc_monitor = TrackMonitor(
-            MonitorConfig(window_epochs=max(c.nis_window, 1), nis_window=c.nis_window,
-                          nis_alpha=c.nis_alpha, max_mean_nis=math.inf, min_lines=10**9)
-        )  # fmt: skip
+        if self.p.nis_innovations == "filter":
+            return TrackMonitor(c)
+        self.assoc_nis = deque(maxlen=max(c.nis_window, 1))
         return TrackMonitor(replace(c, nis_window=0))
 
     def updated(self, t: float, stats: UpdateStats) -> None:
@@ -421,10 +420,9 @@ class ImageNavigator:
             self._coast_rivals(t, geom)
             return Quality(frame="cluttered", monitor_lost=self.monitor.lost), None
         if self.p.nis_innovations == "tracker" and len(a) >= self.mp.min_lines:
-            monitor_update(self.assoc_monitor, t, len(a), 0, np.repeat(a.nis, 2))
-            if self.assoc_monitor.lost and not self.monitor.lost:
-                self.monitor.lost_at_s = self.assoc_monitor.lost_at_s
-                self.monitor.reason = self.assoc_monitor.reason
+            # a line's NIS is the mean of its 2 scalars: the epoch holds 2 per line
+            self.assoc_nis.append((len(a), 0, 2.0 * float(np.sum(a.nis)), 2 * len(a)))
+            nis_verdict(self.monitor, t, self.assoc_nis, self.p.monitor)
         switch, ambiguous = self._hypothesis_test(k, t, geom, det, res, frame)
         row["track_score"] = res.log_likelihood
         n = self.p.score_frames

@@ -48,6 +48,7 @@ __all__ = [
     "TrackMonitor",
     "monitor_covariance",
     "monitor_update",
+    "nis_verdict",
     "time_averaged_nis",
 ]
 
@@ -93,15 +94,7 @@ def monitor_update(mon: TrackMonitor, t: float, used: int, rejected: int, nis) -
     mon.window.append((int(used), int(rejected), float(sum(nis)), len(nis)))
     while len(mon.window) > c.window_epochs:
         mon.window.popleft()
-    s, bound, beyond = time_averaged_nis(mon)
-    if beyond:
-        mon.lost_at_s, mon.reason = (
-            float(t),
-            (
-                f"time-averaged NIS {s:.0f} of the last {c.nis_window} updates above its "
-                f"{1 - c.nis_alpha:.1%} bound {bound:.0f} (the 3-sigma bounds do not hold)"
-            ),
-        )
+    if nis_verdict(mon, t, mon.window, c).lost:
         return mon
     if len(mon.window) < c.window_epochs:
         return mon  # no verdict on a partial window (the convergence transient)
@@ -122,18 +115,34 @@ def monitor_update(mon: TrackMonitor, t: float, used: int, rejected: int, nis) -
     return mon
 
 
-def time_averaged_nis(mon: TrackMonitor) -> tuple[float, float, bool]:
-    """(sum of the per-scalar NIS of the last `nis_window` update epochs, its chi-square bound
-    at 1 - nis_alpha for as many dof as scalars, whether the sum is beyond it); (nan, nan,
-    False) when the test is off, the window is not full or it holds no scalar."""
-    c = mon.config
-    last = list(mon.window)[-c.nis_window :] if c.nis_window > 0 else []
+def time_averaged_nis(epochs, nis_window: int, nis_alpha: float) -> tuple[float, float, bool]:
+    """Over the last `nis_window` update epochs ((used, rejected, NIS sum, scalars), as in
+    TrackMonitor.window): (sum of the per-scalar NIS, its chi-square bound at 1 - nis_alpha
+    for as many dof as scalars, whether the sum is beyond it); (nan, nan, False) when the test
+    is off (window 0), the window is not full or it holds no scalar."""
+    last = list(epochs)[-nis_window:] if nis_window > 0 else []
     m = sum(w[3] for w in last)
-    if len(last) < c.nis_window or c.nis_window == 0 or m == 0:
+    if nis_window == 0 or len(last) < nis_window or m == 0:
         return float("nan"), float("nan"), False
     s = float(sum(w[2] for w in last))
-    bound = float(chi2_dist.ppf(1.0 - c.nis_alpha, m))
+    bound = float(chi2_dist.ppf(1.0 - nis_alpha, m))
     return s, bound, not (s <= bound)  # NaN counts as beyond
+
+
+def nis_verdict(mon: TrackMonitor, t: float, epochs, config: MonitorConfig) -> TrackMonitor:
+    """Declare `mon` lost at t, with the reason, when the time-averaged NIS test of `config`
+    (nis_window, nis_alpha) fails on `epochs` (the monitor's own window, or the tracker's
+    associations in the image loop); once lost, it stays lost."""
+    if mon.lost:
+        return mon
+    s, bound, beyond = time_averaged_nis(epochs, config.nis_window, config.nis_alpha)
+    if beyond:
+        mon.lost_at_s = float(t)
+        mon.reason = (
+            f"time-averaged NIS {s:.0f} of the last {config.nis_window} updates above its "
+            f"{1 - config.nis_alpha:.1%} bound {bound:.0f} (the 3-sigma bounds do not hold)"
+        )
+    return mon
 
 
 def monitor_covariance(mon: TrackMonitor, t: float, sigma_pos_3d: float, range_m: float):
