@@ -17,6 +17,7 @@ from spacepose.simulation.camera_feed import (
     Frame,
     FrameChecks,
     TruthRenderer,
+    earth_in_view,
     frame_check,
     frame_condition,
     half_fov_diagonal_deg,
@@ -118,3 +119,33 @@ def test_background_earth_fills_the_frame_behind_the_target():
     black = TruthRenderer(truth, load_mesh("tango"), cam, earth=False).frame(0).image
     bg = TruthRenderer(truth, load_mesh("tango"), cam, earth="background").frame(0).image
     assert (bg > 10).mean() > 2 * (black > 10).mean()
+
+
+def test_earth_in_view_from_orbit_and_attitude():
+    """From 700 km the Earth's disc reaches 64.3 deg from nadir: a camera looking at nadir
+    sees it, one looking at the zenith does not, one looking along-track (90 deg from nadir)
+    only with a half field of view above 90 - 64.3 - 2 (margin) = 23.7 deg."""
+    r = np.array([orbits.R_EARTH_WGS84 + 700e3, 0.0, 0.0])
+
+    def R_c_i(boresight):  # any rotation whose camera z is `boresight` (ECI)
+        z = np.asarray(boresight, float) / np.linalg.norm(boresight)
+        x = np.cross([0.0, 0.0, 1.0], z) if abs(z[2]) < 0.9 else np.array([1.0, 0, 0])
+        x /= np.linalg.norm(x)
+        return np.vstack([x, np.cross(z, x), z])
+
+    assert earth_in_view(r, R_c_i([-1.0, 0, 0]), 5.0)  # nadir
+    assert not earth_in_view(r, R_c_i([1.0, 0, 0]), 5.0)  # zenith
+    # along-track: 90 deg from nadir; the disc's edge is 64.3 deg from nadir
+    assert not earth_in_view(r, R_c_i([0.0, 1.0, 0]), 20.0)
+    assert earth_in_view(r, R_c_i([0.0, 1.0, 0]), 25.0)
+    assert earth_in_view(np.array([1.0, 0, 0]), np.eye(3), 1.0)  # inside the Earth
+
+
+def test_frames_say_whether_the_earth_is_in_view():
+    cam = load_camera("prisma")
+    truth = _fake_truth()
+    assert (
+        TruthRenderer(truth, load_mesh("tango"), cam, earth=False).frame(0).earth_in_view is False
+    )
+    bg = TruthRenderer(truth, load_mesh("tango"), cam, earth="background")
+    assert bg.frame(0).earth_in_view is True and bg.frame(2).earth_in_view is True  # eclipse too

@@ -703,3 +703,25 @@ def test_a_flipped_answer_is_resolved_by_parallel_filters(roe3_window, model, ca
     modes = dict(nav.modes)
     assert all(modes[k] == "confirm" for k in range(k_ini, res["k"]) if k in modes)
     assert modes[res["k"]] == "track"
+
+
+def test_pose_initialization_is_told_what_the_servicer_knows():
+    """The navigator's acquisition hands pose initialization the frame's Sun direction and,
+    when no Earth is in view, the dark background (`ImageNavigator._init_params`); without
+    them (or with init_with_sun off) the tracker's own parameters."""
+    from types import SimpleNamespace
+
+    from spacepose.navigation.image_nav import ImageLoopParams, ImageNavigator
+    from spacepose.simulation.camera_feed import Frame
+
+    nav = SimpleNamespace(tp=ImageLoopParams().tracker, p=ImageLoopParams())
+    sun = np.array([0.0, 0.6, -0.8])
+    black = Frame(None, 90.0, 1.0, sun_c=sun, earth_in_view=False)
+    p = ImageNavigator._init_params(nav, black).init
+    assert p.dark_background and p.sun_c == pytest.approx(tuple(sun))
+    earth = ImageNavigator._init_params(nav, replace(black, earth_in_view=True)).init
+    assert not earth.dark_background and earth.sun_c is not None
+    unknown = Frame(None, 90.0, 1.0)
+    assert ImageNavigator._init_params(nav, unknown) is nav.tp
+    off = SimpleNamespace(tp=nav.tp, p=ImageLoopParams(init_with_sun=False))
+    assert ImageNavigator._init_params(off, black).init.sun_c is None

@@ -24,7 +24,11 @@ from spacepose.vision import (
     model_features,
     model_groups,
 )
-from spacepose.vision.edges import gradient_magnitude, weak_gradient_elimination
+from spacepose.vision.edges import (
+    gradient_magnitude,
+    roi_from_straight_segments,
+    weak_gradient_elimination,
+)
 from spacepose.vision.evaluate import evaluate_folder, pose_from_speed, read_labels
 
 REPO = Path(__file__).resolve().parents[1]
@@ -424,3 +428,46 @@ def test_speedplus_labelled_images(tmp_path, record_property):
             assert np.all(np.isfinite(e_r)) and np.all(np.isfinite(e_t))
         done += 1
     assert done == 5
+
+
+def test_straight_roi_links_the_fragments_of_a_target_larger_than_the_frame():
+    """A close target's textured face breaks its outline into straight fragments several cells
+    apart: the ROI must gather them (link distance grown until the cluster holds most of the
+    evidence)."""
+    # the outline of a 400 x 160 px face in 40 px fragments with 50 px gaps (4 cells); one
+    # piece (against the sky, long and quiet) weighs most
+    segs, w = [], []
+    for u in range(40, 440, 90):
+        segs += [[u, 200, u + 40, 200], [u, 360, u + 40, 360]]
+        w += [60.0, 60.0]
+    for x in (40, 440):
+        segs += [[x, 200, x, 240], [x, 290, x, 330]]
+        w += [60.0, 60.0]
+    segs += [[130, 199, 210, 199]]
+    w += [400.0]
+    seg, wt = np.array(segs, float), np.array(w)
+    roi = roi_from_straight_segments((580, 752), seg, wt, 12, 8.0)
+    assert roi[0] <= 40 and roi[1] <= 200 and roi[2] >= 440 and roi[3] >= 360, roi
+    # one-cell links only (the behaviour before): the ROI is a fragment of one edge
+    small = roi_from_straight_segments((580, 752), seg, wt, 12, 8.0, max_link_cells=1)
+    assert (small[2] - small[0]) * (small[3] - small[1]) < 0.1 * (roi[2] - roi[0]) * (
+        roi[3] - roi[1]
+    )
+    # (clouds: test_roi_locates_straight_target_among_saturated_clouds and the Earth sets)
+
+
+def test_close_rendered_target_larger_than_the_frame_gives_segments(prisma):
+    """The image loop's frame at 3.7 m (roe3, t = 112 s): a lit MLI face and a dark face run out
+    of the frame; the clutter test fires on the texture. Before the ROI links fragments, the
+    straight-line ROI kept one piece of one edge and pose initialization saw 1 segment."""
+    from spacepose.render import RenderSettings, render
+
+    q = [-0.83458519, -0.54257116, 0.06951036, -0.06521043]
+    t = [-0.37372273, -0.02667827, 3.67352036]
+    sun = [-0.42455558, 0.72905312, -0.53687439]
+    mesh = load_mesh("tango-speed")
+    img = render(mesh, prisma, q, t, sun, settings=RenderSettings(), rng=7).image
+    seg = detect_segments(img, prisma)
+    u0, v0, u1, v1 = seg.roi
+    assert len(seg.endpoints) >= 8, (len(seg.endpoints), seg.roi, seg.stats.get("roi_mode"))
+    assert (u1 - u0) * (v1 - v0) > 0.1 * img.size

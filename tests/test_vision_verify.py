@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import TANGO_Q, TANGO_T
 from spacepose.camera import load_camera
 from spacepose.errors import NoPoseFound
 from spacepose.models import load_mesh, load_wireframe
@@ -25,17 +26,12 @@ from spacepose.vision.pose_init import (
 )
 from spacepose.vision.verify import build_evidence, refine_dense, verification_score
 
-Q = quat_from_dcm(cv2.Rodrigues(np.array([0.9, -0.5, 0.3]))[0])
-T = np.array([0.15, -0.1, 8.0])
+Q, T = TANGO_Q, TANGO_T
 
 
 @pytest.fixture(scope="module")
-def scene():
-    from spacepose.render import render
-
-    cam = load_camera("prisma")
-    model = load_wireframe("tango")
-    img = render(load_mesh("tango"), cam, Q, T, np.array([0.3, -0.4, -0.85]), rng=3).image
+def scene(tango_frame):
+    cam, model, img = tango_frame
     seg = detect_segments(img, cam)
     u0, v0, u1, v1 = seg.roi
     crop = (max(0, u0 - 60), max(0, v0 - 60), min(752, u1 + 60), min(580, v1 + 60))

@@ -452,6 +452,12 @@ def init_cmd(
         None,
         help="save intermediate images (gradients, ROI, segments, groups, overlay) in this folder",
     ),
+    dark_background: bool = typer.Option(
+        False,
+        "--dark-background",
+        help="space behind the target (no Earth or Moon in view): a pose whose silhouette "
+        "leaves the lit target unexplained cannot win (InitParams.dark_background)",
+    ),
 ):
     """Pose initialization from one image and a wireframe model, with no prior."""
     from .analysis.report import write_text_atomic
@@ -460,7 +466,7 @@ def init_cmd(
     from .models import load_wireframe
     from .validation import check_input_file
     from .vision.debug import pose_file_dict, save_debug_images
-    from .vision.pose_init import initialize_pose
+    from .vision.pose_init import InitParams, initialize_pose
 
     def write_debug(est):
         with staged_dir(debug) as tmp:  # all old or all new
@@ -473,7 +479,7 @@ def init_cmd(
         if debug is not None:
             check_output_dir(debug, "--debug")
         cam, mdl = load_camera(camera), load_wireframe(model)
-        est = initialize_pose(str(image), cam, mdl)
+        est = initialize_pose(str(image), cam, mdl, InitParams(dark_background=dark_background))
     except NoPoseFound as exc:
         typer.echo(f"no pose found: {' '.join(str(exc).split())}", err=True)
         if debug is not None:
@@ -506,6 +512,11 @@ def init_eval_cmd(
     model: str = typer.Option("tango", help="model name or file"),
     out: Path = typer.Option(None, help="output folder (default runs/pose_init_eval/<folder>)"),
     limit: int = typer.Option(None, help="only the first N images"),
+    background: str = typer.Option(
+        "unknown",
+        help='"dark": every image has space behind the target (see init --dark-background); '
+        '"labels": where its label says there is no Earth (rendered sets); "unknown"',
+    ),
 ):
     """Pose initialization over a labelled folder: per-image E_T, E_R (Table 1 format), success
     rate, SPEED score, runtime; CSV, Markdown and overlays."""
@@ -516,7 +527,9 @@ def init_eval_cmd(
             raise SpaceposeError(f"--limit must be >= 1, got {limit}")
         if out is not None:
             check_output_dir(out, "--out")
-        res = evaluate_folder(folder, camera, model, out_dir=out, limit=limit)
+        res = evaluate_folder(
+            folder, camera, model, out_dir=out, limit=limit, background=background
+        )
     except SpaceposeError as exc:
         _fail(exc)
     for key in ("all", "without_earth", "with_earth"):

@@ -44,6 +44,9 @@ class ImageLoopParams:
         prediction is a hypothesis too, tracked with its covariance capped at these.
     init_every: in ACQUIRE after a lost track, the initialiser runs every that many usable
         frames (the first acquisition: every usable frame).
+    init_with_sun: pose initialization is told the Sun direction (`Frame.sun_c`,
+        `InitParams.sun_c`): a pose that shows sunlit faces where the image is dark cannot
+        win; with `Frame.earth_in_view` False it is told the background is dark too.
     initiate_fixes: pose fixes per track initiation; fix_sigma_pos_m / fix_sigma_att_deg: added
         to the last fix's covariance for the fix-to-fix tracking prediction; fix_max_rms_px: a
         tracked fix is valid up to this RMS (its covariance scaled, TrackResult.fix_covariance);
@@ -122,6 +125,7 @@ class ImageLoopParams:
     reacquire_sigma_pos_m: float = 0.1
     reacquire_sigma_att_deg: float = 10.0
     init_every: int = 3
+    init_with_sun: bool = True
     initiate_fixes: int = 5
     fix_sigma_pos_m: float = 0.02
     fix_sigma_att_deg: float = 3.0

@@ -230,6 +230,19 @@ class ImageNavigator:
             return self._initiate(k, t, geom, state, why, det, row), None
         return self._track(k, t, geom, state, why, det, row, frame)
 
+    def _init_params(self, frame):
+        """The tracker's parameters with what the servicer knows of this frame for pose
+        initialization: space behind the target (`Frame.earth_in_view` False: a pose whose
+        silhouette leaves the lit target unexplained cannot win) and the Sun direction (a pose
+        showing sunlit faces where the image is dark cannot win); InitParams.dark_background,
+        sun_c."""
+        kw = {}
+        if frame.earth_in_view is False:
+            kw["dark_background"] = True
+        if frame.sun_c is not None and self.p.init_with_sun:
+            kw["sun_c"] = tuple(float(x) for x in frame.sun_c)
+        return replace(self.tp, init=replace(self.tp.init, **kw)) if kw else self.tp
+
     def _acquire(self, k, t, geom, state, frame, why, det, row) -> Quality:
         self.chains = []
         if why is not None:
@@ -239,7 +252,10 @@ class ImageNavigator:
         if not self.acquired or self.since_init >= self.p.init_every:
             self.since_init = 0
             self.counts["init_attempts"] += 1
-            out = initialize(frame.image, self.camera, self.model, self.tp, det, self.initializer)
+            out = initialize(
+                frame.image, self.camera, self.model, self._init_params(frame), det,
+                self.initializer,
+            )  # fmt: skip
             row.update(init_ms=1e3 * out.seconds, init_result=out.reason)
             if not out.hypotheses:
                 self.counts["init_failures"] += 1

@@ -30,6 +30,7 @@ __all__ = [
     "Frame",
     "FrameChecks",
     "TruthRenderer",
+    "earth_in_view",
     "frame_check",
     "frame_condition",
     "half_fov_diagonal_deg",
@@ -44,13 +45,16 @@ class Frame:
     """What the camera delivers at one step: the image (None when not rendered: eclipse) and
     the conditions an onboard scheduler knows (Sun angle to the boresight (deg), illumination
     of the target in [0, 1], the Sun direction in camera axes `sun_c`: the servicer's Sun
-    sensor or ephemeris and its own attitude); timings_s: {"render": s}."""
+    sensor or ephemeris and its own attitude; `earth_in_view`: whether the Earth's disc
+    reaches the field of view, from the servicer's orbit and attitude, None: not known);
+    timings_s: {"render": s}."""
 
     image: np.ndarray | None
     sun_angle_deg: float
     illumination: float
     timings_s: dict = field(default_factory=dict)
     sun_c: np.ndarray | None = None
+    earth_in_view: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -76,6 +80,21 @@ def half_fov_diagonal_deg(camera: Camera) -> float:
     x = max(camera.K[0, 2] + 0.5, camera.width - 0.5 - camera.K[0, 2]) / camera.fx
     y = max(camera.K[1, 2] + 0.5, camera.height - 0.5 - camera.K[1, 2]) / camera.fy
     return math.degrees(math.atan(math.hypot(x, y)))
+
+
+def earth_in_view(
+    r_i, R_c_i, half_fov_deg: float, radius_m: float = R_EARTH_WGS84, margin_deg: float = 2.0
+) -> bool:
+    """Whether the Earth's disc (radius_m, seen from r_i, ECI, m) comes within margin_deg of a
+    field of view of half-diagonal half_fov_deg around the boresight (camera z; x_c = R_c_i
+    x_i). The margin covers the atmosphere's glow and the corners' distance to the diagonal."""
+    r = np.asarray(r_i, float)
+    d = float(np.linalg.norm(r))
+    if d <= radius_m:
+        return True
+    bore = np.asarray(R_c_i, float).T @ np.array([0.0, 0.0, 1.0])
+    ang = math.degrees(math.acos(float(np.clip(-bore @ r / d, -1.0, 1.0))))
+    return ang < math.degrees(math.asin(radius_m / d)) + half_fov_deg + margin_deg
 
 
 def frame_check(image: np.ndarray, checks) -> str | None:
@@ -133,6 +152,7 @@ class TruthRenderer:
         self.earth_tilt_deg = float(earth_tilt_deg)
         self.eclipses = bool(eclipses)
         self.n = len(truth.t_s)
+        self._half_fov_deg = half_fov_diagonal_deg(camera)
 
     def sun_c(self, k: int) -> np.ndarray:
         R_c_i = dcm_from_quat(self._truth.q_i_s[k]).T
@@ -159,12 +179,22 @@ class TruthRenderer:
             return EarthView.from_camera_frame(d * r, gmst_rad=gmst)
         return None
 
+    def earth_in_view(self, k: int) -> bool:
+        """Whether the Earth is in the field of view at step k (`earth_in_view`): never on the
+        black sky, always for the clutter background."""
+        if self.earth is None:
+            return False
+        if self.earth == "background":
+            return True
+        tr = self._truth
+        return earth_in_view(tr.r_s_i[k], dcm_from_quat(tr.q_i_s[k]).T, self._half_fov_deg)
+
     def frame(self, k: int) -> Frame:
         """The image of step k (None in eclipse: the target is not lit, nothing to render)."""
         ang, ill = self.conditions(k)
         sun_c = self.sun_c(k)
         if ill <= 0.0:
-            return Frame(None, ang, ill, sun_c=sun_c)
+            return Frame(None, ang, ill, sun_c=sun_c, earth_in_view=self.earth_in_view(k))
         tr = self._truth
         settings = self.settings
         if ill < 1.0:  # penumbra: less sunlight (and ambient, negligible)
@@ -181,4 +211,5 @@ class TruthRenderer:
             backend=self.backend,
             rng=self.seed * 1_000_003 + k,
         )
-        return Frame(res.image, ang, ill, {"render": time.perf_counter() - t0}, sun_c)
+        timings = {"render": time.perf_counter() - t0}
+        return Frame(res.image, ang, ill, timings, sun_c, self.earth_in_view(k))

@@ -464,6 +464,15 @@ def straight_segment_evidence(
     return seg, w
 
 
+def _border_sides(seg: np.ndarray, h: int, w: int, band: float) -> int:
+    """Image sides (0..4) that the extent of segments `seg` (N, 4) comes within `band` px of."""
+    if len(seg) == 0:
+        return 0
+    u0, u1 = seg[:, [0, 2]].min(), seg[:, [0, 2]].max()
+    v0, v1 = seg[:, [1, 3]].min(), seg[:, [1, 3]].max()
+    return int(u0 <= band) + int(v0 <= band) + int(u1 >= w - 1 - band) + int(v1 >= h - 1 - band)
+
+
 def roi_from_straight_segments(
     shape: tuple[int, int],
     seg: np.ndarray,
@@ -471,13 +480,16 @@ def roi_from_straight_segments(
     cell_px: int,
     pad_px: float,
     pad_fraction: float = 0.25,
+    min_mass: float = 0.5,
+    max_link_cells: int = 3,
 ) -> tuple[int, int, int, int] | None:
     """ROI around the densest cluster of straight-line evidence (None without evidence).
 
     The weights are spread along the segments on a grid of `cell_px` cells; the peak of the
     smoothed grid seeds the cluster of cells with >= 5 % of the densest cell's weight
-    (8-connected after a one-cell dilation); the ROI is the extent of the segments whose
-    midpoints lie in that cluster, padded by `pad_fraction` of its size plus `pad_px`.
+    (8-connected after a dilation by one cell, or by up to `max_link_cells` cells until the
+    cluster holds `min_mass` of the total evidence); the ROI is the extent of the segments
+    whose midpoints lie in that cluster, padded by `pad_fraction` of its size plus `pad_px`.
     """
     h, w = shape
     if len(seg) == 0 or not np.any(weight > 0):
@@ -492,16 +504,27 @@ def roi_from_straight_segments(
     smooth = cv2.GaussianBlur(cells.astype(np.float32), (0, 0), 1.5)
     r, c = np.unravel_index(int(np.argmax(smooth)), smooth.shape)
     occupied = (cells >= 0.05 * cells.max()).astype(np.uint8)
-    grown = cv2.dilate(occupied, np.ones((3, 3), np.uint8))
-    _, labels = cv2.connectedComponents(grown, connectivity=8)
-    if labels[r, c] == 0:
-        return None
-    keep = labels == labels[r, c]
     mid = 0.5 * (seg[:, :2] + seg[:, 2:])
     mi = np.clip((mid[:, 1] // cell_px).astype(int), 0, gh - 1)
     mj = np.clip((mid[:, 0] // cell_px).astype(int), 0, gw - 1)
-    sel = keep[mi, mj] & (weight > 0)
-    if not sel.any():
+    total = float(weight[weight > 0].sum())
+    sel = None
+    # a target larger than the frame breaks its outline into fragments (a textured face's
+    # jagged edge) farther apart than one cell: grow the link distance until the cluster holds
+    # most of the straight evidence, unless it then spans the frame (3 or 4 sides: the Earth)
+    for link in range(1, max_link_cells + 1):
+        grown = cv2.dilate(occupied, np.ones((2 * link + 1, 2 * link + 1), np.uint8))
+        _, labels = cv2.connectedComponents(grown, connectivity=8)
+        if labels[r, c] == 0:
+            return None
+        keep = labels == labels[r, c]
+        s_k = keep[mi, mj] & (weight > 0)
+        if sel is not None and _border_sides(seg[s_k], h, w, cell_px) >= 3:
+            break
+        sel = s_k
+        if float(weight[sel].sum()) >= min_mass * total:
+            break
+    if sel is None or not sel.any():
         return None
     S = seg[sel]
     u0, u1 = S[:, [0, 2]].min(), S[:, [0, 2]].max()

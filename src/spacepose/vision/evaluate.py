@@ -30,7 +30,7 @@ from __future__ import annotations
 import csv
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -522,8 +522,13 @@ def evaluate_folder(
     out_dir=None,
     overlays: bool = True,
     limit: int | None = None,
+    background: str = "unknown",
 ) -> EvalResult:
     """Run `initialize_pose` on every image of `folder` and compare with its labels.
+
+    background: "unknown" (params as given), "dark" (every image has space behind the target:
+    `InitParams.dark_background`) or "labels" (dark where the image's label says there is no
+    Earth, as the image loop knows from the servicer's orbit and attitude; rendered sets).
 
     camera: a Camera or anything `load_camera` takes; model: a Wireframe or anything
     `load_wireframe` takes. out_dir: where results.csv, report.md and overlays/ go (default
@@ -533,6 +538,8 @@ def evaluate_folder(
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"not a folder: {folder}")
+    if background not in ("unknown", "dark", "labels"):
+        raise InputError(f'background must be "unknown", "dark" or "labels", got {background!r}')
     cam = camera if isinstance(camera, Camera) else load_camera(camera)
     mdl = model if isinstance(model, Wireframe) else load_wireframe(model)
     if limit is not None:
@@ -545,7 +552,7 @@ def evaluate_folder(
     if not names:
         raise InputError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {folder}")
     with staged_dir(target) as out:  # all old or all new (io_atomic)
-        res = _evaluate(folder, names, labels, cam, mdl, params, out, overlays)
+        res = _evaluate(folder, names, labels, cam, mdl, params, out, overlays, background)
     return EvalResult(
         res.results,
         res.summary,
@@ -555,13 +562,19 @@ def evaluate_folder(
     )
 
 
-def _evaluate(folder, names, labels, cam, mdl, params, out: Path, overlays: bool) -> EvalResult:
+def _evaluate(
+    folder, names, labels, cam, mdl, params, out: Path, overlays: bool, background="unknown"
+) -> EvalResult:
     ov_dir = out / "overlays" if overlays else None
     if ov_dir is not None:
         ov_dir.mkdir(exist_ok=True)
     results = []
+    dark = replace(params, dark_background=True)
     for name in names:
-        res, est, img = evaluate_image(folder / name, cam, mdl, labels[name], params)
+        lab = labels[name]
+        earth = lab[2] if lab is not None else None
+        p = dark if background == "dark" or (background == "labels" and earth is False) else params
+        res, est, img = evaluate_image(folder / name, cam, mdl, lab, p)
         results.append(res)
         if ov_dir is not None and img is not None:
             ov = overlay_image(

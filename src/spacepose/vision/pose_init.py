@@ -76,6 +76,7 @@ from .groups import (
     model_features,
     orderings,
 )
+from .silhouette import bright_region, dark_where_lit, unexplained_bright
 from .verify import (
     EdgeEvidence,
     VerifyParams,
@@ -171,6 +172,18 @@ class InitParams:
         the edges where the two differ (`_discriminative_margin`, >= pairwise_min_px of such
         edges together); the one furthest ahead there, by more than pairwise_margin, takes its
         place (n_pairwise = 0: off).
+    dark_background / max_unexplained_bright / silhouette_grow_px: the caller knows that
+        nothing but the target is bright in the frame (space behind it: no Earth or Moon in
+        view; in the image loop the servicer's orbit and attitude say so). Then a verified
+        candidate whose silhouette (dilated by silhouette_grow_px) leaves more than
+        max_unexplained_bright of the image's bright pixels outside it may not win
+        (`vision.silhouette`); with none left the answer is "no pose". Off by default: with
+        the Earth in view every pose leaves the Earth unexplained, and a comparison between
+        poses favours the larger silhouettes (tried: it turned a refusal into a wrong answer).
+    sun_c / max_dark_where_lit: the Sun direction in camera axes when known (the image loop:
+        the servicer's attitude and the ephemeris); a verified candidate that shows sunlit
+        faces (not of a dark material) where the image is dark, over more than
+        max_dark_where_lit of their area, may not win either (`vision.silhouette`).
     """
 
     edges: EdgeParams = EdgeParams()
@@ -240,11 +253,22 @@ class InitParams:
     pairwise_within: float = 0.8
     pairwise_margin: float = 0.2
     pairwise_min_px: float = 60.0
+    dark_background: bool = False
+    max_unexplained_bright: float = 0.25
+    silhouette_grow_px: float = 8.0
+    sun_c: tuple | None = None
+    max_dark_where_lit: float = 0.6
 
     def __post_init__(self):
         lo, hi = self.range_m
         if not (0 < lo < hi and np.isfinite(hi)):
             raise InputError(f"InitParams.range_m must be 0 < min < max, got {self.range_m}")
+        if self.sun_c is not None:
+            sun = np.asarray(self.sun_c, float)
+            if sun.shape != (3,) or not np.all(np.isfinite(sun)) or np.linalg.norm(sun) < 1e-9:
+                raise InputError(
+                    f"InitParams.sun_c must be a finite non-zero 3-vector, got {self.sun_c}"
+                )
         for k in self.kinds:
             if k not in GROUP_KINDS:
                 raise InputError(f"InitParams.kinds: unknown kind {k!r}, use {GROUP_KINDS}")
@@ -263,7 +287,10 @@ class PoseCandidate:
     is better); kind: group kind of the hypothesis; cheap_score: its chamfer cost before
     refinement; outside_fraction: model vertices projecting outside the image;
     region_inhomogeneity: see `InitParams.region_weight`; fit_score: the F1 alone (the trust
-    threshold `InitParams.min_score` applies to it).
+    threshold `InitParams.min_score` applies to it); unexplained_bright: fraction of the bright
+    image pixels outside its silhouette, dark_where_lit: fraction of its sunlit faces' area
+    where the image is dark (`vision.silhouette`; NaN: not computed); silhouette_ok: False
+    when either is too much for the pose to be right (it may not win).
     """
 
     q_c_t: np.ndarray
@@ -282,6 +309,9 @@ class PoseCandidate:
     dense_rms_px: float = float("nan")
     covariance: np.ndarray | None = field(default=None, compare=False, repr=False)
     source: str = ""
+    unexplained_bright: float = float("nan")
+    dark_where_lit: float = float("nan")
+    silhouette_ok: bool = True
 
     @property
     def R_c_t(self) -> np.ndarray:
@@ -306,6 +336,8 @@ def alternative_dict(c: PoseCandidate, est=None) -> dict:
         "coverage": float(c.coverage),
         "source": c.source,
         "kind": c.kind,
+        "unexplained_bright": float(c.unexplained_bright),
+        "dark_where_lit": float(c.dark_where_lit),
     }
     if est is not None:
         a, dt = _pose_distance(est.R_c_t, est.t_c, c.R_c_t, c.t_c)
@@ -1245,6 +1277,10 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
             smooth, camera.K, imd.crop, scale, params.verify, max_scale=params.verify_max_scale
         )
         cands = _verify_candidates(model, camera, imd, ev, cands, feats, params)
+        bright = None
+        if params.dark_background or params.sun_c is not None:
+            bright = bright_region(smooth, scale, params.verify.dark_fraction)
+            cands = _silhouette_consistent(model, camera, bright, cands, params, scale)
         ev_full = None
         if cands and scale > params.verify_max_scale:
             # fine level: polish the winner on the full-resolution edges (pose, covariance)
@@ -1263,7 +1299,9 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
             view = _view_scan_candidates(model, camera, segments, imd, ev, feats, cands, params)
             if view:
                 pool = _verify_candidates(model, camera, imd, ev, view, feats, params, cands)
-                if _fallback_accepted(model, camera, ev, pool, cands, params):
+                if bright is not None:
+                    pool = _silhouette_consistent(model, camera, bright, pool, params, scale)
+                if pool and _fallback_accepted(model, camera, ev, pool, cands, params):
                     cands = pool
             if cands and cands[0] is not first and scale > params.verify_max_scale:
                 if ev_full is None:
@@ -1500,6 +1538,28 @@ def _polish(model, camera, imd, ev_coarse, ev_full, c: PoseCandidate, params: In
     )  # fmt: skip
 
 
+def _silhouette_consistent(model, camera, bright, cands, params: InitParams, scale: float):
+    """The verified candidates, each with its `unexplained_bright` (with `dark_background`) and
+    `dark_where_lit` (with `sun_c`) (`vision.silhouette`) and `silhouette_ok`: False beyond
+    `max_unexplained_bright` or `max_dark_where_lit`. Those are put last (order kept
+    otherwise) but stay in the list: they may not win, and as rivals they still lower the
+    winner's confidence (an image that wrong poses fit nearly as well is no clearer for their
+    being wrong)."""
+    grow = params.silhouette_grow_px * scale
+    out = []
+    for c in cands:
+        u = m = float("nan")
+        ok = True
+        if params.dark_background:
+            u = unexplained_bright(bright, model, camera, c.R_c_t, c.t_c, grow)
+            ok = u <= params.max_unexplained_bright
+        if params.sun_c is not None:
+            m = dark_where_lit(bright, model, camera, c.R_c_t, c.t_c, params.sun_c, grow)
+            ok = ok and m <= params.max_dark_where_lit
+        out.append(replace(c, unexplained_bright=u, dark_where_lit=m, silhouette_ok=ok))
+    return [c for c in out if c.silhouette_ok] + [c for c in out if not c.silhouette_ok]
+
+
 def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams, done=()):
     """Re-rank refined candidates by the whole-image verification after a dense robust fit;
     add multi-start perturbations and symmetric alternatives of the best few. `done`: already
@@ -1644,6 +1704,15 @@ def _verdict(model, camera, ev, cands, params: InitParams):
     if not np.isfinite(best.verification):
         return cands, alts, rival, float("nan"), problems
     conf = confidence(best, rival, params, pair_margin)
+    if not best.silhouette_ok:
+        what = []
+        if np.isfinite(best.unexplained_bright):
+            what.append(f"leaves {100 * best.unexplained_bright:.0f} % of the bright image outside")
+        if np.isfinite(best.dark_where_lit):
+            what.append(f"shows sunlit faces {100 * best.dark_where_lit:.0f} % dark")
+        problems.append(
+            "no candidate's silhouette agrees with the image (the best " + ", ".join(what) + ")"
+        )
     if best.score < params.min_score_final:
         problems.append(
             f"whole-image score {best.score:.2f} (verification {best.verification:.2f}, "
@@ -1737,6 +1806,8 @@ def _pairwise_resolve(model, camera, ev, cands, params: InitParams):
     for c in _distinct_alternatives(cands, params.n_pairwise):
         if c.score < params.pairwise_within * cands[0].score:
             break
+        if not c.silhouette_ok:
+            continue
         m = _discriminative_margin(model, camera, ev, cands[0], c, params)
         if m is not None and m < lead:
             best, lead = c, m
@@ -1765,4 +1836,4 @@ def confidence(
     z = b0 + b1 * best.score + b2 * ratio
     if b3 and pair_margin is not None:
         z += b3[0] * pair_margin
-    return float(1.0 / (1.0 + np.exp(-z)))
+    return float(1.0 / (1.0 + np.exp(-np.clip(z, -50.0, 50.0))))
