@@ -559,10 +559,11 @@ def _dt_lookup(img: _ImageData, uv: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Truncated oriented chamfer distances at pixels uv (..., 2) with orientation bins b (...)."""
     u = np.rint(uv[..., 0]).astype(np.int64) - img.crop[0]
     v = np.rint(uv[..., 1]).astype(np.int64) - img.crop[1]
-    ch, cw = img.dt.shape[1:]
+    nb, ch, cw = img.dt.shape
     inside = (u >= 0) & (u < cw) & (v >= 0) & (v < ch)
-    val = np.full(uv.shape[:-1], img.tau, np.float32)
-    val[inside] = img.dt[b[inside], v[inside], u[inside]]
+    # one flat gather with clipped indices (faster than boolean-mask fancy indexing)
+    flat = (np.clip(b, 0, nb - 1) * ch + np.clip(v, 0, ch - 1)) * cw + np.clip(u, 0, cw - 1)
+    val = np.where(inside, img.dt.reshape(-1).take(flat), np.float32(img.tau))
     return np.minimum(val, img.tau)
 
 
@@ -790,7 +791,7 @@ def _solve_hypotheses(img_pts_n, mod_pts, planar):
     """PnP for each hypothesis: image points (H, k, 2) normalised, model points (H, k, 3).
     Returns (R (S,3,3), t (S,3), hypothesis index (S,)) of all solutions."""
     K1 = np.eye(3)
-    Rs, ts, src = [], [], []
+    rvs, ts, src = [], [], []
     for h in range(len(img_pts_n)):
         X = mod_pts[h]
         x = img_pts_n[h]
@@ -804,12 +805,12 @@ def _solve_hypotheses(img_pts_n, mod_pts, planar):
         except cv2.error:
             continue
         for k in range(n):
-            Rs.append(rot_exp(np.ravel(rvecs[k])))
+            rvs.append(np.ravel(rvecs[k]))
             ts.append(tvecs[k].ravel())
             src.append(h)
-    if not Rs:
+    if not rvs:
         return np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0, int)
-    return np.array(Rs), np.array(ts), np.array(src)
+    return rot_exp(np.array(rvs, dtype=float)), np.array(ts), np.array(src)
 
 
 def _generate(img_groups, feats, img: _ImageData, params: InitParams, fx: float):
