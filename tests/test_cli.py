@@ -167,6 +167,15 @@ def test_init_finds_a_rendered_pose(tmp_path):
     assert np.all(np.abs(e_r) < 5.0), e_r
     assert np.linalg.norm(np.array(pose["t_c_m"]) - t) < 0.05 * np.linalg.norm(t)
     assert len(list((tmp_path / "dbg").glob("*.png"))) >= 6
+    # the same image told that space is behind the target: the same answer
+    out2 = tmp_path / "pose_dark.json"
+    res = runner.invoke(app, ["init", str(png), "--out", str(out2), "--dark-background"])
+    assert res.exit_code == 0, res.output
+    assert np.allclose(json.loads(out2.read_text())["t_c_m"], pose["t_c_m"], atol=0.02)
+    # init-eval: an unknown --background is refused with the choices, no traceback
+    res = runner.invoke(app, ["init-eval", str(tmp_path), "--background", "sky"])
+    assert res.exit_code == 2 and "background" in res.output and "labels" in res.output
+    assert "Traceback" not in res.output
 
 
 def test_run_set_option_overrides_fields_with_clear_errors(tmp_path):
