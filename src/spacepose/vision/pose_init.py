@@ -1549,6 +1549,11 @@ def _silhouette_consistent(model, camera, bright, cands, params: InitParams, sca
     grow = params.silhouette_grow_px * scale
     out = []
     for c in cands:
+        if (not params.dark_background or np.isfinite(c.unexplained_bright)) and (
+            params.sun_c is None or np.isfinite(c.dark_where_lit)
+        ):
+            out.append(c)  # tested already (a verified candidate merged into the fallback's pool)
+            continue
         u = m = float("nan")
         ok = True
         if params.dark_background:

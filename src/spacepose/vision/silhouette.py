@@ -72,17 +72,26 @@ def bright_region(
     return BrightRegion(mask, f, int(mask.sum()))
 
 
+def _grid_vertices(model: Wireframe, camera: Camera, R, t, factor: int):
+    """(camera-frame vertices (V, 3), their pixels on the grid of `factor` px with 3
+    fractional bits for cv2's `shift=3`); None if a vertex is behind the camera."""
+    V = np.asarray(model.vertices, float) @ np.asarray(R, float).T + np.asarray(t, float)
+    if np.any(V[:, 2] <= 1e-3):
+        return None
+    uv = project_ideal(camera.K, V)
+    return V, np.round(((uv + 0.5) / factor - 0.5) * 8.0).astype(np.int32)
+
+
 def silhouette_mask(
     model: Wireframe, camera: Camera, R, t, shape: tuple[int, int], factor: int
 ) -> np.ndarray | None:
     """uint8 mask (shape) of the projected model at pose (R, t) on a grid of `factor` px
     (faces filled, thin parts at their projected width); None if a vertex is behind the
     camera."""
-    V = np.asarray(model.vertices, float) @ np.asarray(R, float).T + np.asarray(t, float)
-    if np.any(V[:, 2] <= 1e-3):
+    gv = _grid_vertices(model, camera, R, t, factor)
+    if gv is None:
         return None
-    uv = project_ideal(camera.K, V)
-    pts = np.round(((uv + 0.5) / factor - 0.5) * 8.0).astype(np.int32)  # 3 fractional bits
+    V, pts = gv
     mask = np.zeros(shape, np.uint8)
     for f in model.faces:  # one by one: overlapping polygons in one call cancel (even-odd)
         if len(f) >= 3:
@@ -115,13 +124,11 @@ def _face_pixels(model: Wireframe, camera: Camera, R, t, shape, factor):
     """(face-index map (shape) int16, -1 where no front-facing face; camera-frame normals (F, 3))
     of the faces towards the camera, nearer faces drawn over farther ones; None if a vertex is
     behind the camera."""
-    R = np.asarray(R, float)
-    V = np.asarray(model.vertices, float) @ R.T + np.asarray(t, float)
-    if np.any(V[:, 2] <= 1e-3):
+    gv = _grid_vertices(model, camera, R, t, factor)
+    if gv is None:
         return None
-    n_c = np.asarray(model.face_normals, float) @ R.T
-    uv = project_ideal(camera.K, V)
-    pts = np.round(((uv + 0.5) / factor - 0.5) * 8.0).astype(np.int32)
+    V, pts = gv
+    n_c = np.asarray(model.face_normals, float) @ np.asarray(R, float).T
     idx = np.full(shape, -1, np.int16)
     faces = [np.asarray(f, int) for f in model.faces]
     depth = [float(V[f, 2].mean()) for f in faces]
