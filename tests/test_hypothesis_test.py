@@ -210,7 +210,9 @@ def test_filter_exclude_tags_leaves_those_lines_out_of_the_update_only():
     assert (tags[e] == "antenna").any() and (tags[e] != "antenna").any()
 
     def meas(**kw):
-        nav = SimpleNamespace(p=ImageLoopParams(**kw), tp=ImageLoopParams().tracker, model=model)
+        nav = SimpleNamespace(
+            p=ImageLoopParams(**kw), tp=ImageLoopParams().tracker, model=model, interval_s=1.0
+        )
         return ImageNavigator._measurements(nav, res, det)
 
     full, cut = meas(filter_exclude_tags=()), meas(filter_exclude_tags=("antenna",))
@@ -244,3 +246,23 @@ def test_an_initiation_whose_fixes_agree_too_well_counts_them_once():
         k = 5.0 if scaled else 1.0
         np.testing.assert_allclose(out.state.P[:12, :12], k * st.P[:12, :12])
         assert nav.counts["correlated_initiations"] == int(scaled)
+
+
+@pytest.mark.parametrize(
+    "mode, bank, reported",
+    [
+        ("track", None, "track"),
+        ("track", "set", "confirm"),
+        ("coast", "set", "confirm"),  # a coast does not confirm an unresolved set
+        ("coast", None, "coast"),
+        ("acquire", None, "acquire"),
+    ],
+)
+def test_an_unresolved_hypothesis_set_is_not_tracking_even_in_a_coast(mode, bank, reported):
+    """Seed 901 (black sky): an initiation whose two hypotheses were both wrong stayed
+    unresolved, then coasted 25 s over cluttered frames; those samples were counted as
+    tracking (mode "coast") and so as silent wrong answers. They are "confirm" now."""
+    from spacepose.navigation.track_manager import Mode, ModeState
+
+    nav = SimpleNamespace(mode=ModeState(Mode(mode)), bank=bank)
+    assert ImageNavigator.reported_mode.fget(nav) == reported

@@ -50,11 +50,9 @@ from spacepose.simulation.truth import Truth
 from spacepose.vision.tracking import (
     REJECT_REASONS,
     TrackParams,
-    _pair_geometry,
     associate,
     detect_lines,
     ideal_camera,
-    model_lines,
 )
 
 # a 3/4 view of Tango 2.9 m in front of the PRISMA camera (roe3, t = 2575 s), Sun from the side
@@ -103,18 +101,17 @@ def _background_earth(sun_c, r=6378137.0 + 700e3, tilt_deg=3.0):
 
 
 def _truth_line_errors(assoc, model, cam, q, t):
-    """Per associated line: max end-point distance (px) to its true projected model line."""
-    mlt = model_lines(model, cam, dcm_from_quat(q), t, None, TrackParams())
-    key = {k: j for j, k in enumerate(zip(mlt.edge_index.tolist(), mlt.side.tolist(), strict=True))}
-    out = []
-    for i in range(len(assoc)):
-        j = key.get((int(assoc.edge_index[i]), int(assoc.side[i])))
-        if j is None:
-            out.append(np.inf)
-            continue
-        g = _pair_geometry(assoc.uv1[i : i + 1], assoc.uv2[i : i + 1], mlt, np.array([j]))
-        out.append(max(abs(g[0][0]), abs(g[1][0])))
-    return np.asarray(out)
+    """Per associated line: max end-point distance (px) to its model line (the association's
+    own: the axis, or the silhouette a thin or thick edge was moved to) projected at the true
+    pose."""
+    R = dcm_from_quat(q)
+    u1 = cam.project(assoc.model_p1_t @ R.T + t)
+    u2 = cam.project(assoc.model_p2_t @ R.T + t)
+    d = (u2 - u1) / np.linalg.norm(u2 - u1, axis=1)[:, None]
+    n = np.column_stack([-d[:, 1], d[:, 0]])
+    da = np.abs(np.sum((assoc.uv1 - u1) * n, axis=1))
+    db = np.abs(np.sum((assoc.uv2 - u1) * n, axis=1))
+    return np.maximum(da, db)
 
 
 def _rms(x):

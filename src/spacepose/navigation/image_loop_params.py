@@ -12,7 +12,7 @@ from ..vision.tracker import TrackerParams
 from .monitor import MonitorConfig
 from .track_manager import ManagerParams
 
-__all__ = ["ImageLoopParams", "NullObserver", "with_loop_overrides"]
+__all__ = ["ImageLoopParams", "NullObserver", "gauss_markov_white", "with_loop_overrides"]
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,16 @@ class ImageLoopParams:
         lines to match; below min_track_score the track is no better than clutter: lost (the
         score-drop deletion of MHT, Blackman & Popoli 1999 sec. 6.2); score_frames 0 = off.
     filter_sigma_px: the end-point noise (1-sigma, px) of the lines in the filter update (None:
-        the association's TrackParams.sigma_px).
+        the association's TrackParams.sigma_px with the persistent offset below added).
+    line_offset_sigma_px / line_offset_tau_s: the part of a detected line's end-point error that
+        persists from frame to frame (a solar-cell gap detected 1.7-2.7 px inside the panel's
+        rim for 30 frames, a whip's lit side), as a first-order Gauss-Markov offset of this
+        1-sigma and correlation time per line. The filter takes each frame's lines as
+        independent, so the update gets its white-equivalent level
+        `line_offset_white_px(interval_s)` in quadrature with TrackParams.sigma_px: N frames
+        then give no more information than the mean of N correlated offsets has. 0 = off
+        (the lines white at TrackParams.sigma_px, the model before: over-confident by ~3x in
+        range rate after an acquisition with 5-6 lines; docs/images_loop.md).
     filter_exclude_tags: model edge tags whose matched lines are left out of the filter update
         (still associated, scored and seen by the hypothesis test). ("antenna",) removes a
         systematic 1 px offset, and the black-sky campaign is more honest with it; it is off
@@ -144,6 +153,8 @@ class ImageLoopParams:
     fix_prior_weight: float = 0.04
     symmetric_rivals: bool = True
     filter_sigma_px: float | None = None
+    line_offset_sigma_px: float = 0.35
+    line_offset_tau_s: float = 10.0
     filter_exclude_tags: tuple = ()
     score_frames: int = 5
     min_track_score: float = 0.0
@@ -159,6 +170,10 @@ class ImageLoopParams:
             raise InputError("ImageLoopParams.max_hypothesis_frames must be >= the minimum")
         if not (self.line_bias_sigma >= 0 and self.line_bias_tau_s > 0):
             raise InputError("ImageLoopParams.line_bias_sigma must be >= 0, line_bias_tau_s > 0")
+        if not (self.line_offset_sigma_px >= 0 and self.line_offset_tau_s > 0):
+            raise InputError(
+                "ImageLoopParams.line_offset_sigma_px must be >= 0 and line_offset_tau_s > 0"
+            )
         if self.nis_innovations not in ("filter", "tracker"):
             raise InputError('ImageLoopParams.nis_innovations must be "filter" or "tracker"')
         if int(self.initiate_fixes) < 2:
@@ -181,10 +196,31 @@ class ImageLoopParams:
         variance sigma^2 (1 + phi) / ((1 - phi) N): N independent errors of this sigma average
         to the same, so what the filter infers from many frames (the range rate) is not
         over-confident."""
-        if self.line_bias_sigma <= 0:
-            return 0.0
-        phi = math.exp(-float(interval_s) / float(self.line_bias_tau_s))
-        return float(self.line_bias_sigma) * math.sqrt((1.0 + phi) / (1.0 - phi))
+        return gauss_markov_white(self.line_bias_sigma, self.line_bias_tau_s, interval_s)
+
+    def line_offset_white_px(self, interval_s: float) -> float:
+        """The white-equivalent 1-sigma (px) of the lines' persistent offset for updates every
+        interval_s: sigma sqrt((1 + phi) / (1 - phi)), phi = exp(-interval_s / tau) (the variance
+        of the mean of N >> tau / interval_s samples of the offset, times N; as
+        line_scale_sigma)."""
+        return gauss_markov_white(self.line_offset_sigma_px, self.line_offset_tau_s, interval_s)
+
+    def filter_line_sigma_px(self, sigma_px: float, interval_s: float) -> float:
+        """The end-point noise (px) of the lines in the filter update: filter_sigma_px if set,
+        else hypot(sigma_px, line_offset_white_px(interval_s))."""
+        if self.filter_sigma_px is not None:
+            return float(self.filter_sigma_px)
+        return math.hypot(float(sigma_px), self.line_offset_white_px(interval_s))
+
+
+def gauss_markov_white(sigma: float, tau_s: float, interval_s: float) -> float:
+    """The white-equivalent 1-sigma of a first-order Gauss-Markov error (1-sigma `sigma`,
+    correlation time tau_s) sampled every interval_s: sigma sqrt((1 + phi) / (1 - phi)),
+    phi = exp(-interval_s / tau_s); 0 for sigma <= 0."""
+    if sigma <= 0:
+        return 0.0
+    phi = math.exp(-float(interval_s) / float(tau_s))
+    return float(sigma) * math.sqrt((1.0 + phi) / (1.0 - phi))
 
 
 class NullObserver:

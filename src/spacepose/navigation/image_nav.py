@@ -124,6 +124,8 @@ class ImageNavigator:
         self.model = model
         self.camera = camera
         self.t_s = np.asarray(t_s, float)
+        dt = np.diff(self.t_s)
+        self.interval_s = float(np.median(dt)) if len(dt) else 1.0
         self.config = config
         self.p = params
         self.tp = params.tracker
@@ -459,9 +461,10 @@ class ImageNavigator:
 
     def _measurements(self, res, det: Detections):
         """The frame's line measurements for the filter, with the end-point noise
-        filter_sigma_px (None: TrackParams.sigma_px, the association's)."""
-        sigma = self.p.filter_sigma_px
-        meas = res.measurements(det.camera, self.tp.track.sigma_px if sigma is None else sigma)
+        ImageLoopParams.filter_line_sigma_px (TrackParams.sigma_px with the lines' persistent
+        offset at the frame interval)."""
+        sigma = self.p.filter_line_sigma_px(self.tp.track.sigma_px, self.interval_s)
+        meas = res.measurements(det.camera, sigma)
         if not self.p.filter_exclude_tags or not len(meas):
             return meas
         tags = np.asarray(self.model.edge_tags, dtype=object)
@@ -588,8 +591,9 @@ class ImageNavigator:
     @property
     def reported_mode(self) -> str:
         """The mode of the outputs: "confirm" while parallel filters are unresolved (the
-        track's attitude is not confirmed: not tracking), else the track manager's."""
-        if self.mode.mode is Mode.TRACK and self.bank is not None:
+        track's attitude is not confirmed: not tracking), also through a coast, else the track
+        manager's."""
+        if self.mode.mode in (Mode.TRACK, Mode.COAST) and self.bank is not None:
             return CONFIRM
         return self.mode.mode.value
 

@@ -25,7 +25,10 @@ class ModelLines:
     J1, J2 (M,6) Jacobians of the perpendicular image position of uv1, uv2 (px) with respect to
     the pose error [dt_c (m), dw (rad)] (left perturbation, camera axes); extra_px (M,) extra
     end-point noise of thin edges modelled by their axis (radius in px: the detector may find
-    either side of the thin bright line), 0 otherwise.
+    either side of the thin bright line), 0 otherwise; thin_off_t (M,3) for a thin edge (side 0,
+    radius > 0) the offset r (d x v)/|d x v| (target frame) from its axis to its + silhouette,
+    0 otherwise; thin_shift_px (M,) that silhouette's signed image offset from the axis along
+    the line's image normal [-dv, du]/L (px, mean of the two end-points; 0 when not thin).
     """
 
     edge_index: np.ndarray
@@ -40,6 +43,8 @@ class ModelLines:
     J1: np.ndarray
     J2: np.ndarray
     extra_px: np.ndarray
+    thin_off_t: np.ndarray | None = None
+    thin_shift_px: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.edge_index)
@@ -127,6 +132,9 @@ def model_lines(
     extra = np.where(side == 0, rad_all * camera.fx / z_mid, 0.0)
     dirn = d / np.maximum(L, 1e-12)[:, None]
     n_img = np.column_stack([-dirn[:, 1], dirn[:, 0]])
+    thin_off_t, thin_shift = _thin_silhouettes(
+        p1c, p2c, uv1, uv2, n_img, np.where(side == 0, rad_all, 0.0), R_c_t, camera
+    )
     s1, J1 = _perp_sigma(p1c, t_c, n_img, camera, P_pose)
     s2, J2 = _perp_sigma(p2c, t_c, n_img, camera, P_pose)
     if P_pose is None:
@@ -136,4 +144,41 @@ def model_lines(
         sa = np.sqrt(np.clip(np.einsum("ki,ij,kj->k", Jd, P_pose, Jd), 0, None)) / np.maximum(
             L, 1e-9
         )
-    return ModelLines(e.astype(np.int64), side, B1, B2, uv1, uv2, s1, s2, sa, J1, J2, extra)
+    return ModelLines(
+        e.astype(np.int64),
+        side,
+        B1,
+        B2,
+        uv1,
+        uv2,
+        s1,
+        s2,
+        sa,
+        J1,
+        J2,
+        extra,
+        thin_off_t,
+        thin_shift,
+    )
+
+
+def _thin_silhouettes(p1c, p2c, uv1, uv2, n_img, radius, R_c_t, camera: Camera):
+    """For lines with radius > 0: the offset (M,3) (target frame) from the axis to the +
+    silhouette of the cylinder, r (d x v)/|d x v| (d the axis, v the line of sight to its middle),
+    and that silhouette's signed image offset (M,) along n_img (px); zeros elsewhere."""
+    off_t = np.zeros((len(radius), 3))
+    shift = np.zeros(len(radius))
+    i = np.flatnonzero(radius > 0)
+    if len(i) == 0:
+        return off_t, shift
+    o = np.cross(p2c[i] - p1c[i], 0.5 * (p1c[i] + p2c[i]))
+    o *= (radius[i] / np.maximum(np.linalg.norm(o, axis=1), 1e-12))[:, None]
+    q1, q2 = p1c[i] + o, p2c[i] + o
+    ok = (q1[:, 2] > 1e-3) & (q2[:, 2] > 1e-3)
+    i, o, q1, q2 = i[ok], o[ok], q1[ok], q2[ok]
+    if len(i):
+        sh1 = np.sum((camera.project(q1) - uv1[i]) * n_img[i], axis=1)
+        sh2 = np.sum((camera.project(q2) - uv2[i]) * n_img[i], axis=1)
+        off_t[i] = o @ R_c_t  # R_c_t^T o, row-wise
+        shift[i] = 0.5 * (sh1 + sh2)
+    return off_t, shift

@@ -28,7 +28,15 @@ class TrackParams:
     silhouette_min_px: thick edges whose radius projects to more are "thick" in the image.
     thick_edges: "skip" (default) drops thick edges (rendered or real cylinders show facet and
         shading edges inside their silhouette that are mistaken for it, measured up to 12 px
-        off), "silhouettes" tracks their two silhouette lines. Thin ones keep their axis.
+        off), "silhouettes" tracks their two silhouette lines.
+    thin_edges: thin edges (radius r projecting to at most `silhouette_min_px`, the whips) are
+        matched by their axis. The detector finds one side of the thin bright line, r f / z px
+        off the axis, and the same side for tens of frames (measured on roe3: +-1.0 px at 3.7 m,
+        a bias, not noise). "sides" (default) moves each match to the silhouette on the side
+        where the detected line lies (`associate`), when it is more than `thin_side_fraction` of
+        r f / z off the axis at the refined pose; the end-point noise of such a line gets
+        `thin_side_extra` * r f / z added in quadrature, that of a line left on its axis
+        r f / z. "axis" keeps every match on the axis (r f / z added: the former model).
     sigma_px: end-point noise (1-sigma, px) of the line measurements; measured residuals of the
         detected lines at the true pose, see docs/images_loop.md.
     max_lines: keep at most this many associations (lowest cost first); 0 = all.
@@ -56,6 +64,9 @@ class TrackParams:
     coverage_weight: float = 0.3
     silhouette_min_px: float = 2.0
     thick_edges: str = "skip"
+    thin_edges: str = "sides"
+    thin_side_fraction: float = 0.5
+    thin_side_extra: float = 0.5
     sigma_px: float = 1.0
     max_lines: int = 0
     assignment: str = "hungarian"
@@ -84,6 +95,8 @@ class TrackParams:
                 "ambiguity_floor",
                 "coverage_weight",
                 "silhouette_min_px",
+                "thin_side_fraction",
+                "thin_side_extra",
                 "sigma_px",
                 "refine_keep_fraction",
                 "huber_k",
@@ -97,6 +110,10 @@ class TrackParams:
         if self.thick_edges not in ("skip", "silhouettes"):
             raise InputError(
                 f"TrackParams.thick_edges must be 'skip' or 'silhouettes', got {self.thick_edges!r}"
+            )
+        if self.thin_edges not in ("sides", "axis"):
+            raise InputError(
+                f"TrackParams.thin_edges must be 'sides' or 'axis', got {self.thin_edges!r}"
             )
         if self.assignment not in ("hungarian", "greedy"):
             raise InputError(

@@ -251,7 +251,8 @@ def _line_information(assoc: Association, model, camera: Camera, params: TrackPa
     sig = assoc.line_sigma_px()
     H = np.zeros((6, 6))
     for i in range(len(assoc)):
-        j = key.get((int(assoc.edge_index[i]), int(assoc.side[i])))
+        e_i, s_i = int(assoc.edge_index[i]), int(assoc.side[i])
+        j = key.get((e_i, s_i), key.get((e_i, 0)))  # a thin edge moved to a side: its axis
         if j is None:
             continue
         o, d = ml.uv1[j], ml.uv2[j] - ml.uv1[j]

@@ -257,6 +257,9 @@ def associate(
     a, b = seg[rows, :2], seg[rows, 2:]
     # innovations w.r.t. the original prediction (the same edge/side in ml0)
     da, db, dist, ang = _pair_geometry(a, b, ml, cols)
+    side, p1_t, p2_t, ex, shift = _thin_sides(ml, cols, da, db, p)
+    da, db = da - shift, db - shift
+    dist = np.sqrt(0.5 * (da * da + db * db))
     final_dist = dist.copy()
     sg1, sg2 = ml.sigma1[cols], ml.sigma2[cols]
     if ml is not ml0 and len(rows):
@@ -267,18 +270,19 @@ def associate(
         h = idx0 >= 0
         if h.any():
             da[h], db[h], dist[h], ang[h] = _pair_geometry(a[h], b[h], ml0, idx0[h])
+            da[h], db[h] = da[h] - shift[h], db[h] - shift[h]
+            dist[h] = np.sqrt(0.5 * (da[h] ** 2 + db[h] ** 2))
             sg1[h], sg2[h] = ml0.sigma1[idx0[h]], ml0.sigma2[idx0[h]]
-    ex = ml.extra_px[cols]
     s2 = p.sigma_px**2 + ex**2
     nis = 0.5 * (da**2 / (s2 + sg1**2) + db**2 / (s2 + sg2**2))
     return Association(
         det_index=rows.astype(np.int64),
         edge_index=ml.edge_index[cols],
-        side=ml.side[cols],
+        side=side,
         uv1=a.copy(),
         uv2=b.copy(),
-        model_p1_t=ml.p1_t[cols],
-        model_p2_t=ml.p2_t[cols],
+        model_p1_t=p1_t,
+        model_p2_t=p2_t,
         distance_px=dist,
         angle_deg=np.rad2deg(ang),
         nis=nis,
@@ -293,6 +297,29 @@ def associate(
         q_c_t_refined=quat_from_dcm(R_fin),
         t_c_refined=np.array(t_fin, float),
     )
+
+
+def _thin_sides(ml: ModelLines, cols, da, db, p: TrackParams):
+    """The silhouette side of the thin edges among the matches `cols` (TrackParams.thin_edges):
+    a match whose detected end-points lie on average more than thin_side_fraction * r f / z off
+    the axis (da, db: their signed distances along the line's image normal at the final pose) is
+    moved to the silhouette on that side. Returns side (K,) (0, or -1/+1 for a thick or moved
+    thin line), the model line p1_t, p2_t (K,3), the end-point noise extra_px (K,) and the image
+    shift (K,) of the moved lines (px, along the normal; 0 for the others)."""
+    side = ml.side[cols].copy()
+    p1_t, p2_t, ex = ml.p1_t[cols].copy(), ml.p2_t[cols].copy(), ml.extra_px[cols].copy()
+    shift = np.zeros(len(cols))
+    if p.thin_edges != "sides" or ml.thin_shift_px is None or len(cols) == 0:
+        return side, p1_t, p2_t, ex, shift
+    sh = ml.thin_shift_px[cols]
+    off = 0.5 * (da + db)
+    snap = (np.abs(sh) > 0) & (np.abs(off) > p.thin_side_fraction * np.abs(sh))
+    s = np.where(snap, np.sign(off * sh), 0.0)
+    p1_t += s[:, None] * ml.thin_off_t[cols]
+    p2_t += s[:, None] * ml.thin_off_t[cols]
+    side[snap] = s[snap].astype(np.int64)
+    ex[snap] = p.thin_side_extra * np.abs(sh[snap])
+    return side, p1_t, p2_t, ex, s * sh
 
 
 def _pair_geometry(a, b, ml: ModelLines, cols):
