@@ -96,9 +96,12 @@ class ImageLoopParams:
         1-sigma and correlation time per line. The filter takes each frame's lines as
         independent, so the update gets its white-equivalent level
         `line_offset_white_px(interval_s)` in quadrature with TrackParams.sigma_px: N frames
-        then give no more information than the mean of N correlated offsets has. 0 = off
-        (the lines white at TrackParams.sigma_px, the model before: over-confident by ~3x in
-        range rate after an acquisition with 5-6 lines; docs/images_loop.md).
+        then give no more information than the mean of N correlated offsets has. 0 = off, the
+        default: the lines are white at TrackParams.sigma_px. With the measured 0.35 px (1.86 px
+        in the update at 1 Hz), the black-sky 500 s campaigns fell from 3.2-4.1 % to 0.7-1.7 %
+        of the samples beyond 3 sigma. But in 1500 s runs every seed lost its track near
+        1130 s, because the tracker's NIS test still weighs the innovations at 1 px
+        (docs/images_loop.md).
     filter_exclude_tags: model edge tags whose matched lines are left out of the filter update
         (still associated, scored and seen by the hypothesis test). ("antenna",) removes a
         systematic 1 px offset, and the black-sky campaign is more honest with it; it is off
@@ -153,7 +156,7 @@ class ImageLoopParams:
     fix_prior_weight: float = 0.04
     symmetric_rivals: bool = True
     filter_sigma_px: float | None = None
-    line_offset_sigma_px: float = 0.35
+    line_offset_sigma_px: float = 0.0
     line_offset_tau_s: float = 10.0
     filter_exclude_tags: tuple = ()
     score_frames: int = 5
