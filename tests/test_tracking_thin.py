@@ -73,6 +73,8 @@ def test_association_moves_a_thin_edge_to_the_side_it_is_seen_on(setup, s, side)
     sh = np.abs(ml.thin_shift_px[rows])
     if side:
         assert np.all(err[thin] < 0.05)  # on the silhouette (the shift varies along the line)
+        # extra_px is r f / z at the line's middle, sh the mean projected offset: they differ
+        # by the perspective along the whip (3.5 % here)
         np.testing.assert_allclose(A.extra_px[thin], p.thin_side_extra * sh, rtol=0.1)
     else:
         np.testing.assert_allclose(err[thin], abs(s) * sh, atol=0.05)  # left on the axis

@@ -256,11 +256,9 @@ def associate(
     rows, cols = rows[order], cols[order]
     a, b = seg[rows, :2], seg[rows, 2:]
     # innovations w.r.t. the original prediction (the same edge/side in ml0)
-    da, db, dist, ang = _pair_geometry(a, b, ml, cols)
+    da, db, _, ang = _pair_geometry(a, b, ml, cols)
     side, p1_t, p2_t, ex, shift = _thin_sides(ml, cols, da, db, p)
-    da, db = da - shift, db - shift
-    dist = np.sqrt(0.5 * (da * da + db * db))
-    final_dist = dist.copy()
+    final_dist = np.sqrt(0.5 * ((da - shift) ** 2 + (db - shift) ** 2))
     sg1, sg2 = ml.sigma1[cols], ml.sigma2[cols]
     if ml is not ml0 and len(rows):
         keys0 = zip(ml0.edge_index.tolist(), ml0.side.tolist(), strict=True)
@@ -269,10 +267,11 @@ def associate(
         idx0 = np.array([key0.get(k, -1) for k in pairs], np.int64)
         h = idx0 >= 0
         if h.any():
-            da[h], db[h], dist[h], ang[h] = _pair_geometry(a[h], b[h], ml0, idx0[h])
-            da[h], db[h] = da[h] - shift[h], db[h] - shift[h]
-            dist[h] = np.sqrt(0.5 * (da[h] ** 2 + db[h] ** 2))
+            da[h], db[h], _, ang[h] = _pair_geometry(a[h], b[h], ml0, idx0[h])
             sg1[h], sg2[h] = ml0.sigma1[idx0[h]], ml0.sigma2[idx0[h]]
+    # a thin edge moved to its silhouette: the distances to that line
+    da, db = da - shift, db - shift
+    dist = np.sqrt(0.5 * (da * da + db * db))
     s2 = p.sigma_px**2 + ex**2
     nis = 0.5 * (da**2 / (s2 + sg1**2) + db**2 / (s2 + sg2**2))
     return Association(
