@@ -18,13 +18,10 @@ from spacepose.models import load_mesh, load_wireframe
 from spacepose.rotations import dcm_from_quat, quat_from_dcm
 from spacepose.vision import initialize_pose
 from spacepose.vision.edges import detect_segments
-from spacepose.vision.pose_init import (
-    COVARIANCE_CONVENTION,
-    InitParams,
-    _pose_distance,
-    view_sphere_rotations,
-)
+from spacepose.vision.pose_estimate import COVARIANCE_CONVENTION, _pose_distance
+from spacepose.vision.pose_init import InitParams
 from spacepose.vision.verify import build_evidence, refine_dense, verification_score
+from spacepose.vision.view_scan import view_sphere_rotations
 
 Q, T = TANGO_Q, TANGO_T
 
@@ -177,7 +174,8 @@ def test_view_scan_finds_the_pose_without_group_candidates():
     puts its best-scored pose within 12 deg and 5 % of the truth."""
     from spacepose.render import render
     from spacepose.vision.groups import model_features
-    from spacepose.vision.pose_init import _search, _view_scan_candidates
+    from spacepose.vision.pose_init import _search
+    from spacepose.vision.view_scan import _view_scan_candidates
 
     cam = load_camera("prisma")
     model = load_wireframe("tango")
@@ -337,7 +335,7 @@ def test_pairwise_test_puts_the_true_pose_ahead_of_a_higher_scoring_flip(scene):
     confidence; a 3-coefficient confidence ignores it (as before issue 12)."""
     from dataclasses import replace
 
-    from spacepose.vision.pose_init import _pairwise_resolve, confidence
+    from spacepose.vision.init_decision import _pairwise_resolve, confidence
 
     cam, model, _, ev = scene
     flip, true = _flip_and_truth(model, 0.55)
@@ -356,7 +354,7 @@ def test_fallback_answer_must_not_trail_another_pose_on_their_differing_edges(sc
     ahead is; still-refused pools and answers that were there before are always accepted."""
     from dataclasses import replace
 
-    from spacepose.vision.pose_init import _fallback_accepted
+    from spacepose.vision.init_decision import _fallback_accepted
 
     cam, model, _, ev = scene
     flip, true = _flip_and_truth(model, 0.9)

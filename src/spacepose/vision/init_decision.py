@@ -1,0 +1,162 @@
+"""Pose initialization's decision: the pairwise test on the edges where the winner and its close
+rivals differ, the confidence (score and margin over the best different answer), and the
+verdict that answers or refuses ("no pose" with the reason)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .init_params import InitParams
+from .pose_estimate import PoseCandidate, _pose_distance, alternative_dict
+from .verify import discriminative_scores
+
+
+def _verdict(model, camera, ev, cands, params: InitParams):
+    """The decision on verified candidates: (candidates with the winner first, its distinct
+    alternatives, its rival, confidence, problems): the winner of the pairwise test on the
+    distinguishing edges (`_pairwise_resolve`), its confidence and the reasons to refuse it
+    (whole-image score, verification, confidence below their floors; none when the winner is
+    not verified)."""
+    pair_margin = None
+    if ev is not None and params.n_pairwise > 0:
+        cands, pair_margin = _pairwise_resolve(model, camera, ev, cands, params)
+    best = cands[0]
+    alts = _distinct_alternatives(cands, params.n_alternatives_out)
+    rival = _rival(best, alts)
+    problems: list[str] = []
+    if not np.isfinite(best.verification):
+        return cands, alts, rival, float("nan"), problems
+    conf = confidence(best, rival, params, pair_margin)
+    if not best.silhouette_ok:
+        what = []
+        if np.isfinite(best.unexplained_bright):
+            what.append(f"leaves {100 * best.unexplained_bright:.0f} % of the bright image outside")
+        if np.isfinite(best.dark_where_lit):
+            what.append(f"shows sunlit faces {100 * best.dark_where_lit:.0f} % dark")
+        problems.append(
+            "no candidate's silhouette agrees with the image (the best " + ", ".join(what) + ")"
+        )
+    if best.score < params.min_score_final:
+        problems.append(
+            f"whole-image score {best.score:.2f} (verification {best.verification:.2f}, "
+            f"coverage {best.coverage:.2f}) below {params.min_score_final:.2f}"
+        )
+    if best.verification < params.min_verification:
+        problems.append(
+            f"whole-image verification {best.verification:.2f} below "
+            f"{params.min_verification:.2f} (the model's edges are not in the image)"
+        )
+    if conf < params.min_confidence:
+        alt = (
+            f"; an alternative {alternative_dict(rival, best)['rotation_from_answer_deg']:.0f}"
+            f" deg away scores {rival.score:.2f}"
+            if rival is not None
+            else ""
+        )
+        problems.append(f"confidence {conf:.2f} below {params.min_confidence:.2f}{alt}")
+    return cands, alts, rival, conf, problems
+
+
+def _fallback_accepted(model, camera, ev, pool, before, params: InitParams) -> bool:
+    """Whether the candidates after the view-sphere fallback (`pool`) may replace those
+    before it: always when they still give no answer (they are reported as alternatives) or
+    the answer is one of the earlier candidates; a new answer only if its winner is not
+    behind any other candidate that is a different answer on the edges where the two differ
+    (`_discriminative_margin` >= view_min_margin): a flip that the fallback found and that
+    scores higher on the whole image, while another pose has the evidence where they differ,
+    is no answer."""
+    ranked, _, _, _, problems = _verdict(model, camera, ev, pool, params)
+    if problems or any(c is ranked[0] for c in before):
+        return True
+    win = ranked[0]
+    for c in ranked[1:]:
+        a, dt = _pose_distance(win.R_c_t, win.t_c, c.R_c_t, c.t_c)
+        if a <= np.deg2rad(15.0) and dt <= 0.1:
+            continue
+        m = _discriminative_margin(model, camera, ev, win, c, params)
+        if m is not None and m < params.view_min_margin:
+            return False
+    return True
+
+
+def _distinct_alternatives(cands, n: int) -> list:
+    """The best candidates that differ from the winner and from each other (> 5 deg or > 5 %
+    of the range), best first."""
+    out: list = []
+    best = cands[0]
+    for c in cands[1:]:
+        if all(
+            (lambda d: d[0] > np.deg2rad(5.0) or d[1] > 0.05)(
+                _pose_distance(c.R_c_t, c.t_c, o.R_c_t, o.t_c)
+            )
+            for o in [best, *out]
+        ):
+            out.append(c)
+        if len(out) >= n:
+            break
+    return out
+
+
+def _rival(best: PoseCandidate, alts) -> PoseCandidate | None:
+    """The best alternative that is a different answer (> 15 deg or > 10 % of the range away;
+    closer ones are the same answer within the success tolerance)."""
+    for c in alts:
+        a, dt = _pose_distance(best.R_c_t, best.t_c, c.R_c_t, c.t_c)
+        if a > np.deg2rad(15.0) or dt > 0.1:
+            return c
+    return None
+
+
+def _discriminative_margin(model, camera, ev, a: PoseCandidate, b: PoseCandidate, params):
+    """Margin (-1..1) of pose a over pose b on the edges where they differ: each pose's net
+    evidence there (matched minus unmatched observable length, `verify.discriminative_scores`)
+    over the two poses' discriminative length; None when the poses have fewer than
+    `pairwise_min_px` of such edges together (they look the same). An edge that one pose
+    predicts and the image shows, and that the other pose lacks, decides a flip."""
+    sa, sb, wa, wb = discriminative_scores(
+        model, camera, ev, (a.R_c_t, a.t_c), (b.R_c_t, b.t_c), params.verify
+    )
+    if wa + wb < params.pairwise_min_px * ev.scale:
+        return None
+    return (wa * (2.0 * sa - 1.0) - wb * (2.0 * sb - 1.0)) / (wa + wb)
+
+
+def _pairwise_resolve(model, camera, ev, cands, params: InitParams):
+    """Winner by pairwise comparison on the distinguishing edges (`InitParams.n_pairwise`):
+    returns the candidates with the winner first and the discriminative margin of the winner
+    over its rival (None if not measurable)."""
+    best, lead = cands[0], -params.pairwise_margin
+    for c in _distinct_alternatives(cands, params.n_pairwise):
+        if c.score < params.pairwise_within * cands[0].score:
+            break
+        if not c.silhouette_ok:
+            continue
+        m = _discriminative_margin(model, camera, ev, cands[0], c, params)
+        if m is not None and m < lead:
+            best, lead = c, m
+    if best is not cands[0]:
+        cands = [best] + [c for c in cands if c is not best]
+    rival = _rival(best, _distinct_alternatives(cands, params.n_alternatives_out))
+    if rival is None:
+        return cands, None
+    return cands, _discriminative_margin(model, camera, ev, best, rival, params)
+
+
+def confidence(
+    best: PoseCandidate,
+    runner: PoseCandidate | None,
+    params: InitParams,
+    pair_margin: float | None = None,
+) -> float:
+    """Confidence (0..1) of the winner: a logistic function of its whole-image score and of its
+    margin over the best distinct alternative (`InitParams.confidence_coefficients`: bias,
+    score and margin-ratio weights, and b3 that of `pair_margin`, the discriminative margin
+    over the rival of `_pairwise_resolve` (0 when not measured); fitted on rendered images, see
+    docs/pose_init.md)."""
+    b0, b1, b2, *b3 = params.confidence_coefficients
+    s2 = runner.score if runner is not None else 0.0
+    ratio = (best.score - s2) / max(best.score, 1e-9)
+    z = b0 + b1 * best.score + b2 * ratio
+    if b3 and pair_margin is not None:
+        z += b3[0] * pair_margin
+    return float(1.0 / (1.0 + np.exp(-np.clip(z, -50.0, 50.0))))
