@@ -50,12 +50,15 @@ def _chains(lls, margins):
 CASES = [
     # lls (lead first), rival edge margins over the lead, winner index, by
     ((0.0,), (), 0, "alone"),
-    ((T + 1, 0.0), (None,), 0, "lines"),  # edges do not tell them apart: the lines decide
+    # the edges do not tell them apart: nor can the lines (the same parts differ)
+    ((T + 1, 0.0), (None,), None, ""),
+    ((T + 1, 0.0), (-0.15,), 0, "lines"),  # the edges on the lead's side: the lines decide
     # a rival displaces the lead only with the edges for it beyond the indifference zone
     ((0.0, T + 1), (None,), None, ""),
     ((0.0, T + 5), (0.05,), None, ""),
     ((0.0, T + 1), (0.15,), 1, "lines"),
-    ((T + 1, 0.0), (0.05,), 0, "lines"),  # inside the indifference zone: no veto
+    ((T + 20, 0.0), (0.05,), None, ""),  # inside the indifference zone, either side
+    ((T + 20, 0.0), (-0.05,), None, ""),
     ((T + 1, 0.0), (0.15,), None, ""),  # the lead leads on the lines, is behind on the edges
     ((0.0, T + 20), (-0.15,), None, ""),  # a flip explains the lines better, the edges say no
     ((0.0, 1.0), (0.3,), 1, "edges"),  # the edges decide what the lines cannot

@@ -64,3 +64,76 @@ def test_an_explicit_filter_sigma_wins_and_zero_is_off():
         ImageLoopParams(line_offset_sigma_px=-0.1)
     with pytest.raises(InputError, match="line_offset"):
         ImageLoopParams(line_offset_tau_s=0.0)
+
+
+def test_nis_at_another_sigma_is_the_filters_innovation_test():
+    """`Association.nis_at(s)`: the lines' NIS at end-point noise s (the filter's line noise)
+    against the distances of the detected end-points to each match's own model line projected
+    here, with and without a pose covariance; at the association's own sigma it is its `nis`."""
+    from spacepose.camera import load_camera
+    from spacepose.models import load_wireframe
+    from spacepose.rotations import dcm_from_quat
+    from spacepose.vision.tracking import TrackParams, associate, model_lines
+    from test_images_loop import Q_C_T, T_C
+
+    cam, model = load_camera("prisma"), load_wireframe("tango")
+    R = dcm_from_quat(Q_C_T)
+    p = TrackParams(refine_iterations=0, thin_edges="axis")
+    ml = model_lines(model, cam, R, T_C)
+    thick = np.asarray(model.edge_radius)[ml.edge_index] == 0
+    d = ml.uv2 - ml.uv1
+    n = np.column_stack([-d[:, 1], d[:, 0]]) / np.linalg.norm(d, axis=1)[:, None]
+    off1, off2 = np.random.default_rng(3).uniform(-1.5, 1.5, (2, len(ml)))
+    a, b = ml.uv1 + off1[:, None] * n, ml.uv2 + off2[:, None] * n
+    seg = np.hstack([a + 0.1 * (b - a), b - 0.1 * (b - a)])[thick]
+    for P in (None, np.diag([1e-6] * 3 + [1e-5] * 3)):
+        A = associate(seg, model, cam, Q_C_T, T_C, P, p)
+        assert len(A) >= 0.8 * len(seg)
+        np.testing.assert_allclose(A.nis_at(p.sigma_px), A.nis, rtol=1e-12)
+        u1 = cam.project(A.model_p1_t @ R.T + T_C)
+        u2 = cam.project(A.model_p2_t @ R.T + T_C)
+        dd = (u2 - u1) / np.linalg.norm(u2 - u1, axis=1)[:, None]
+        nn = np.column_stack([-dd[:, 1], dd[:, 0]])
+        e1, e2 = np.sum((A.uv1 - u1) * nn, axis=1), np.sum((A.uv2 - u1) * nn, axis=1)
+        assert np.abs(e1).max() > 0.5  # the offsets are there
+        s1, s2 = A.pred_sigma1_px, A.pred_sigma2_px
+        for s in (0.5, 1.86):
+            want = 0.5 * (e1**2 / (s**2 + s1**2) + e2**2 / (s**2 + s2**2))
+            np.testing.assert_allclose(A.nis_at(s), want, rtol=1e-6, atol=1e-9)
+        if P is None:
+            assert np.all(s1 == 0) and np.all(s2 == 0)
+        else:
+            assert np.all(s1 > 0) and np.all(s2 > 0)
+            assert np.all(A.nis_at(1.86) < A.nis)
+
+
+def test_the_nis_test_weighs_one_frames_line_noise():
+    """The navigator's time-averaged NIS test takes each line at one frame's end-point noise,
+    hypot(TrackParams.sigma_px, line_offset_sigma_px): the variance of a single innovation. Not
+    the update's white-equivalent level (1.86 px at 1 Hz with the offset model on), which holds
+    for the mean of many frames: at that level the test let a wrong initiation (both
+    hypotheses ~130 deg off, lines at 2-5 px RMS) track 11 s longer on fresh seeds."""
+    from types import SimpleNamespace
+
+    from spacepose.navigation.image_nav import ImageNavigator
+    from spacepose.vision.tracking import Association
+
+    d1, d2 = np.array([1.0, -2.0, 0.5]), np.array([0.5, 1.5, -1.0])
+    sg = np.array([0.3, 0.4, 0.2])
+    z = np.zeros(3)
+    a = Association(
+        np.arange(3), np.arange(3), np.zeros(3, int), np.zeros((3, 2)), np.zeros((3, 2)),
+        np.zeros((3, 3)), np.zeros((3, 3)), z, z, z, 3, 3, extra_px=z,
+        d1_px=d1, d2_px=d2, pred_sigma1_px=sg, pred_sigma2_px=sg,
+    )  # fmt: skip
+    for off, s in ((0.0, 1.0), (0.35, math.hypot(1.0, 0.35))):
+        p = ImageLoopParams(line_offset_sigma_px=off)
+        nav = SimpleNamespace(p=p, tp=p.tracker, interval_s=1.0)
+        n, _, total, dof = ImageNavigator._nis_epoch(nav, a)
+        want = np.sum(d1**2 / (s**2 + sg**2) + d2**2 / (s**2 + sg**2))
+        assert (n, dof) == (3, 6)
+        assert total == pytest.approx(want, rel=1e-12)
+        # the update weighs the same lines at the white-equivalent level: much more noise
+        assert p.filter_line_sigma_px(1.0, 1.0) >= s
+        if off:
+            assert p.filter_line_sigma_px(1.0, 1.0) == pytest.approx(1.86, abs=0.01)

@@ -75,8 +75,9 @@ class HypothesisSet:
 def agreed_winner(chains, llr_threshold, edge_margin, edge_veto, edge_min_px) -> tuple:
     """The hypothesis both tests accept among the parallel filters [lead, rivals...]: (chain,
     "lines" / "edges" / "alone") or (None, ""). A candidate wins on the lines when it leads
-    every other by llr_threshold in cumulative log-likelihood and is not behind by edge_veto on
-    the edges; on the edges when it leads by edge_margin over every other and is not behind by
+    every other by llr_threshold in cumulative log-likelihood and the edges favour it beyond
+    their indifference zone (by edge_veto: the lead over every rival, a rival over the lead);
+    on the edges when it leads by edge_margin over every other and is not behind by
     llr_threshold on the lines (ImageLoopParams). Edge margins are measured rival vs lead only
     (two rivals are not compared), once edge_min_px of discriminating edges were seen."""
     if len(chains) == 1:
@@ -105,6 +106,12 @@ def agreed_winner(chains, llr_threshold, edge_margin, edge_veto, edge_min_px) ->
             # gave a poorly initiated lead's flip log(100) with the edges at -0.03 to +0.02)
             edge_behind = True
         edge_lead = len(known) == len(others) and all(m >= edge_margin for m in known)
+        if cand is lead and not (len(known) == len(others) and all(m >= edge_veto for m in known)):
+            # the same indifference zone for the lead: where the edges do not tell it from a
+            # rival, a lead on the lines is the filters' convergence, not evidence (the lead
+            # resolved so, llr 4.6-42 and edges within +-0.1, began a wrong track in 5 of 8 sets
+            # of the campaigns 701-1004: both hypotheses wrong, 43-59 samples)
+            edge_behind = True
         if ll_lead >= llr_threshold and not edge_behind:
             return cand, "lines"
         if edge_lead and ll_behind < llr_threshold:

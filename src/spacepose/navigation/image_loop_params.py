@@ -65,9 +65,11 @@ class ImageLoopParams:
         the hypothesis that leads by llr_threshold on the lines and is not behind by edge_veto
         on the edges, or that leads by edge_margin on the edges and is not behind by
         llr_threshold on the lines (or the only one left); the veto is below the margin, an
-        indifference zone as in a sequential test. A rival displaces the lead only with its
-        edge margin measured and at least edge_veto (where the edges cannot tell a pose from
-        its flip, neither can the lines). A set still unresolved after
+        indifference zone as in a sequential test. On the lines, the winner needs the edges
+        on its side beyond that zone too: a rival displaces the lead only with its edge margin
+        measured and at least edge_veto, and the lead keeps its place only with every rival's
+        margin measured and at most -edge_veto (where the edges cannot tell a pose from its
+        flip, neither can the lines: both differ on the same parts). A set still unresolved after
         max_hypothesis_frames is ambiguous: the track is declared lost (no answer beats a
         wrong one); until it is resolved the samples are marked "confirm" (not tracking).
     agree_deg / agree_m: two hypotheses closer than both are the same.
@@ -96,11 +98,12 @@ class ImageLoopParams:
         1-sigma and correlation time per line. The filter takes each frame's lines as
         independent, so the update gets its white-equivalent level
         `line_offset_white_px(interval_s)` in quadrature with TrackParams.sigma_px: N frames
-        then give no more information than the mean of N correlated offsets has. 0 = off, the
-        default: the lines are white at TrackParams.sigma_px. With the measured 0.35 px (1.86 px
-        in the update at 1 Hz), the black-sky 500 s campaigns fell from 3.2-4.1 % to 0.7-1.7 %
-        of the samples beyond 3 sigma. But in 1500 s runs every seed lost its track near
-        1130 s, because the tracker's NIS test still weighs the innovations at 1 px
+        then give no more information than the mean of N correlated offsets has; one frame's
+        innovations (the time-averaged NIS test) are weighed at `frame_line_sigma_px`,
+        hypot(TrackParams.sigma_px, line_offset_sigma_px). Default 0.35 px, as measured at the
+        true pose (1.86 px in the update at 1 Hz); 0 = off (the lines white at
+        TrackParams.sigma_px, the default before issue 13's last stop). On fresh black-sky seeds
+        1101-1110 (500 s) the samples beyond 3 sigma fell from 4.0 % (off) to 0.4 %
         (docs/images_loop.md).
     filter_exclude_tags: model edge tags whose matched lines are left out of the filter update
         (still associated, scored and seen by the hypothesis test). ("antenna",) removes a
@@ -156,7 +159,7 @@ class ImageLoopParams:
     fix_prior_weight: float = 0.04
     symmetric_rivals: bool = True
     filter_sigma_px: float | None = None
-    line_offset_sigma_px: float = 0.0
+    line_offset_sigma_px: float = 0.35
     line_offset_tau_s: float = 10.0
     filter_exclude_tags: tuple = ()
     score_frames: int = 5
@@ -207,6 +210,13 @@ class ImageLoopParams:
         of the mean of N >> tau / interval_s samples of the offset, times N; as
         line_scale_sigma)."""
         return gauss_markov_white(self.line_offset_sigma_px, self.line_offset_tau_s, interval_s)
+
+    def frame_line_sigma_px(self, sigma_px: float) -> float:
+        """The end-point noise (px) of one frame's lines, hypot(sigma_px, line_offset_sigma_px):
+        the variance of a single innovation (white noise and the persistent offset), which the
+        time-averaged NIS test weighs; the white-equivalent level of `filter_line_sigma_px`
+        holds for what many frames add up to, not for one frame."""
+        return math.hypot(float(sigma_px), float(self.line_offset_sigma_px))
 
     def filter_line_sigma_px(self, sigma_px: float, interval_s: float) -> float:
         """The end-point noise (px) of the lines in the filter update: filter_sigma_px if set,

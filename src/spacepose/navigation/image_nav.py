@@ -438,8 +438,7 @@ class ImageNavigator:
             self._coast_rivals(t, geom)
             return Quality(frame="cluttered", monitor_lost=self.monitor.lost), None
         if self.p.nis_innovations == "tracker" and len(a) >= self.mp.min_lines:
-            # a line's NIS is the mean of its 2 scalars: the epoch holds 2 per line
-            self.assoc_nis.append((len(a), 0, 2.0 * float(np.sum(a.nis)), 2 * len(a)))
+            self.assoc_nis.append(self._nis_epoch(a))
             nis_verdict(self.monitor, t, self.assoc_nis, self.p.monitor)
         switch, ambiguous = self._hypothesis_test(k, t, geom, det, res, frame)
         row["track_score"] = res.log_likelihood
@@ -458,6 +457,14 @@ class ImageNavigator:
         self._ambiguous = ambiguous
         self._low_score = sum(self.scores) if low and not ambiguous else None
         return quality, (np.hstack([a.uv1, a.uv2]) if len(a) else None)
+
+    def _nis_epoch(self, a) -> tuple:
+        """The NIS test's epoch of a frame's associations `a`: (lines, 0, summed NIS, scalars),
+        the NIS at one frame's end-point noise (ImageLoopParams.frame_line_sigma_px: the white
+        noise and the persistent offset's variance); a line's NIS is the mean of its 2
+        scalars."""
+        nis = a.nis_at(self.p.frame_line_sigma_px(self.tp.track.sigma_px))
+        return (len(a), 0, 2.0 * float(np.sum(nis)), 2 * len(a))
 
     def _measurements(self, res, det: Detections):
         """The frame's line measurements for the filter, with the end-point noise

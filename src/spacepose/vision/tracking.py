@@ -79,7 +79,9 @@ class Association:
     (per end-point, by sigma^2 + predicted variance, averaged over the two); extra_px (K,) extra
     end-point noise of thin edges (ModelLines.extra_px); final_distance_px (K,) the distances at
     the refined pose, correction_deg / correction_m the refinement's pose change, q_c_t_refined /
-    t_c_refined the refined pose (= the prediction without refinement).
+    t_c_refined the refined pose (= the prediction without refinement); d1_px, d2_px (K,) the
+    signed distances of the two end-points to the predicted line and pred_sigma1_px,
+    pred_sigma2_px (K,) their predicted 1-sigma from the pose covariance (`nis_at`).
     n_detected, n_model (visible model lines), rejected {reason: count} over the detected
     segments (each unassociated segment has exactly one reason), n_model_unmatched.
     """
@@ -104,6 +106,10 @@ class Association:
     correction_m: float = 0.0
     q_c_t_refined: np.ndarray | None = None
     t_c_refined: np.ndarray | None = None
+    d1_px: np.ndarray | None = None
+    d2_px: np.ndarray | None = None
+    pred_sigma1_px: np.ndarray | None = None
+    pred_sigma2_px: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.det_index)
@@ -120,6 +126,19 @@ class Association:
         s = self.sigma_px if sigma_px is None else float(sigma_px)
         extra = np.zeros(len(self)) if self.extra_px is None else self.extra_px
         return np.hypot(s, extra)
+
+    def nis_at(self, sigma_px: float) -> np.ndarray:
+        """The lines' NIS (K,) with the end-point noise sigma_px instead of sigma_px of the
+        association (thin edges keep their extra_px): 0.5 (d1^2 / (s^2 + s1^2) + d2^2 / (s^2 +
+        s2^2)), s^2 = sigma_px^2 + extra_px^2, s1, s2 the predicted sigmas. The measurement
+        noise a filter that weighs the lines at sigma_px claims (its innovation covariance)."""
+        if self.d1_px is None or self.pred_sigma1_px is None:
+            raise InputError("this Association has no end-point distances (nis_at)")
+        s2 = self.line_sigma_px(sigma_px) ** 2
+        return 0.5 * (
+            self.d1_px**2 / (s2 + self.pred_sigma1_px**2)
+            + self.d2_px**2 / (s2 + self.pred_sigma2_px**2)
+        )
 
     @property
     def n_associated(self) -> int:
@@ -164,6 +183,7 @@ class Association:
         return cls(
             zi, zi.copy(), zi.copy(), z2, z2.copy(), z3, z3.copy(), z1, z1.copy(), z1.copy(),
             n_detected, n_model, rejected, sigma_px, z1.copy(),
+            d1_px=z1.copy(), d2_px=z1.copy(), pred_sigma1_px=z1.copy(), pred_sigma2_px=z1.copy(),
         )  # fmt: skip
 
 
@@ -295,6 +315,10 @@ def associate(
         correction_m=float(np.linalg.norm(t_fin - t)),
         q_c_t_refined=quat_from_dcm(R_fin),
         t_c_refined=np.array(t_fin, float),
+        d1_px=da,
+        d2_px=db,
+        pred_sigma1_px=np.asarray(sg1, float),
+        pred_sigma2_px=np.asarray(sg2, float),
     )
 
 
