@@ -108,9 +108,9 @@ def agreed_winner(chains, llr_threshold, edge_margin, edge_veto, edge_min_px) ->
         edge_lead = len(known) == len(others) and all(m >= edge_margin for m in known)
         if cand is lead and not (len(known) == len(others) and all(m >= edge_veto for m in known)):
             # the same indifference zone for the lead: where the edges do not tell it from a
-            # rival, a lead on the lines is the filters' convergence, not evidence (the lead
-            # resolved so, llr 4.6-42 and edges within +-0.1, began a wrong track in 5 of 8 sets
-            # of the campaigns 701-1004: both hypotheses wrong, 43-59 samples)
+            # rival, a lead on the lines is the filters' convergence, not evidence (8 sets of
+            # the campaigns 701-1004 were resolved so, llr 4.6-42 and edges within +-0.1; 5 of
+            # those runs had wrong samples, 4-59; on seed 1004 both hypotheses were wrong)
             edge_behind = True
         if ll_lead >= llr_threshold and not edge_behind:
             return cand, "lines"

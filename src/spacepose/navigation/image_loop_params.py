@@ -62,8 +62,8 @@ class ImageLoopParams:
         edges where each rival's pose differs from the lead's (`vision.tracker.discriminate`,
         Sun-aware, summed over the frames; a margin counts once the discriminative length
         reaches edge_min_px reference pixels). The two tests must agree: a set is resolved for
-        the hypothesis that leads by llr_threshold on the lines and is not behind by edge_veto
-        on the edges, or that leads by edge_margin on the edges and is not behind by
+        the hypothesis that leads by llr_threshold on the lines and by edge_veto on the
+        edges, or that leads by edge_margin on the edges and is not behind by
         llr_threshold on the lines (or the only one left); the veto is below the margin, an
         indifference zone as in a sequential test. On the lines, the winner needs the edges
         on its side beyond that zone too: a rival displaces the lead only with its edge margin
