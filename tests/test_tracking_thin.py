@@ -110,3 +110,27 @@ def test_thin_edges_option_is_checked():
         TrackParams(thin_edges="centre")
     with pytest.raises(InputError, match="thin_side_extra"):
         TrackParams(thin_side_extra=-1.0)
+
+
+def test_one_silhouette_offset_serves_every_caller():
+    """`models.silhouette_offset` (used by the tracker's model lines, pose initialization's
+    samples and the verification): |offset| = r, perpendicular to the axis and to the line of
+    sight to the middle; zero below min_px of half-width; batched over leading axes."""
+    from spacepose.models import silhouette_offset
+
+    rng = np.random.default_rng(4)
+    p1 = rng.normal(size=(2, 5, 3)) * 0.5 + [0, 0, 3.0]
+    p2 = p1 + rng.normal(size=(2, 5, 3)) * 0.3
+    r = np.array([0.001, 0.002, 0.0015, 0.01, 0.003])
+    off = silhouette_offset(p1, p2, r)
+    np.testing.assert_allclose(np.linalg.norm(off, axis=-1), np.broadcast_to(r, (2, 5)))
+    mid = 0.5 * (p1 + p2)
+    assert np.abs(np.sum(off * (p2 - p1), axis=-1)).max() < 1e-12
+    assert np.abs(np.sum(off * mid, axis=-1)).max() < 1e-12
+    np.testing.assert_allclose(silhouette_offset(p1[1], p2[1], r), off[1])
+    fx, min_px = 500.0, 1.5
+    masked = silhouette_offset(p1, p2, r, fx, min_px)
+    wide = r * fx / mid[..., 2] >= min_px
+    assert wide.any() and (~wide).any()
+    np.testing.assert_allclose(masked[wide], off[wide])
+    assert np.all(masked[~wide] == 0)

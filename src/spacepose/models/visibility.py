@@ -64,6 +64,21 @@ class VisibleSegments:
         return cls(np.zeros(0, np.int64), z3, z3.copy(), z2, z2.copy(), np.zeros(0))
 
 
+def silhouette_offset(p1_c, p2_c, radius, fx: float | None = None, min_px: float = 0.0):
+    """The offset (..., 3) (camera frame) from a cylinder's axis p1_c -> p2_c (..., 3) to its +
+    silhouette line: r (d x v) / |d x v|, d the axis, v the line of sight to its middle (the
+    - silhouette is the negative). With min_px > 0 the offset is zero where the half-width
+    r fx / z of the middle is under min_px pixels (too thin to show two lines)."""
+    p1_c, p2_c = np.asarray(p1_c, float), np.asarray(p2_c, float)
+    mid = 0.5 * (p1_c + p2_c)
+    o = np.cross(p2_c - p1_c, mid)
+    o /= np.maximum(np.linalg.norm(o, axis=-1, keepdims=True), 1e-12)
+    r = np.asarray(radius, float)
+    if min_px > 0:
+        r = np.where(r * float(fx) / np.maximum(mid[..., 2], 1e-9) >= min_px, r, 0.0)
+    return o * r[..., None]
+
+
 def _normalized_bounds(camera) -> np.ndarray:
     """Box [xmin, xmax, ymin, ymax] in undistorted normalised coordinates enclosing the image (5%
     margin): points outside it are outside the image, whatever the distortion polynomial says

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from ..camera import Camera, project_ideal
-from ..models import Wireframe
+from ..models import Wireframe, silhouette_offset
 from .edges import Segments
 from .init_params import InitParams
 
@@ -176,15 +176,9 @@ def _dt_lookup(img: _ImageData, uv: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _silhouette_offsets(E1, E2, radius, fx, min_px: float = 1.5):
-    """Camera-frame offsets (..., E, 3) from a thick edge's axis to its silhouette lines: radius
-    along axis x view ray; zero where the half-width is under `min_px` pixels."""
-    axis = E2 - E1
-    mid = 0.5 * (E1 + E2)
-    o = np.cross(axis, mid)
-    o /= np.maximum(np.linalg.norm(o, axis=-1, keepdims=True), 1e-12)
-    half_px = radius * fx / np.maximum(mid[..., 2], 1e-9)
-    r = np.where(half_px >= min_px, radius, 0.0)
-    return o * r[..., None]
+    """Camera-frame offsets (..., E, 3) from a thick edge's axis to its silhouette lines
+    (`models.silhouette_offset`); zero where the half-width is under `min_px` pixels."""
+    return silhouette_offset(E1, E2, radius, fx, min_px)
 
 
 def _cheap_scores(ms: _ModelSamples, img: _ImageData, R: np.ndarray, t: np.ndarray, chunk=1500):

@@ -28,7 +28,7 @@ from .init_features import (
 )
 from .init_params import InitParams
 from .pose_estimate import PoseCandidate
-from .verify import refine_dense, verification_score
+from .verify import edge_samples, refine_dense, verification_score
 
 
 def _solve_hypotheses(img_pts_n, mod_pts, planar):
@@ -111,17 +111,7 @@ def _visible_samples(model, R, t, camera, spacing_px, antenna_weight: float = 1.
         q2 = np.vstack([q2[~thick], q2[thick] + off, q2[thick] - off])
         nt = int(thick.sum())
         cw = np.concatenate([np.ones(len(thick) - nt), np.full(2 * nt, antenna_weight)])
-    p1 = (q1 - t) @ R  # back to the target frame: R^T (x - t)
-    p2 = (q2 - t) @ R
-    lpx = np.linalg.norm(project_ideal(camera.K, q2) - project_ideal(camera.K, q1), axis=1)
-    k = np.clip(np.ceil(lpx / spacing_px).astype(int), 2, 80)
-    e = np.repeat(np.arange(len(q1)), k)
-    start = np.concatenate([[0], np.cumsum(k)[:-1]])
-    s = (np.arange(e.size) - start[e] + 0.5) / k[e]
-    X = p1[e] + s[:, None] * (p2 - p1)[e]
-    dvec = p2 - p1
-    L = np.linalg.norm(dvec, axis=1)
-    dirs = (dvec / np.maximum(L, 1e-12)[:, None])[e]
+    e, k, _, X, dirs, L = edge_samples(q1, q2, R, t, camera.K, spacing_px, 80)
     return X, dirs, (L / k * cw)[e], (q1, q2)
 
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Camera, line_pose_jacobian
-from ..models import Wireframe, visible_segments
+from ..models import Wireframe, silhouette_offset, visible_segments
 from .track_params import TrackParams
 
 __all__ = ["ModelLines", "model_lines"]
@@ -96,7 +96,7 @@ def model_lines(
         )
     elif thick.any():
         i = np.flatnonzero(thick)
-        off_c = _silhouette_offset(p1c[i], p2c[i], radius[i])
+        off_c = silhouette_offset(p1c[i], p2c[i], radius[i])
         off_t = off_c @ R_c_t  # R_c_t^T off_c, row-wise
         rows = []
         for s in (-1.0, 1.0):
@@ -159,13 +159,6 @@ def model_lines(
     )
 
 
-def _silhouette_offset(p1c, p2c, radius):
-    """The offset (K,3) (camera frame) from a cylinder's axis p1c -> p2c to its + silhouette
-    line: r (d x v)/|d x v|, d the axis, v the line of sight to its middle."""
-    o = np.cross(p2c - p1c, 0.5 * (p1c + p2c))
-    return o * (radius / np.maximum(np.linalg.norm(o, axis=1), 1e-12))[:, None]
-
-
 def _thin_silhouettes(p1c, p2c, uv1, uv2, n_img, radius, R_c_t, camera: Camera):
     """For lines with radius > 0: the offset (M,3) (target frame) from the axis to the +
     silhouette of the cylinder, r (d x v)/|d x v| (d the axis, v the line of sight to its middle),
@@ -175,7 +168,7 @@ def _thin_silhouettes(p1c, p2c, uv1, uv2, n_img, radius, R_c_t, camera: Camera):
     i = np.flatnonzero(radius > 0)
     if len(i) == 0:
         return off_t, shift
-    o = _silhouette_offset(p1c[i], p2c[i], radius[i])
+    o = silhouette_offset(p1c[i], p2c[i], radius[i])
     q1, q2 = p1c[i] + o, p2c[i] + o
     ok = (q1[:, 2] > 1e-3) & (q2[:, 2] > 1e-3)
     i, o, q1, q2 = i[ok], o[ok], q1[ok], q2[ok]

@@ -134,11 +134,9 @@ class Association:
         noise a filter that weighs the lines at sigma_px claims (its innovation covariance)."""
         if self.d1_px is None or self.pred_sigma1_px is None:
             raise InputError("this Association has no end-point distances (nis_at)")
-        s2 = self.line_sigma_px(sigma_px) ** 2
-        return 0.5 * (
-            self.d1_px**2 / (s2 + self.pred_sigma1_px**2)
-            + self.d2_px**2 / (s2 + self.pred_sigma2_px**2)
-        )
+        extra = np.zeros(len(self)) if self.extra_px is None else self.extra_px
+        s2 = float(sigma_px) ** 2 + extra**2
+        return _line_nis(self.d1_px, self.d2_px, s2, self.pred_sigma1_px, self.pred_sigma2_px)
 
     @property
     def n_associated(self) -> int:
@@ -185,6 +183,12 @@ class Association:
             n_detected, n_model, rejected, sigma_px, z1.copy(),
             d1_px=z1.copy(), d2_px=z1.copy(), pred_sigma1_px=z1.copy(), pred_sigma2_px=z1.copy(),
         )  # fmt: skip
+
+
+def _line_nis(d1, d2, s2, sg1, sg2) -> np.ndarray:
+    """A line's NIS: the mean over its two end-points of d^2 / (s2 + predicted sigma^2), s2 the
+    end-point noise variance (`Association.nis`, `nis_at`)."""
+    return 0.5 * (d1**2 / (s2 + sg1**2) + d2**2 / (s2 + sg2**2))
 
 
 def _check_segments(segments) -> np.ndarray:
@@ -292,8 +296,7 @@ def associate(
     # a thin edge moved to its silhouette: the distances to that line
     da, db = da - shift, db - shift
     dist = np.sqrt(0.5 * (da * da + db * db))
-    s2 = p.sigma_px**2 + ex**2
-    nis = 0.5 * (da**2 / (s2 + sg1**2) + db**2 / (s2 + sg2**2))
+    nis = _line_nis(da, db, p.sigma_px**2 + ex**2, sg1, sg2)
     return Association(
         det_index=rows.astype(np.int64),
         edge_index=ml.edge_index[cols],

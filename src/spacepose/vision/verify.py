@@ -47,7 +47,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..camera import Camera, line_pose_jacobian, project_ideal
-from ..models import Wireframe, visible_segments
+from ..models import Wireframe, silhouette_offset, visible_segments
 from ..rotations import rot_exp
 
 __all__ = [
@@ -233,6 +233,26 @@ class _Samples:
     lit: np.ndarray | None = None  # (P,) bool: predicted lit by the Sun (`sun_t` given)
 
 
+def edge_samples(q1, q2, R, t, K, spacing_px: float, max_per_edge: int):
+    """Samples about every `spacing_px` image pixels along the camera-frame segments q1 -> q2
+    (M,3) of pose (R, t), at the middles of k equal parts (2 <= k <= max_per_edge): e (P,) the
+    segment of each sample, k (M,), lpx (M,) the projected lengths (px, through K), X (P,3)
+    the samples and D (P,3) the unit segment directions in the target frame, L (M,) the
+    segments' lengths (m)."""
+    p1 = (q1 - t) @ R  # back to the target frame: R^T (x - t)
+    p2 = (q2 - t) @ R
+    lpx = np.linalg.norm(project_ideal(K, q2) - project_ideal(K, q1), axis=1)
+    k = np.clip(np.ceil(lpx / spacing_px).astype(int), 2, max_per_edge)
+    e = np.repeat(np.arange(len(q1)), k)
+    start = np.concatenate([[0], np.cumsum(k)[:-1]])
+    s = (np.arange(e.size) - start[e] + 0.5) / k[e]
+    X = p1[e] + s[:, None] * (p2 - p1)[e]
+    d = p2 - p1
+    L = np.linalg.norm(d, axis=1)
+    D = (d / np.maximum(L, 1e-12)[:, None])[e]
+    return e, k, lpx, X, D, L
+
+
 def _samples(
     model: Wireframe, camera: Camera, R, t, spacing_px, silhouette_weight, K=None, sun_t=None
 ):
@@ -264,28 +284,14 @@ def _samples(
         lit |= (rad > 0) & (ray @ (R @ sun_t) < 0.5)
     thick = rad > 0
     if thick.any():  # thin parts: their two silhouette lines
-        axis = q2[thick] - q1[thick]
-        mid = 0.5 * (q1[thick] + q2[thick])
-        o = np.cross(axis, mid)
-        o /= np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-12)
-        half = rad[thick] * camera.fx / np.maximum(mid[:, 2], 1e-9)
-        off = o * np.where(half >= 1.5, rad[thick], 0.0)[:, None]
+        off = silhouette_offset(q1[thick], q2[thick], rad[thick], camera.fx, 1.5)
         q1 = np.vstack([q1[~thick], q1[thick] + off, q1[thick] - off])
         q2 = np.vstack([q2[~thick], q2[thick] + off, q2[thick] - off])
         outline = np.concatenate([outline[~thick], outline[thick], outline[thick]])
         if lit is not None:
             lit = np.concatenate([lit[~thick], lit[thick], lit[thick]])
-    p1 = (q1 - t) @ R
-    p2 = (q2 - t) @ R
     Kp = camera.K if K is None else K
-    lpx = np.linalg.norm(project_ideal(Kp, q2) - project_ideal(Kp, q1), axis=1)
-    k = np.clip(np.ceil(lpx / spacing_px).astype(int), 2, 200)
-    e = np.repeat(np.arange(len(q1)), k)
-    start = np.concatenate([[0], np.cumsum(k)[:-1]])
-    s = (np.arange(e.size) - start[e] + 0.5) / k[e]
-    X = p1[e] + s[:, None] * (p2 - p1)[e]
-    d = p2 - p1
-    D = (d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None])[e]
+    e, k, lpx, X, D, _ = edge_samples(q1, q2, R, t, Kp, spacing_px, 200)
     w = (lpx / k)[e] * np.where(outline[e], silhouette_weight, 1.0)
     return _Samples(X, D, w, outline[e], None if lit is None else lit[e])
 
