@@ -81,6 +81,11 @@ class ImageLoopParams:
         Earth behind the target: up to 40 segments per visible model line) and below a glint's
         (50-150); docs/images_loop.md has the measurement (the filter's 3-sigma bounds hold
         through the glints only with it).
+    clutter_release_factor: after a cluttered frame the following TRACK frames stay cluttered
+        until their ratio falls to this factor (hysteresis; >= clutter_factor = none), except
+        while parallel hypotheses are open (their track score needs those frames): a glint's
+        tail at 35-49 segments per line, under clutter_factor, moved the attitude 1 deg off a
+        0.1 deg sigma; away from glints the ratio is above 30 in ~8 % of the frames.
     symmetric_rivals: every initiation also starts, as parallel filters, the initiated
         chain's fixes under each proper approximate symmetry of the model
         (`vision.groups.model_symmetries`; Tango: 180 deg about its z axis) that no chain
@@ -156,6 +161,7 @@ class ImageLoopParams:
     agree_deg: float = 8.0
     agree_m: float = 0.1
     clutter_factor: float = 50.0
+    clutter_release_factor: float = 30.0
     fix_prior_weight: float = 0.04
     symmetric_rivals: bool = True
     filter_sigma_px: float | None = None
@@ -188,6 +194,10 @@ class ImageLoopParams:
             raise InputError("ImageLoopParams.correlated_fixes_probability must be in (0, 1)")
         if self.fading_probability is not None and not 0 <= self.fading_probability < 1:
             raise InputError("ImageLoopParams.fading_probability must be in [0, 1) or None")
+        if not (self.clutter_factor >= 0 and self.clutter_release_factor >= 0):
+            raise InputError(
+                "ImageLoopParams.clutter_factor and clutter_release_factor must be >= 0"
+            )
 
     def checks(self, camera: Camera) -> FrameChecks:
         """The frame checks with the camera's half field of view (unless given)."""

@@ -86,7 +86,7 @@ from .mekf import (
     update_lines,
 )
 from .monitor import TrackMonitor, monitor_update, nis_verdict
-from .track_manager import Mode, ModeState, Quality, Reset, Update, step
+from .track_manager import Mode, ModeState, Quality, Reset, Update, cluttered, step
 
 __all__ = [
     "CONFIRM",
@@ -167,6 +167,7 @@ class ImageNavigator:
         self._ambiguous = False  # the last frame's hypothesis set was declared ambiguous
         self._low_score = None  # the lead's summed track score when it said lost
         self.scores: list[float] = []  # the lead's last track scores (TrackResult)
+        self._in_glint = False  # the last TRACK frame was cluttered (`_cluttered`)
 
     # ---- the source -----------------------------------------------------------------------
     def __call__(self, k: int, geom: ServicerGeometry, state: FilterState | None):
@@ -431,8 +432,7 @@ class ImageNavigator:
         )
         in_box = detections_in_box(det, self.model, q, tc)
         row["n_detected_in_box"] = in_box
-        f = float(self.p.clutter_factor)
-        if f > 0 and in_box > f * max(res.n_model, 4):
+        if self._cluttered(in_box / max(res.n_model, 4)):
             # a glint on the solar cells or MLI floods the target with segments: any match in
             # the gates is likely clutter, so the frame is not used (coast)
             self._coast_rivals(t, geom)
@@ -457,6 +457,19 @@ class ImageNavigator:
         self._ambiguous = ambiguous
         self._low_score = sum(self.scores) if low and not ambiguous else None
         return quality, (np.hstack([a.uv1, a.uv2]) if len(a) else None)
+
+    def _cluttered(self, ratio: float) -> bool:
+        """Whether a TRACK frame with `ratio` detected segments in the target's box per visible
+        model line is cluttered (ImageLoopParams.clutter_factor): above the factor, or, after
+        a cluttered frame, until the ratio falls to clutter_release_factor (a Schmitt trigger:
+        a glint's tail under the factor still biases the lines), unless parallel hypotheses
+        are open."""
+        p = self.p
+        # an open hypothesis set takes the tail's frames: its track score is what ends a wrong
+        # set (seed 1004: skipped, the set lived on and was resolved for a wrong rival)
+        release = p.clutter_factor if self.bank is not None else p.clutter_release_factor
+        self._in_glint = cluttered(ratio, self._in_glint, p.clutter_factor, release)
+        return self._in_glint
 
     def _nis_epoch(self, a) -> tuple:
         """The NIS test's epoch of a frame's associations `a`: (lines, 0, summed NIS, scalars),
@@ -560,6 +573,8 @@ class ImageNavigator:
         m = self.mode.mode
         if isinstance(action, Reset) or m is not Mode.TRACK:
             self.scores = []
+        if m not in (Mode.TRACK, Mode.COAST):
+            self._in_glint = False
         if isinstance(action, Reset):
             self.monitor = self._new_monitor()
             self.acquired = True

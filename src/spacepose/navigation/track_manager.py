@@ -53,6 +53,7 @@ __all__ = [
     "Reset",
     "Skip",
     "Update",
+    "cluttered",
     "step",
 ]
 
@@ -195,3 +196,12 @@ def step(
     if m in (Mode.TRACK, Mode.COAST):
         return _track(state, quality, params)
     raise InputError(f"unknown mode {m!r}")
+
+
+def cluttered(ratio: float, was: bool, factor: float, release: float) -> bool:
+    """A frame's clutter verdict from its segments-per-model-line `ratio`, with hysteresis: above
+    `factor`, or above `release` when the frame before was cluttered (`was`); factor 0 = never.
+    """
+    if factor <= 0:
+        return False
+    return ratio > factor or (was and ratio > min(release, factor))

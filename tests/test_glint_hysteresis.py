@@ -1,0 +1,59 @@
+"""The clutter test of the image loop with hysteresis (`navigation.image_nav.cluttered`,
+`ImageLoopParams.clutter_release_factor`).
+
+On roe3 (black sky, seeds 1001 and 1201, 1500 s) a glint on the solar cells floods the
+target's box with 50-150 detected segments per visible model line; its tail then stays at
+35-49 for 2-11 frames (at 1124-1134 s a weak glint at 36-37 for 10 frames), under the factor
+50 but with lines 2.6-7 px off their true edges that pulled the attitude 1 deg off under a
+0.1 deg sigma. Away from the glints (5 s before to 20 s after excluded) the ratio has a median
+of 11-12 and a 90th percentile of 28.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from spacepose.errors import InputError
+from spacepose.navigation.image_loop_params import ImageLoopParams
+from spacepose.navigation.track_manager import cluttered
+
+
+def _run(ratios, factor=50.0, release=30.0):
+    was, out = False, []
+    for r in ratios:
+        was = cluttered(r, was, factor, release)
+        out.append(was)
+    return out
+
+
+def test_a_glint_tail_stays_cluttered_until_the_release_level():
+    # the tail after the weak glint of seed 1001 at 1123 s (frames.csv), then the clean frames
+    tail = [63, 47, 45, 38, 37, 37, 37, 36, 35, 33, 3, 3]
+    assert _run(tail) == [True] * 10 + [False] * 2
+    # without the hysteresis only the frame above the factor is cluttered
+    assert _run(tail, release=50.0) == [True] + [False] * 11
+
+
+def test_an_ordinary_busy_frame_is_not_cluttered():
+    # 40-49 segments per line without a glint before: used (busy MLI texture, the Earth)
+    assert _run([12, 44, 49, 41, 20]) == [False] * 5
+    # and the state clears: a later busy frame after the release is used again
+    assert _run([80, 25, 44]) == [True, False, False]
+
+
+def test_off_and_release_above_the_factor():
+    assert _run([500, 60], factor=0.0) == [False, False]
+    # a release above the factor is the factor (no hysteresis the wrong way round)
+    assert _run([60, 55, 45], release=80.0) == [True, True, False]
+
+
+@pytest.mark.parametrize("field", ["clutter_factor", "clutter_release_factor"])
+def test_negative_or_nan_factors_are_refused(field):
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(InputError, match="clutter"):
+            ImageLoopParams(**{field: bad})
+
+
+def test_default_release_is_below_the_factor():
+    p = ImageLoopParams()
+    assert 0 < p.clutter_release_factor < p.clutter_factor
