@@ -47,7 +47,7 @@ import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
 from ..camera import Camera
-from ..errors import InputError, SpaceposeError
+from ..errors import SpaceposeError
 from ..simulation.camera_feed import frame_condition
 from ..vision.groups import model_symmetries, symmetry_residual
 from ..vision.tracker import (
@@ -55,7 +55,6 @@ from ..vision.tracker import (
     PoseHypothesis,
     detect,
     detections_in_box,
-    discriminate,
     initialize,
     pose_distance,
     track,
@@ -63,12 +62,9 @@ from ..vision.tracker import (
 from .hypotheses import (
     Chain,
     HypothesisSet,
-    agreed_winner,
     asymmetry_cov,
     extrapolate,
     pose_fix,
-    resolution_info,
-    symmetric_fix,
     symmetric_pose,
 )
 from .image_loop_params import ImageLoopParams, NullObserver, with_loop_overrides
@@ -80,12 +76,11 @@ from .mekf import (
     UpdateStats,
     carry_inertia,
     pose_covariance_camera,
-    predict,
     predicted_pose,
     scale_kinematic_covariance,
-    update_lines,
 )
 from .monitor import TrackMonitor, monitor_update, nis_verdict
+from .parallel_filters import ParallelFilters
 from .track_manager import Mode, ModeState, Quality, Reset, Update, cluttered, step
 
 __all__ = [
@@ -100,7 +95,7 @@ __all__ = [
 CONFIRM = "confirm"  # reported mode: TRACK with unresolved parallel filters (not tracking)
 
 
-class ImageNavigator:
+class ImageNavigator(ParallelFilters):
     """Measurement source `nav(k, geom, state) -> action` of `analysis.run.run_filter` from
     images (module docstring). `initializer` replaces `vision.initialize_pose` and `initiator`
     `navigation.initiation.initiate` (same signatures); `mode`: the first mode (TRACK for a run
@@ -389,25 +384,6 @@ class ImageNavigator:
         self.counts["correlated_initiations"] += 1
         return replace(ini, state=scale_kinematic_covariance(ini.state, float(len(fixes))))
 
-    def _symmetric_rivals(self, c: Chain, chains: list, state) -> list:
-        """The initiated chain's fixes under each proper symmetry of the model that no chain
-        holds already, initiated (a body and its near-symmetric 180 deg flip explain the
-        shared lines about equally well and follow the same dynamics: pose initialization
-        does not always offer the flip, so the parallel filters always weigh it)."""
-        if not self.p.symmetric_rivals:
-            return []
-        out = []
-        for A, extra in self.symmetries:
-            fixes = [symmetric_fix(f, A, self.symmetry_centre, extra) for f in c.fixes]
-            if any(self._same(fixes[-1], o.fixes[-1]) for o in chains + out):
-                continue
-            r = self._batch(fixes[-self.p.initiate_fixes :], None)
-            if r.ok:
-                rank = len(chains) + len(out)
-                out.append(Chain(fixes, flip=True, rank=rank, state=carry_inertia(r.state, state)))
-        self.counts["symmetric_rivals"] += len(out)
-        return out
-
     def _track(self, k, t, geom, state, why, det, row, frame):
         self._ambiguous = False
         self._low_score = None
@@ -492,82 +468,6 @@ class ImageNavigator:
         keep = (e < 0) | ~np.isin(tags[np.clip(e, 0, None)], list(self.p.filter_exclude_tags))
         return meas.subset(keep)
 
-    # ---- parallel filters ------------------------------------------------------------------
-    def _advance(self, c: Chain, t: float, geom: ServicerGeometry):
-        if c.state.t < t - 1e-9:
-            c.state = predict(c.state, c.geom or geom, t - c.state.t, self.config)
-        c.geom = geom
-
-    def _coast_rivals(self, t, geom):
-        if self.bank is not None:
-            for c in self.bank.chains[1:]:
-                self._advance(c, t, geom)
-
-    def _hypothesis_test(self, k, t, geom, det, lead_res, frame):
-        """Update the rivals with their own track results, add the log-likelihoods and the
-        edge evidence against the lead, and resolve the set when the two tests agree
-        (ImageLoopParams: llr_threshold, edge_margin). Returns (the state of a rival that
-        won or None, ambiguous: unresolved after max_hypothesis_frames)."""
-        b = self.bank
-        if b is None:
-            return None, False
-        b.frames += 1
-        lead = b.chains[0]
-        lead.ll += lead_res.log_likelihood
-        lead_pose = (lead_res.q_c_t, lead_res.t_c)
-        for c in b.chains[1:]:
-            self._advance(c, t, geom)
-            q, tc = predicted_pose(c.state, geom)
-            P = pose_covariance_camera(c.state, geom)
-            res = track(det, q, tc, P, self.camera, self.model, self.tp)
-            ang, dist = pose_distance(res.q_c_t, res.t_c, *lead_pose)
-            if ang < self.p.agree_deg and dist < self.p.agree_m:
-                # converged onto the lead: the same hypothesis (merged, not a rival)
-                c.few = self.mp.lost_after
-                self.counts["merged"] += 1
-                continue
-            c.ll += res.log_likelihood
-            c.few = c.few + 1 if len(res.association) < self.mp.min_lines else 0
-            d = discriminate(frame.image, self.camera, self.model, (res.q_c_t, res.t_c),
-                             lead_pose, sun_c=frame.sun_c)  # fmt: skip
-            c.edge_net += d.net_a - d.net_b
-            c.edge_w += d.weight
-            if len(res.association) >= self.mp.min_lines:
-                try:
-                    meas = self._measurements(res, det)
-                    c.state, _ = update_lines(c.state, geom, meas, self.config, UpdateStats())
-                except InputError:
-                    c.few = self.mp.lost_after
-        b.chains = [lead] + [c for c in b.chains[1:] if c.few < self.mp.lost_after]
-        if b.frames < self.p.min_hypothesis_frames and len(b.chains) > 1:
-            return None, False
-        win, by = self._agreed_winner(b.chains)
-        if win is None:
-            if b.frames < self.p.max_hypothesis_frames:
-                return None, False
-            self._resolved(k, t, b, None, "ambiguous")
-            return None, True
-        self._resolved(k, t, b, win, by)
-        if win is lead:
-            return None, False
-        self.counts["switches"] += 1
-        return win.state, False
-
-    def _agreed_winner(self, chains) -> tuple:
-        p = self.p
-        return agreed_winner(chains, p.llr_threshold, p.edge_margin, p.edge_veto, p.edge_min_px)
-
-    def _resolved(self, k, t, b: HypothesisSet, win, by: str) -> None:
-        info = resolution_info(b, win, by, t, self.p.edge_min_px)
-        if win is not None:
-            self.counts["hypotheses_resolved"] += 1
-            self.counts["flips_resolved"] += int(b.had_flip)
-        else:
-            self.counts["ambiguous_sets"] += 1
-        self.resolutions.append({"t_s": t, "k": k, **info})
-        self.obs.event("hypotheses_resolved" if win is not None else "ambiguous", k, t, **info)
-        self.bank = None
-
     # ---- bookkeeping after the manager's step ----------------------------------------------
     def _after(self, k, t, geom, state, before, quality, action, row):
         m = self.mode.mode
@@ -622,27 +522,3 @@ class ImageNavigator:
     @property
     def bank_size(self) -> int:
         return 0 if self.bank is None else len(self.bank.chains)
-
-    def _start_bank(self, k, t, geom, quality):
-        """The initiated chains become parallel filters, the run's (the best) first."""
-        self.counts["initiations"] += 1
-        ok = [c for c in self.chains if c.state is not None]
-        lead_state = quality.initiation.state
-        ok.sort(key=lambda c: (c.state is not lead_state, -c.ll))
-        for c in ok:
-            c.ll, c.geom = 0.0, geom
-        self.obs.event(
-            "initiated",
-            k,
-            t,
-            chi2=float(quality.initiation.chi2),
-            dof=int(quality.initiation.dof),
-            hypotheses=len(ok),
-            flips=sum(c.flip for c in ok),
-        )
-        self.chains = []
-        if len(ok) > 1:
-            self.counts["hypothesis_sets"] += 1
-            self.bank = HypothesisSet(ok, t, 0, any(c.flip for c in ok) or ok[0].flip)
-        else:
-            self.bank = None
