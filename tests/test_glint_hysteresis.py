@@ -1,5 +1,5 @@
-"""The clutter test of the image loop with hysteresis (`navigation.image_nav.cluttered`,
-`ImageLoopParams.clutter_release_factor`).
+"""The clutter test of the image loop with hysteresis (`navigation.track_manager.cluttered`,
+`ImageLoopParams.clutter_release_factor`, used by `ImageNavigator._cluttered`).
 
 On roe3 (black sky, seeds 1001 and 1201, 1500 s) a glint on the solar cells floods the
 target's box with 50-150 detected segments per visible model line; its tail then stays at
@@ -11,10 +11,13 @@ of 11-12 and a 90th percentile of 28.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 
 from spacepose.errors import InputError
 from spacepose.navigation.image_loop_params import ImageLoopParams
+from spacepose.navigation.image_nav import ImageNavigator
 from spacepose.navigation.track_manager import cluttered
 
 
@@ -57,3 +60,18 @@ def test_negative_or_nan_factors_are_refused(field):
 def test_default_release_is_below_the_factor():
     p = ImageLoopParams()
     assert 0 < p.clutter_release_factor < p.clutter_factor
+
+
+def _navigator_verdicts(ratios, bank):
+    """`ImageNavigator._cluttered` frame by frame on a stand-in holding only what it reads
+    (the parameters, the open hypothesis set or None, the last verdict)."""
+    nav = SimpleNamespace(p=ImageLoopParams(), bank=bank, _in_glint=False)
+    return [ImageNavigator._cluttered(nav, r) for r in ratios]
+
+
+def test_the_navigator_coasts_the_tail_of_a_confirmed_track_only():
+    tail = [63, 47, 45, 38, 33, 3]
+    # a confirmed track (no open set): the tail is coasted down to the release level
+    assert _navigator_verdicts(tail, bank=None) == [True] * 5 + [False]
+    # parallel hypotheses open: only the frame above the factor, the tail feeds the set's score
+    assert _navigator_verdicts(tail, bank=object()) == [True] + [False] * 5
