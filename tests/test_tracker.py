@@ -263,3 +263,31 @@ def test_detections_in_box_counts_midpoints_inside_the_projected_model():
     assert detections_in_box(det, model, Q_C_T, T_C) == 2
     assert detections_in_box(Detections(np.zeros((0, 4)), cam), model, Q_C_T, T_C) == 0
     assert detections_in_box(det, model, Q_C_T, -T_C) == 0  # behind the camera
+
+
+@pytest.mark.parametrize(
+    "q_c_t, t_c, sun_c",
+    [  # roe1 (10 m along-track, the paper's first trajectory) at 113 s and 209 s
+        ([-0.82, -0.56429, 0.06934, -0.06605], [-0.0012, 0.0, 10.0097], [-0.424, 0.7291, -0.5373]),
+        (
+            [0.99055, -0.03162, -0.11688, 0.06444],
+            [-0.0023, 0.0, 10.0089],
+            [-0.3671, 0.7291, -0.5777],
+        ),
+    ],
+)
+def test_initialize_with_the_loops_defaults_finds_a_target_at_ten_metres(q_c_t, t_c, sun_c):
+    """The loop's pose initialization has no scenario's range prior: with roe3's (1.5-8 m) every
+    answer on roe1's frames was refused or misplaced (12-20 deg off); the answer now is the
+    truth within 3 deg and 2 % of the range."""
+    cam, model = load_camera("prisma"), load_wireframe("tango")
+    q = np.asarray(q_c_t) / np.linalg.norm(q_c_t)
+    t = np.asarray(t_c)
+    image = render(load_mesh("tango"), cam, q, t, np.asarray(sun_c), rng=5).image
+    params = TrackerParams()
+    assert params.init.range_m[1] >= 30.0
+    out = initialize(image, cam, model, params)
+    assert out.reason == "ok", out.reason
+    h = out.hypotheses[0]
+    ang, dt = pose_distance(h.q_c_t, h.t_c, q, t)
+    assert ang < 3.0 and dt < 0.02 * np.linalg.norm(t)

@@ -493,6 +493,20 @@ class ModelFeatures:
     symmetry_centre_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     symmetries: tuple = ()  # (A (3,3), proper) approximate self-maps x -> A (x - c) + c
 
+    @property
+    def partial_mirrors(self) -> tuple:
+        """The mirrors about the model's three axis planes that are not among `symmetries`:
+        the whole model is not symmetric under them, but the lit part of a view may be (a face
+        seen head-on, the body behind it in shadow), and then the weak-perspective Necker flip
+        of a pose about a plane through that part explains the image as well."""
+        out = []
+        for k in range(3):
+            M = np.eye(3)
+            M[k, k] = -1.0
+            if not any(np.allclose(M, A) for A, _ in self.symmetries):
+                out.append(M)
+        return tuple(out)
+
 
 def _signed_permutations() -> list[np.ndarray]:
     out = []
@@ -557,6 +571,23 @@ def model_symmetries(model, tol_fraction: float = 0.04, samples: int = 400):
         if _rms_under(A, P, a, d) < tol_fraction * diam:
             out.append((A, bool(np.linalg.det(A) > 0)))
     return c, tuple(out)
+
+
+def symmetric_pose(R, t, A, proper: bool, c) -> tuple[np.ndarray, np.ndarray]:
+    """The pose (R_a, t_a) of the alternative of pose (R, t) (x_c = R x + t) under the model map
+    x -> A (x - c) + c: R A for a rotation A (`proper`); for a mirror the weak-perspective
+    (Necker) flip F R A, F the reflection along the line of sight to the point c, which keeps
+    the image of the mirror plane through c (exactly at c, to first order in the target's
+    depth over its range elsewhere). The point c stays where it was: R_a c + t_a = R c + t."""
+    R = np.asarray(R, float)
+    c = np.asarray(c, float)
+    centre = R @ c + np.asarray(t, float)
+    if proper:
+        Ra = R @ A
+    else:
+        v = centre / np.linalg.norm(centre)
+        Ra = (np.eye(3) - 2.0 * np.outer(v, v)) @ R @ A
+    return Ra, centre - Ra @ c
 
 
 def symmetry_residual(model, A, samples: int = 400) -> tuple[float, float]:

@@ -10,6 +10,12 @@ from .init_params import InitParams
 from .pose_estimate import PoseCandidate, _pose_distance, alternative_dict
 from .verify import discriminative_scores
 
+MIRROR_SOURCE = "mirror"
+"""PoseCandidate.source of a partial-mirror flip (`InitParams.mirror_partners`): a rival that
+lowers the winner's confidence when it explains the image as well, never the answer itself (a
+flip about the plane of the lit part fits exactly the edges the winner fits, so where it scores
+higher that is the scoring's noise, not evidence; measured in docs/pose_init.md)."""
+
 
 def _verdict(model, camera, ev, cands, params: InitParams):
     """The decision on verified candidates: (candidates with the winner first, its distinct
@@ -18,6 +24,9 @@ def _verdict(model, camera, ev, cands, params: InitParams):
     (whole-image score, verification, confidence below their floors; none when the winner is
     not verified)."""
     pair_margin = None
+    lead = next((c for c in cands if c.source != MIRROR_SOURCE), cands[0])
+    if lead is not cands[0]:  # a partial-mirror flip may not win (it is a rival only)
+        cands = [lead] + [c for c in cands if c is not lead]
     if ev is not None and params.n_pairwise > 0:
         cands, pair_margin = _pairwise_resolve(model, camera, ev, cands, params)
     best = cands[0]
@@ -129,7 +138,7 @@ def _pairwise_resolve(model, camera, ev, cands, params: InitParams):
     for c in _distinct_alternatives(cands, params.n_pairwise):
         if c.score < params.pairwise_within * cands[0].score:
             break
-        if not c.silhouette_ok:
+        if not c.silhouette_ok or c.source == MIRROR_SOURCE:
             continue
         m = _discriminative_margin(model, camera, ev, cands[0], c, params)
         if m is not None and m < lead:

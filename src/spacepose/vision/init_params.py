@@ -55,6 +55,12 @@ class InitParams:
         segments near each pose's projection do.
     n_alternatives: the best refined candidates whose symmetric alternatives (model symmetries,
         weak-perspective mirror flips) are refined and scored too.
+    mirror_partners: the verified candidates' alternatives also include the weak-perspective
+        (Necker) flips about the lit part's plane for the axis mirrors that are not model
+        symmetries (`ModelFeatures.partial_mirrors`), as rivals only: when only a
+        mirror-symmetric part of the target is lit, the flip explains the image as well and
+        lowers the confidence. Off by default: on 180 realistic renders it turned one confident
+        wrong answer into a refusal and refused two right ones (docs/pose_init.md).
 
     Whole-image verification (`verify`, docs/pose_init.md):
     verify: VerifyParams of the dense edge evidence and the robust dense fit.
@@ -141,6 +147,7 @@ class InitParams:
     region_weight: float = 0.0
     region_in_ranking: bool = False
     n_alternatives: int = 2
+    mirror_partners: bool = False
     max_border_contact: float = 0.5
     verify: VerifyParams = VerifyParams()
     n_verify: int = 8

@@ -70,8 +70,8 @@ from .edges import (
     detect_segments,
     load_image,
 )
-from .groups import image_groups, model_features
-from .init_decision import _fallback_accepted, _verdict
+from .groups import image_groups, model_features, symmetric_pose
+from .init_decision import MIRROR_SOURCE, _fallback_accepted, _verdict
 from .init_features import (
     _cheap_scores,
     _coverage,
@@ -96,7 +96,13 @@ from .init_refine import (
 )
 from .pose_estimate import PoseCandidate, PoseEstimate, _pose_distance
 from .silhouette import bright_region, dark_where_lit, unexplained_bright
-from .verify import EdgeEvidence, build_evidence, refine_dense, verification_score
+from .verify import (
+    EdgeEvidence,
+    _sample_evidence,
+    build_evidence,
+    refine_dense,
+    verification_score,
+)
 from .view_scan import _view_scan_candidates
 
 __all__ = [
@@ -281,13 +287,8 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
         c_t = feats.symmetry_centre_m
         extra = []
         for cand in cands[: params.n_alternatives]:
-            Rb, tb = cand.R_c_t, cand.t_c
-            centre = Rb @ c_t + tb
-            v = centre / np.linalg.norm(centre)
-            F = np.eye(3) - 2.0 * np.outer(v, v)
             for A, proper in feats.symmetries:
-                Ra = Rb @ A if proper else F @ Rb @ A
-                ta = centre - Ra @ c_t
+                Ra, ta = symmetric_pose(cand.R_c_t, cand.t_c, A, proper, c_t)
                 known = cands + extra
                 if any(
                     (lambda d: d[0] < np.deg2rad(5.0) and d[1] < 0.05)(
@@ -442,18 +443,34 @@ def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams,
                 add(Rp, centre - Rp @ feats.centroid_m, c.kind, "perturbed")
     out.sort(key=lambda c: -c.score)
     # symmetric alternatives of the best few (model symmetries, weak-perspective mirror)
-    if feats.symmetries:
+    partial = feats.partial_mirrors if params.mirror_partners else ()
+    if feats.symmetries or partial:
         c_t = feats.symmetry_centre_m
         for c in [c for c in out if id(c) not in seen][: params.n_alternatives]:
             Rb, tb = c.R_c_t, c.t_c
-            centre = Rb @ c_t + tb
-            vv = centre / np.linalg.norm(centre)
-            F = np.eye(3) - 2.0 * np.outer(vv, vv)
-            for A, proper in feats.symmetries:
-                Ra = Rb @ A if proper else F @ Rb @ A
-                add(Ra, centre - Ra @ c_t, c.kind, "symmetric")
+            maps = [(A, proper, c_t, "symmetric") for A, proper in feats.symmetries]
+            if partial:
+                c_lit = _lit_centre(model, camera, ev, Rb, tb, params)
+                if c_lit is not None:  # rivals only (init_decision.MIRROR_SOURCE)
+                    maps += [(M, False, c_lit, MIRROR_SOURCE) for M in partial]
+            for A, proper, c0, source in maps:
+                add(*symmetric_pose(Rb, tb, A, proper, c0), c.kind, source)
     out.sort(key=lambda c: (-c.score, c.reprojection_error_px))
     return out
+
+
+def _lit_centre(model, camera, ev: EdgeEvidence, R, t, params: InitParams):
+    """Centre (target frame) of the model edge samples of pose (R, t) that match lit image
+    edges (observable, evidence > 0.5): the part of the target the image shows; None when
+    fewer than 8 samples match. The plane of a partial mirror goes through it."""
+    se = _sample_evidence(model, camera, ev, R, t, params.verify)
+    if se is None:
+        return None
+    m = se.obs & (se.evid > 0.5)
+    if int(m.sum()) < 8:
+        return None
+    w = se.S.w[m]
+    return (se.S.X[m] * w[:, None]).sum(axis=0) / max(float(w.sum()), 1e-12)
 
 
 def initialize_pose(

@@ -81,9 +81,11 @@ class TrackerParams:
     detect: DetectParams = DetectParams()
     track: TrackParams = TrackParams()
     # the view-sphere fallback of pose initialization is off in the loop: it costs ~1.5 s on
-    # each refused attempt and the loop tries again on the next frame (not measured in the loop)
+    # each refused attempt and the loop tries again on the next frame (not measured in the loop).
+    # The range prior is that of any target this camera resolves (1.5-30 m), not a scenario's:
+    # (1.5, 8) m, roe3's, refused or misplaced every pose of roe1's 10 m (docs/images_loop.md)
     init: InitParams = InitParams(
-        range_m=(1.5, 8.0), range_slack=0.1, max_outside_fraction=0.8, max_border_contact=1.0,
+        range_m=(1.5, 30.0), range_slack=0.1, max_outside_fraction=0.8, max_border_contact=1.0,
         n_view_refine=0,
     )  # fmt: skip
     min_lines: int = 2

@@ -14,6 +14,7 @@ from ..camera import project_ideal
 from ..models import Wireframe
 from ..rotations import rot_exp
 from .edges import Segments
+from .groups import symmetric_pose
 from .init_features import (
     _angle_bin,
     _cheap_scores,
@@ -238,12 +239,8 @@ def _view_scan_candidates(model, camera, segments, imd, ev, feats, cands, params
         c_t = feats.symmetry_centre_m
         extra = []
         for Rb, tb in picked:
-            centre = Rb @ c_t + tb
-            vv = centre / np.linalg.norm(centre)
-            F = np.eye(3) - 2.0 * np.outer(vv, vv)
             for A, proper in feats.symmetries:
-                Ra = Rb @ A if proper else F @ Rb @ A
-                extra.append((Ra, centre - Ra @ c_t))
+                extra.append(symmetric_pose(Rb, tb, A, proper, c_t))
         picked += extra
     dense = _DenseChamfer(ev.K, ev.crop, ev.dt, ev.bins, params.tau_px * ev.scale)
     out = []

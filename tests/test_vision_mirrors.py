@@ -1,0 +1,111 @@
+"""Symmetric and partial-mirror (Necker) alternatives of pose initialization
+(`vision.groups.symmetric_pose`, `ModelFeatures.partial_mirrors`, `InitParams.mirror_partners`)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from spacepose.camera import load_camera, project_ideal
+from spacepose.errors import NoPoseFound
+from spacepose.models import load_mesh, load_wireframe
+from spacepose.render import RenderSettings, render
+from spacepose.render.realism import Realism, realistic_image
+from spacepose.rotations import dcm_from_quat, quat_from_rotvec
+from spacepose.vision import initialize_pose
+from spacepose.vision.groups import model_features, symmetric_pose
+from spacepose.vision.init_params import InitParams
+
+MIRRORS = [np.diag(d) for d in ([-1.0, 1, 1], [1, -1.0, 1], [1, 1, -1.0])]
+
+
+def _angle_deg(Ra, Rb) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra @ Rb.T) - 1) / 2, -1, 1))))
+
+
+rotvecs = st.tuples(*[st.floats(-3.0, 3.0)] * 3).map(np.array)
+
+
+@settings(max_examples=60, deadline=None)
+@given(rotvecs, st.integers(0, 2), st.tuples(*[st.floats(-0.5, 0.5)] * 3).map(np.array))
+def test_necker_flip_keeps_the_mirror_plane_in_the_image(rv, k, c):
+    """A mirror's alternative is a proper rotation, keeps the point c in place and the image of
+    the mirror plane through c (to first order in depth / range: 1.5 m target at 150 m)."""
+    R = dcm_from_quat(quat_from_rotvec(rv))
+    t = np.array([0.5, -0.3, 150.0])
+    Ra, ta = symmetric_pose(R, t, MIRRORS[k], False, c)
+    assert np.allclose(Ra @ Ra.T, np.eye(3), atol=1e-12) and np.linalg.det(Ra) > 0
+    assert np.allclose(Ra @ c + ta, R @ c + t, atol=1e-12)
+    rng = np.random.default_rng(k)
+    P = c + rng.uniform(-0.75, 0.75, (20, 3))
+    P[:, k] = c[k]  # points on the mirror plane
+    K = np.array([[1000.0, 0, 0], [0, 1000.0, 0], [0, 0, 1]])
+    d = project_ideal(K, P @ Ra.T + ta) - project_ideal(K, P @ R.T + t)
+    # weak perspective: the flip moves plane points by ~ f * (size / range)^2 ~ 0.1 px
+    assert np.abs(d).max() < 0.5
+
+
+@given(rotvecs)
+@settings(max_examples=30, deadline=None)
+def test_rotation_symmetry_alternative_is_the_composition(rv):
+    R = dcm_from_quat(quat_from_rotvec(rv))
+    A = np.diag([-1.0, -1.0, 1.0])
+    c = np.array([0.0, 0.0, 0.16])
+    t = np.array([0.1, 0.2, 8.0])
+    Ra, ta = symmetric_pose(R, t, A, True, c)
+    assert np.allclose(Ra, R @ A) and np.allclose(Ra @ c + ta, R @ c + t)
+
+
+def test_partial_mirrors_of_tango_are_the_non_symmetric_axis_planes():
+    """Tango's body and panel are symmetric about its x and y planes (model symmetries), not
+    about its z plane (the panel is on one side): that one is a partial mirror."""
+    f = model_features(load_wireframe("tango-speed"))
+    mirrors = [A for A, proper in f.symmetries if not proper]
+    assert any(np.allclose(A, MIRRORS[0]) for A in mirrors)
+    assert any(np.allclose(A, MIRRORS[1]) for A in mirrors)
+    assert len(f.partial_mirrors) == 1 and np.allclose(f.partial_mirrors[0], MIRRORS[2])
+
+
+@pytest.fixture(scope="module")
+def face_on_image():
+    """A realistic render (make_realistic_dataset seed 303, image 8: the body's square face seen
+    almost head-on at 25.5 m, the body behind it in shadow): only a z-mirror-symmetric part of
+    the target is lit."""
+    cam = load_camera("prisma")
+    q = np.array([0.027392379378734594, 0.7972019051616996, -0.5573153291881061, 0.2304743018])
+    q /= np.linalg.norm(q)
+    t = np.array([-0.8845934619229365, 1.5101187534563485, 25.501930586175494])
+    sun = np.array([-0.05596857139698896, -0.9503117798438947, -0.30622710543926257])
+    rng = np.random.default_rng([303, 8])
+    res = render(load_mesh("tango-speed"), cam, q, t, sun, None, rng=rng)
+    img, _ = realistic_image(res, cam, RenderSettings(), Realism(), rng)
+    return img, cam, dcm_from_quat(q), t
+
+
+def test_partial_mirror_turns_a_confident_wrong_answer_into_an_honest_one(face_on_image):
+    """Without the partial mirrors (the default) this image gets a wrong answer (49 deg) at
+    confidence ~1; with them the Necker flip about the lit face's plane (3-4 deg from the
+    truth) is found and the answer is either right or refused, never the wrong one."""
+    img, cam, R_true, t_true = face_on_image
+    model = load_wireframe("tango-speed")
+    try:
+        est = initialize_pose(img, cam, model, InitParams())  # mirror_partners off (default)
+        off = _angle_deg(est.R_c_t, R_true)
+    except NoPoseFound:
+        off = None
+    assert off is not None and off > 20.0, (
+        f"this image no longer fools the search without partial mirrors (answer {off} deg off):"
+        " pick another case for this test"
+    )
+    params = replace(InitParams(), mirror_partners=True)
+    try:
+        est = initialize_pose(img, cam, model, params)
+    except NoPoseFound as exc:
+        assert "confidence" in str(exc)
+        return
+    assert _angle_deg(est.R_c_t, R_true) < 10.0
+    assert np.linalg.norm(est.t_c - t_true) < 0.05 * np.linalg.norm(t_true)
