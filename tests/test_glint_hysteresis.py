@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from spacepose.errors import InputError
@@ -65,7 +66,7 @@ def test_default_release_is_below_the_factor():
 def _navigator_verdicts(ratios, bank):
     """`ImageNavigator._cluttered` frame by frame on a stand-in holding only what it reads
     (the parameters, the open hypothesis set or None, the last verdict)."""
-    nav = SimpleNamespace(p=ImageLoopParams(), bank=bank, _in_glint=False)
+    nav = SimpleNamespace(p=ImageLoopParams(), bank=bank, _in_glint=False, _ratios=[])
     return [ImageNavigator._cluttered(nav, r) for r in ratios]
 
 
@@ -75,3 +76,31 @@ def test_the_navigator_coasts_the_tail_of_a_confirmed_track_only():
     assert _navigator_verdicts(tail, bank=None) == [True] * 5 + [False]
     # parallel hypotheses open: only the frame above the factor, the tail feeds the set's score
     assert _navigator_verdicts(tail, bank=object()) == [True] + [False] * 5
+
+
+def test_a_jump_over_the_tracks_baseline_is_cluttered_below_the_factor():
+    """roe2's glint: ~1.7 segments per model line, then 35-47 for 35 s (under the factor 50):
+    with the jump test the flood is cluttered from its first frame to the release level."""
+    quiet, flood = [1.7, 1.6, 1.8, 1.7, 1.9, 1.7], [35.5, 45.4, 47.2, 44.0, 31.0, 14.3, 2.1]
+    base = float(np.median(quiet))
+    verdicts, was = [], False
+    for r in flood:
+        was = cluttered(r, was, 50.0, 30.0, base, 4.0)
+        verdicts.append(was)
+    assert verdicts == [True] * 5 + [False] * 2
+    # without the jump test (or before a baseline exists) none of them is
+    assert not any(cluttered(r, False, 50.0, 30.0) for r in flood)
+    assert not any(cluttered(r, False, 50.0, 30.0, None, 4.0) for r in flood)
+
+
+def test_roe3s_busy_ordinary_frames_are_not_a_jump():
+    """MLI texture at 3.75 m: ordinary ratios 10-40 around a median of ~20 stay usable."""
+    base = 20.0
+    assert not any(cluttered(r, False, 50.0, 30.0, base, 4.0) for r in (10, 25, 33, 40, 49))
+
+
+def test_the_navigator_builds_its_baseline_from_ordinary_frames():
+    nav = SimpleNamespace(p=ImageLoopParams(), bank=None, _in_glint=False, _ratios=[])
+    out = [ImageNavigator._cluttered(nav, r) for r in [1.7] * 6 + [35.0, 40.0, 20.0, 1.8]]
+    assert out == [False] * 6 + [True, True, False, False]
+    assert nav._ratios[-2:] == [20.0, 1.8] and 35.0 not in nav._ratios

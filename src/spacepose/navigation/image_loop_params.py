@@ -86,6 +86,13 @@ class ImageLoopParams:
         while parallel hypotheses are open (their track score needs those frames): a glint's
         tail at 35-49 segments per line, under clutter_factor, moved the attitude 1 deg off a
         0.1 deg sigma; away from glints the ratio is above 30 in ~8 % of the frames.
+    clutter_jump_factor: a TRACK frame above clutter_release_factor is cluttered too when its
+        ratio is more than this many times the median ratio of the track's last ordinary frames
+        (`clutter_baseline_frames` of them, at least 5; 0 = off): on roe2 (5 m) a glint raised
+        the ratio from ~1.7 to 35-47 for 35 s, under clutter_factor, the lines biased to 1.5 px
+        RMS and the track was lost at the same time in most seeds; roe3's busiest ordinary
+        frames (30-40 over a median of ~20) stay under it.
+    clutter_baseline_frames: the ordinary TRACK frames whose median ratio is the baseline.
     symmetric_rivals: every initiation also starts, as parallel filters, the initiated
         chain's fixes under each proper approximate symmetry of the model
         (`vision.groups.model_symmetries`; Tango: 180 deg about its z axis) that no chain
@@ -162,6 +169,8 @@ class ImageLoopParams:
     agree_m: float = 0.1
     clutter_factor: float = 50.0
     clutter_release_factor: float = 30.0
+    clutter_jump_factor: float = 4.0
+    clutter_baseline_frames: int = 20
     fix_prior_weight: float = 0.04
     symmetric_rivals: bool = True
     filter_sigma_px: float | None = None
@@ -194,6 +203,10 @@ class ImageLoopParams:
             raise InputError("ImageLoopParams.correlated_fixes_probability must be in (0, 1)")
         if self.fading_probability is not None and not 0 <= self.fading_probability < 1:
             raise InputError("ImageLoopParams.fading_probability must be in [0, 1) or None")
+        if not (self.clutter_jump_factor >= 0 and int(self.clutter_baseline_frames) >= 5):
+            raise InputError(
+                "ImageLoopParams.clutter_jump_factor must be >= 0 and clutter_baseline_frames >= 5"
+            )
         if not (self.clutter_factor >= 0 and self.clutter_release_factor >= 0):
             raise InputError(
                 "ImageLoopParams.clutter_factor and clutter_release_factor must be >= 0"

@@ -163,6 +163,7 @@ class ImageNavigator(ParallelFilters):
         self._low_score = None  # the lead's summed track score when it said lost
         self.scores: list[float] = []  # the lead's last track scores (TrackResult)
         self._in_glint = False  # the last TRACK frame was cluttered (`_cluttered`)
+        self._ratios: list[float] = []  # ratios of the track's last ordinary TRACK frames
 
     # ---- the source -----------------------------------------------------------------------
     def __call__(self, k: int, geom: ServicerGeometry, state: FilterState | None):
@@ -444,7 +445,12 @@ class ImageNavigator(ParallelFilters):
         # an open hypothesis set takes the tail's frames: its track score is what ends a wrong
         # set (seed 1004: skipped, the set lived on and was resolved for a wrong rival)
         release = p.clutter_factor if self.bank is not None else p.clutter_release_factor
-        self._in_glint = cluttered(ratio, self._in_glint, p.clutter_factor, release)
+        base = float(np.median(self._ratios)) if len(self._ratios) >= 5 else None
+        self._in_glint = cluttered(
+            ratio, self._in_glint, p.clutter_factor, release, base, p.clutter_jump_factor
+        )
+        if not self._in_glint:
+            self._ratios = [*self._ratios, float(ratio)][-int(p.clutter_baseline_frames) :]
         return self._in_glint
 
     def _nis_epoch(self, a) -> tuple:
@@ -475,6 +481,7 @@ class ImageNavigator(ParallelFilters):
             self.scores = []
         if m not in (Mode.TRACK, Mode.COAST):
             self._in_glint = False
+            self._ratios = []
         if isinstance(action, Reset):
             self.monitor = self._new_monitor()
             self.acquired = True

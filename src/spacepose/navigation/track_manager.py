@@ -198,10 +198,22 @@ def step(
     raise InputError(f"unknown mode {m!r}")
 
 
-def cluttered(ratio: float, was: bool, factor: float, release: float) -> bool:
+def cluttered(
+    ratio: float,
+    was: bool,
+    factor: float,
+    release: float,
+    baseline: float | None = None,
+    jump: float = 0.0,
+) -> bool:
     """A frame's clutter verdict from its segments-per-model-line `ratio`, with hysteresis: above
     `factor`, or above `release` when the frame before was cluttered (`was`); factor 0 = never.
-    """
+    With a `baseline` (the ratio of the track's recent ordinary frames) and `jump` > 0, also
+    above `release` when the ratio jumped to more than `jump` times the baseline (a glint on a
+    target whose ordinary frames have few segments: roe2's 1.7 per line rising to 35-47)."""
     if factor <= 0:
         return False
-    return ratio > factor or (was and ratio > min(release, factor))
+    low = min(release, factor)
+    if ratio > factor or (was and ratio > low):
+        return True
+    return bool(jump > 0 and baseline is not None and ratio > low and ratio > jump * baseline)
