@@ -65,7 +65,7 @@ def test_default_release_is_below_the_factor():
 
 def _navigator_verdicts(ratios, bank):
     """`ImageNavigator._cluttered` frame by frame on a stand-in holding only what it reads
-    (the parameters, the open hypothesis set or None, the last verdict)."""
+    (the parameters, the open hypothesis set or None, the last verdict, the baseline ratios)."""
     nav = SimpleNamespace(p=ImageLoopParams(), bank=bank, _in_glint=False, _ratios=[])
     return [ImageNavigator._cluttered(nav, r) for r in ratios]
 
