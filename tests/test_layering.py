@@ -82,7 +82,7 @@ def test_image_loop_parts_import_only_their_inputs():
     tracker sees no simulation (no truth) and no navigation, the camera feed no vision."""
     allowed = {
         "navigation/track_manager.py": {"errors"},
-        "vision/tracker.py": {"camera", "errors", "rotations"}
+        "vision/tracker.py": {"camera", "errors", "models", "rotations"}
         | {"vision.edges", "vision.pose_init", "vision.tracking", "vision.verify"},
         "simulation/camera_feed.py": {"camera", "errors", "orbits", "render", "rotations"},
     }

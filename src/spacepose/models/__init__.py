@@ -8,7 +8,7 @@ Frames and geometry of the bundled models: docs/models.md.
 """
 
 from .builtin import tango, tango_speed, write_bundled
-from .visibility import VisibleSegments, silhouette_offset, visible_segments
+from .visibility import VisibleSegments, lit_edges, silhouette_offset, visible_segments
 from .wireframe import (
     BUNDLED_MODELS,
     MATERIALS,
@@ -31,6 +31,7 @@ __all__ = [
     "load_wireframe",
     "save_mesh",
     "save_wireframe",
+    "lit_edges",
     "silhouette_offset",
     "tango",
     "tango_speed",

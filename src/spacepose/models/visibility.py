@@ -299,3 +299,33 @@ def visible_segments(
         uv2=uv2[keep],
         fraction=fraction[keep],
     )
+
+
+def lit_edges(model: Wireframe, R_c_t, t_c, sun_t, edge_index, mid_c) -> np.ndarray:
+    """(M,) bool: whether the Sun lights model edges `edge_index` (M,) on the camera's side.
+
+    An edge is lit when one of its faces is both towards the camera and towards the Sun
+    `sun_t` (unit vector, target axes); a thin part (edge radius > 0, no faces) when the Sun
+    is not behind it within 60 deg of the line of sight through its point `mid_c` (M, 3,
+    camera axes). An unlit edge between a shadowed face and the black sky leaves no trace in
+    the image (the shadow-aware edge selection of Petit, Marchand & Kanani 2012)."""
+    R = np.asarray(R_c_t, float)
+    idx = np.asarray(edge_index, np.int64)
+    if idx.size == 0:
+        return np.zeros(0, bool)
+    s = np.asarray(sun_t, float)
+    s = s / max(float(np.linalg.norm(s)), 1e-12)
+    cam_t = -R.T @ np.asarray(t_c, float)
+    fn, fd = np.asarray(model.face_normals), np.asarray(model.face_offsets)
+    toward = (cam_t @ fn.T > fd) & (fn @ s > 0.0) if len(fn) else np.zeros(0, bool)
+    adj = np.asarray(model.edge_faces)[idx]
+    valid = adj >= 0
+    lit = (
+        (toward[np.where(valid, adj, 0)] & valid).any(axis=1)
+        if len(fn)
+        else np.zeros(len(idx), bool)
+    )
+    ray = np.asarray(mid_c, float).reshape(-1, 3)
+    ray = ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-12)
+    rad = np.asarray(model.edge_radius, float)[idx]
+    return lit | ((rad > 0) & (ray @ (R @ s) < 0.5))

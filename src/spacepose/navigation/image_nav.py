@@ -180,7 +180,9 @@ class ImageNavigator(ParallelFilters):
             row["render_ms"] = 1e3 * frame.timings_s.get("render", float("nan"))
         if why is None:
             try:
-                det = detect(frame.image, self.camera, self.tp)
+                det = detect(
+                    frame.image, self.camera, self.tp, frame.sun_c, frame.earth_in_view is False
+                )
                 row.update(detect_ms=1e3 * det.seconds, n_detected=len(det))
             except (SpaceposeError, ValueError) as exc:
                 why = "vision_error"

@@ -30,6 +30,7 @@ import numpy as np
 
 from ..camera import Camera, project_ideal
 from ..errors import InputError, NoPoseFound, SpaceposeError, as_array
+from ..models import lit_edges
 from ..rotations import dcm_from_quat
 from .edges import REF_DIAG_PX, load_image, rectify_image
 from .pose_init import InitParams, initialize_pose
@@ -76,6 +77,12 @@ class TrackerParams:
     ll_gate_nis / detection_probability: the track score of TrackResult.log_likelihood: a
         matched line gains 0.5 (ll_gate_nis - NIS) (0 at the gate), a visible model line
         without a match costs -log(1 - detection_probability).
+    detection_probability_unlit: the same for a visible model line that the Sun does not
+        light (`models.lit_edges`) when the frame's lighting is known and space is behind the
+        target (`detect(..., sun_c=, dark_background=True)`): such an edge between a shadowed
+        face and the black sky leaves no trace, so missing it says little about the pose
+        (the aspect-dependent detection probability of MHT, Blackman & Popoli 1999 sec. 6.2).
+        None: every visible line costs the same.
     """
 
     detect: DetectParams = DetectParams()
@@ -97,6 +104,7 @@ class TrackerParams:
     flip_deg: float = 120.0
     ll_gate_nis: float = 9.0
     detection_probability: float = 0.5
+    detection_probability_unlit: float | None = 0.05
 
     def __post_init__(self):
         if int(self.min_lines) < 1 or int(self.init_min_lines) < 1:
@@ -105,6 +113,9 @@ class TrackerParams:
             raise InputError("TrackerParams.max_hypotheses must be >= 1")
         if not 0.0 < float(self.detection_probability) < 1.0:
             raise InputError("TrackerParams.detection_probability must be in (0, 1)")
+        pu = self.detection_probability_unlit
+        if pu is not None and not 0.0 <= float(pu) < 1.0:
+            raise InputError("TrackerParams.detection_probability_unlit must be in [0, 1) or None")
         for name in ("init_sigma_pos_m", "init_sigma_att_deg"):
             v = np.asarray(getattr(self, name), float)
             if v.shape != (3,) or np.any(~np.isfinite(v)) or np.any(v <= 0):
@@ -122,21 +133,37 @@ class TrackerParams:
 @dataclass(frozen=True, eq=False)
 class Detections:
     """Line segments (N, 4) [u1, v1, u2, v2] of one frame in the pixels of `camera` (the ideal
-    camera of a rectified image) and the time the detection took."""
+    camera of a rectified image) and the time the detection took; the frame's lighting as the
+    servicer knows it: `sun_c` the unit Sun direction (camera axes; its attitude and the
+    ephemeris) and `dark_background` (space, not the Earth, behind the target), or None."""
 
     segments: np.ndarray
     camera: Camera
     seconds: float = 0.0
+    sun_c: np.ndarray | None = None
+    dark_background: bool = False
 
     def __len__(self) -> int:
         return len(self.segments)
 
 
-def detect(image: np.ndarray, camera: Camera, params: TrackerParams = TrackerParams()):
-    """Detections of a uint8 image (`vision.tracking.detect_lines`)."""
+def detect(
+    image: np.ndarray,
+    camera: Camera,
+    params: TrackerParams = TrackerParams(),
+    sun_c=None,
+    dark_background: bool = False,
+):
+    """Detections of a uint8 image (`vision.tracking.detect_lines`), with the frame's lighting
+    (`Detections.sun_c`, `dark_background`) when known."""
     t0 = time.perf_counter()
     seg, cam = detect_lines(image, camera, params.detect)
-    return Detections(seg, cam, time.perf_counter() - t0)
+    sun = None
+    if sun_c is not None:
+        sun = as_array(sun_c, (3,), "sun_c")
+        n = float(np.linalg.norm(sun))
+        sun = sun / n if n > 0 else None
+    return Detections(seg, cam, time.perf_counter() - t0, sun, bool(dark_background))
 
 
 @dataclass(frozen=True, eq=False)
@@ -295,9 +322,39 @@ def track(
         cov, q_ref, t_ref = P.copy(), q / np.linalg.norm(q), t.copy()
     g = float(params.ll_gate_nis)
     ll = 0.5 * float((g - np.minimum(a.nis, g)).sum())
-    ll += math.log1p(-float(params.detection_probability)) * max(a.n_model - len(a), 0)
+    n_miss, n_unlit = _misses(a, model, q, t, det, params)
+    ll += math.log1p(-float(params.detection_probability)) * n_miss
+    if n_unlit:
+        ll += math.log1p(-float(params.detection_probability_unlit)) * n_unlit
     dt = time.perf_counter() - t0
     return TrackResult(a, q_ref, t_ref, 0.5 * (cov + cov.T), ll, dt, H, P.copy())
+
+
+def _misses(a: Association, model, q, t, det: Detections, params: TrackerParams):
+    """(lit, unlit) visible model lines at the prediction without a match: all lit unless the
+    frame's lighting is known, space is behind the target and detection_probability_unlit is
+    set (`models.lit_edges` at the predicted pose)."""
+    n_miss = max(a.n_model - len(a), 0)
+    ml = a.predicted
+    if (
+        params.detection_probability_unlit is None
+        or det.sun_c is None
+        or not det.dark_background
+        or ml is None
+        or n_miss == 0
+    ):
+        return n_miss, 0
+    R = dcm_from_quat(q / np.linalg.norm(q))
+    mid_c = (0.5 * (ml.p1_t + ml.p2_t)) @ R.T + t
+    lit = lit_edges(model, R, t, R.T @ det.sun_c, ml.edge_index, mid_c)
+    # matched lines per model edge (a thin part has two silhouette lines on one edge)
+    n_e = int(max(ml.edge_index.max(initial=-1), np.max(a.edge_index, initial=-1))) + 1
+    left = np.bincount(ml.edge_index, minlength=n_e) - np.bincount(a.edge_index, minlength=n_e)
+    left = np.maximum(left, 0)
+    lit_e = np.zeros(n_e, bool)
+    lit_e[ml.edge_index[lit]] = True
+    n_lit = int(left[lit_e].sum())
+    return n_lit, int(left[~lit_e].sum())
 
 
 def pose_distance(q1, t1, q2, t2) -> tuple[float, float]:

@@ -83,7 +83,8 @@ class Association:
     signed distances of the two end-points to the predicted line and pred_sigma1_px,
     pred_sigma2_px (K,) their predicted 1-sigma from the pose covariance (`nis_at`).
     n_detected, n_model (visible model lines), rejected {reason: count} over the detected
-    segments (each unassociated segment has exactly one reason), n_model_unmatched.
+    segments (each unassociated segment has exactly one reason), n_model_unmatched;
+    predicted: the visible model lines at the prediction (ModelLines, n_model rows).
     """
 
     det_index: np.ndarray
@@ -110,6 +111,7 @@ class Association:
     d2_px: np.ndarray | None = None
     pred_sigma1_px: np.ndarray | None = None
     pred_sigma2_px: np.ndarray | None = None
+    predicted: ModelLines | None = None
 
     def __len__(self) -> int:
         return len(self.det_index)
@@ -244,7 +246,7 @@ def associate(
             Ld = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
             rejected["short"] = int(np.count_nonzero(Ld < p.min_segment_px))
             rejected["angle"] = n - rejected["short"]
-        return Association.empty(n, m0, rejected, p.sigma_px)
+        return replace(Association.empty(n, m0, rejected, p.sigma_px), predicted=ml0)
     ml = ml0
     rows, cols, reason = _match(seg, ml, p)
     R_fin, t_fin = R, t
@@ -322,6 +324,7 @@ def associate(
         d2_px=db,
         pred_sigma1_px=np.asarray(sg1, float),
         pred_sigma2_px=np.asarray(sg2, float),
+        predicted=ml0,
     )
 
 

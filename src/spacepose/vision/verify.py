@@ -47,7 +47,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..camera import Camera, line_pose_jacobian, project_ideal
-from ..models import Wireframe, silhouette_offset, visible_segments
+from ..models import Wireframe, lit_edges, silhouette_offset, visible_segments
 from ..rotations import rot_exp
 
 __all__ = [
@@ -276,12 +276,7 @@ def _samples(
     outline = ((nfront == 1) & (valid.sum(axis=1) >= 1)) | (rad > 0)
     lit = None
     if sun_t is not None:
-        sun_t = np.asarray(sun_t, float) / max(float(np.linalg.norm(sun_t)), 1e-12)
-        toward = front & (fn @ sun_t > 0.0)
-        lit = (toward[np.where(valid, adj, 0)] & valid).any(axis=1)
-        ray = (q1 + q2) / 2.0  # camera -> edge, camera axes
-        ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-12)
-        lit |= (rad > 0) & (ray @ (R @ sun_t) < 0.5)
+        lit = lit_edges(model, R, t, sun_t, vis.edge_index, (q1 + q2) / 2.0)
     thick = rad > 0
     if thick.any():  # thin parts: their two silhouette lines
         off = silhouette_offset(q1[thick], q2[thick], rad[thick], camera.fx, 1.5)
