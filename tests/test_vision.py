@@ -471,3 +471,21 @@ def test_close_rendered_target_larger_than_the_frame_gives_segments(prisma):
     u0, v0, u1, v1 = seg.roi
     assert len(seg.endpoints) >= 8, (len(seg.endpoints), seg.roi, seg.stats.get("roi_mode"))
     assert (u1 - u0) * (v1 - v0) > 0.1 * img.size
+
+
+def test_earth_clutter_is_not_called_a_target_beyond_the_frame(tmp_path):
+    """A dark target over a bright cloud field (realistic render, seed 404 image 2, the target
+    137 x 82 px well inside the frame): the straight-line evidence of the clouds reaches three
+    sides of the image. The refusal says so; it used to say "target extends beyond the frame",
+    which was false (15 of 100 such renders)."""
+    from spacepose.render.realism import make_realistic_dataset
+
+    cam, model = load_camera("prisma"), load_wireframe("tango-speed")
+    make_realistic_dataset(3, tmp_path, cam, earth_fraction=1.0, seed=404)
+    lab = json.loads((tmp_path / "img_00002.json").read_text())
+    u0, v0, u1, v1 = lab["bbox_px"]
+    assert lab["earth"] and u0 > 8 and v0 > 8 and u1 < cam.width - 8 and v1 < cam.height - 8
+    img = cv2.imread(str(tmp_path / "img_00002.png"), cv2.IMREAD_GRAYSCALE)
+    with pytest.raises(NoPoseFound, match="not isolated from the background") as exc:
+        initialize_pose(img, cam, model)
+    assert "beyond the frame: the region" not in str(exc.value)

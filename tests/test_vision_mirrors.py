@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from spacepose.camera import load_camera, project_ideal
-from spacepose.errors import NoPoseFound
+from spacepose.errors import InputError, NoPoseFound
 from spacepose.models import load_mesh, load_wireframe
 from spacepose.render import RenderSettings, render
 from spacepose.render.realism import Realism, realistic_image
@@ -109,3 +109,64 @@ def test_partial_mirror_turns_a_confident_wrong_answer_into_an_honest_one(face_o
         return
     assert _angle_deg(est.R_c_t, R_true) < 10.0
     assert np.linalg.norm(est.t_c - t_true) < 0.05 * np.linalg.norm(t_true)
+
+
+def test_box_rotations_are_the_bus_flips_the_panel_breaks():
+    """The bus of tango-speed is a 0.74 x 0.56 x 0.30 m box under a panel: 180 deg about its x
+    and y axes map the box onto itself (not the model: the panel is on top); 180 deg about z is
+    a model symmetry, so it is not repeated. The square-ish bus of `tango` (0.56 x 0.55 m) also
+    has the 90 deg turns about z."""
+    from spacepose.vision.groups import box_rotations
+
+    speed = model_features(load_wireframe("tango-speed"))
+    got = sorted(np.diag(A).tolist() for A in speed.body_rotations)
+    assert got == [[-1.0, 1.0, -1.0], [1.0, -1.0, -1.0]]
+    for A in speed.body_rotations:
+        assert not any(np.allclose(A, B) for B, _ in speed.symmetries)
+        assert np.linalg.det(A) == pytest.approx(1.0)
+    m = load_wireframe("tango")
+    tags = np.asarray(m.edge_tags)
+    V = m.vertices[np.unique(m.edges[tags == "body"])]
+    c, rots = box_rotations(m, model_features(m).symmetries)
+    assert len(rots) == 6 and any(abs(A[0, 1]) == 1.0 for A in rots)  # 90 deg about z
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    for A in rots:  # the box's corners map onto its corners (within the 4 % tolerance)
+        W = (V - c) @ A.T + c
+        assert np.all(W.min(axis=0) > lo - 0.04 * (hi - lo).max())
+        assert np.all(W.max(axis=0) < hi + 0.04 * (hi - lo).max())
+    assert box_rotations(m, tag="no-such-tag") == (pytest.approx(np.zeros(3)), ())
+    with pytest.raises(InputError, match="body_flips"):
+        InitParams(body_flips="maybe")
+
+
+@pytest.fixture(scope="module")
+def bus_flip_image():
+    """A realistic render (make_realistic_dataset seed 303, image 36, 11.1 m, back-lit by the
+    Sun 55 deg off the boresight): the answer without the bus flips was 179.6 deg off, turned
+    about the bus's y axis, at confidence 1.00."""
+    cam = load_camera("prisma")
+    q = np.array([0.9827846572868988, 0.04212241901692212, 0.16142613978968023, -0.0793827475604])
+    q /= np.linalg.norm(q)
+    t = np.array([0.9649119561553199, -0.21543147670818313, 11.144999028484625])
+    sun = np.array([0.4770178048922914, 0.6717824198754409, 0.5667119146109748])
+    rng = np.random.default_rng([303, 36])
+    res = render(load_mesh("tango-speed"), cam, q, t, sun, None, rng=rng)
+    img, _ = realistic_image(res, cam, RenderSettings(), Realism(), rng)
+    return img, cam, dcm_from_quat(q), t
+
+
+def test_bus_flip_rivals_refuse_a_confident_flip(bus_flip_image):
+    """With the bus's flips as rivals (InitParams.body_flips "rival", the default) the flip is
+    refused or the answer is right; with them off the same image gets the flip, confidently."""
+    img, cam, R_true, t_true = bus_flip_image
+    model = load_wireframe("tango-speed")
+    est = initialize_pose(img, cam, model, replace(InitParams(), body_flips="off"))
+    assert _angle_deg(est.R_c_t, R_true) > 170.0 and est.confidence > 0.9, (
+        "this image no longer fools the search without the bus flips: pick another case"
+    )
+    try:
+        est = initialize_pose(img, cam, model, InitParams())
+    except NoPoseFound as exc:
+        assert "confidence" in str(exc)
+        return
+    assert _angle_deg(est.R_c_t, R_true) < 10.0

@@ -492,6 +492,8 @@ class ModelFeatures:
     centroid_m: np.ndarray
     symmetry_centre_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     symmetries: tuple = ()  # (A (3,3), proper) approximate self-maps x -> A (x - c) + c
+    body_centre_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    body_rotations: tuple = ()  # (A (3,3),) rotations of the body alone (not in symmetries)
 
     @property
     def partial_mirrors(self) -> tuple:
@@ -571,6 +573,31 @@ def model_symmetries(model, tol_fraction: float = 0.04, samples: int = 400):
         if _rms_under(A, P, a, d) < tol_fraction * diam:
             out.append((A, bool(np.linalg.det(A) > 0)))
     return c, tuple(out)
+
+
+def box_rotations(model, symmetries=(), tag: str = "body", tol_fraction: float = 0.04):
+    """(c, (A, ...)): the rotations (signed axis permutations, det +1) of the bounding box of
+    the edges tagged `tag` about its centre c that are not among `symmetries` ((A, proper)
+    pairs): a box-like bus maps onto itself under 180 deg about each axis (and 90 deg about one
+    with two equal sides), which the solar panel or the antennae break; when those parts are
+    unlit, edge-on or small in the image, the bus's flip explains it as well. Empty without
+    such edges."""
+    V = np.asarray(model.vertices, float)
+    E = np.asarray(model.edges, int)
+    tags = np.asarray(list(getattr(model, "edge_tags", ["body"] * len(E))))
+    used = np.unique(E[tags == tag]) if len(E) else np.zeros(0, int)
+    if len(used) < 4:
+        return np.zeros(3), ()
+    lo, hi = V[used].min(axis=0), V[used].max(axis=0)
+    ext = hi - lo
+    tol = tol_fraction * float(ext.max())
+    out = []
+    for A in _signed_permutations():
+        if np.linalg.det(A) < 0 or np.abs(np.abs(A) @ ext - ext).max() > tol:
+            continue
+        if not any(np.allclose(A, B) for B, _ in symmetries):
+            out.append(A)
+    return 0.5 * (lo + hi), tuple(out)
 
 
 def symmetric_pose(R, t, A, proper: bool, c) -> tuple[np.ndarray, np.ndarray]:
@@ -698,6 +725,7 @@ def _compute_model_features(model, params: ModelGroupParams) -> ModelFeatures:
     }
     scale = 2.0 / np.sqrt(len(V))
     sym_c, syms = model_symmetries(model)
+    body_c, body_rot = box_rotations(model, syms)
     return ModelFeatures(
         lines=lines,
         groups=FeatureGroups(sets),
@@ -706,6 +734,8 @@ def _compute_model_features(model, params: ModelGroupParams) -> ModelFeatures:
         centroid_m=V.mean(axis=0),
         symmetry_centre_m=sym_c,
         symmetries=syms,
+        body_centre_m=body_c,
+        body_rotations=body_rot,
     )
 
 

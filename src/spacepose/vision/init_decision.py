@@ -15,6 +15,9 @@ MIRROR_SOURCE = "mirror"
 lowers the winner's confidence when it explains the image as well, never the answer itself (a
 flip about the plane of the lit part fits exactly the edges the winner fits, so where it scores
 higher that is the scoring's noise, not evidence; measured in docs/pose_init.md)."""
+BODY_RIVAL_SOURCE = "body-rival"
+"""PoseCandidate.source of a bus flip kept as a rival only (`InitParams.body_flips` "rival")."""
+RIVAL_SOURCES = (MIRROR_SOURCE, BODY_RIVAL_SOURCE)
 
 
 def _verdict(model, camera, ev, cands, params: InitParams):
@@ -24,7 +27,7 @@ def _verdict(model, camera, ev, cands, params: InitParams):
     (whole-image score, verification, confidence below their floors; none when the winner is
     not verified)."""
     pair_margin = None
-    lead = next((c for c in cands if c.source != MIRROR_SOURCE), cands[0])
+    lead = next((c for c in cands if c.source not in RIVAL_SOURCES), cands[0])
     if lead is not cands[0]:  # a partial-mirror flip may not win (it is a rival only)
         cands = [lead] + [c for c in cands if c is not lead]
     if ev is not None and params.n_pairwise > 0:
@@ -138,7 +141,7 @@ def _pairwise_resolve(model, camera, ev, cands, params: InitParams):
     for c in _distinct_alternatives(cands, params.n_pairwise):
         if c.score < params.pairwise_within * cands[0].score:
             break
-        if not c.silhouette_ok or c.source == MIRROR_SOURCE:
+        if not c.silhouette_ok or c.source in RIVAL_SOURCES:
             continue
         m = _discriminative_margin(model, camera, ev, cands[0], c, params)
         if m is not None and m < lead:

@@ -61,6 +61,12 @@ class InitParams:
         mirror-symmetric part of the target is lit, the flip explains the image as well and
         lowers the confidence. Off by default: on 180 realistic renders it turned one confident
         wrong answer into a refusal and refused two right ones (docs/pose_init.md).
+    body_flips: the verified candidates' alternatives also include the rotations of the bus's
+        bounding box that are not model symmetries (`ModelFeatures.body_rotations`: a box maps
+        onto itself under 180 deg about each axis; the panel and the antennae break it):
+        "off", "rival" (rivals only, like mirror_partners; the default: on 288 images it
+        turned one confident wrong answer into a refusal and changed nothing else) or
+        "candidate" (they may win; the same outcome there).
 
     Whole-image verification (`verify`, docs/pose_init.md):
     verify: VerifyParams of the dense edge evidence and the robust dense fit.
@@ -148,6 +154,7 @@ class InitParams:
     region_in_ranking: bool = False
     n_alternatives: int = 2
     mirror_partners: bool = False
+    body_flips: str = "rival"
     max_border_contact: float = 0.5
     verify: VerifyParams = VerifyParams()
     n_verify: int = 8
@@ -198,5 +205,10 @@ class InitParams:
         for k in self.kinds:
             if k not in GROUP_KINDS:
                 raise InputError(f"InitParams.kinds: unknown kind {k!r}, use {GROUP_KINDS}")
+        if self.body_flips not in ("off", "rival", "candidate"):
+            raise InputError(
+                "InitParams.body_flips must be 'off', 'rival' or 'candidate', "
+                f"got {self.body_flips!r}"
+            )
         if self.n_refine < 1 or self.max_hypotheses < 1 or self.dt_bins < 4:
             raise InputError("InitParams: n_refine, max_hypotheses >= 1 and dt_bins >= 4")

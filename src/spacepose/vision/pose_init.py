@@ -71,7 +71,7 @@ from .edges import (
     load_image,
 )
 from .groups import image_groups, model_features, symmetric_pose
-from .init_decision import MIRROR_SOURCE, _fallback_accepted, _verdict
+from .init_decision import BODY_RIVAL_SOURCE, MIRROR_SOURCE, _fallback_accepted, _verdict
 from .init_features import (
     _cheap_scores,
     _coverage,
@@ -152,6 +152,12 @@ def _check_image(img: np.ndarray, segments: Segments, params: InitParams):
             "of the image (noise or texture everywhere)"
         )
     if st.get("border_contact", 0.0) > params.max_border_contact:
+        if st.get("roi_mode") == "straight":  # a cluttered frame (`edges.detect_segments`)
+            raise NoPoseFound(
+                "target not isolated from the background: the straight-line evidence of a "
+                f"cluttered frame reaches {st.get('roi_border_sides', 3)} sides of the image "
+                "(the Earth behind the target, or a target larger than the frame)"
+            )
         raise NoPoseFound(
             f"target extends beyond the frame: the region of interest runs along the image border "
             f"over {100 * st['border_contact']:.0f}% of its perimeter"
@@ -444,7 +450,9 @@ def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams,
     out.sort(key=lambda c: -c.score)
     # symmetric alternatives of the best few (model symmetries, weak-perspective mirror)
     partial = feats.partial_mirrors if params.mirror_partners else ()
-    if feats.symmetries or partial:
+    body = feats.body_rotations if params.body_flips != "off" else ()
+    body_source = BODY_RIVAL_SOURCE if params.body_flips == "rival" else "body"
+    if feats.symmetries or partial or body:
         c_t = feats.symmetry_centre_m
         for c in [c for c in out if id(c) not in seen][: params.n_alternatives]:
             Rb, tb = c.R_c_t, c.t_c
@@ -453,6 +461,7 @@ def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams,
                 c_lit = _lit_centre(model, camera, ev, Rb, tb, params)
                 if c_lit is not None:  # rivals only (init_decision.MIRROR_SOURCE)
                     maps += [(M, False, c_lit, MIRROR_SOURCE) for M in partial]
+            maps += [(A, True, feats.body_centre_m, body_source) for A in body]
             for A, proper, c0, source in maps:
                 add(*symmetric_pose(Rb, tb, A, proper, c0), c.kind, source)
     out.sort(key=lambda c: (-c.score, c.reprojection_error_px))
