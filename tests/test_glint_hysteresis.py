@@ -104,3 +104,27 @@ def test_the_navigator_builds_its_baseline_from_ordinary_frames():
     out = [ImageNavigator._cluttered(nav, r) for r in [1.7] * 6 + [35.0, 40.0, 20.0, 1.8]]
     assert out == [False] * 6 + [True, True, False, False]
     assert nav._ratios[-2:] == [20.0, 1.8] and 35.0 not in nav._ratios
+
+
+def test_the_hold_keeps_a_flood_whose_lines_grow_cluttered():
+    """roe2 seed 2204 at 1100-1130 s: the flood stays at ~300 segments while the visible model
+    lines rise from 8 to 12, so the ratio falls from 35 to 26.5 under the release level 30 at
+    16x the baseline of 1.7; with clutter_hold_jump = 8 those frames stay cluttered until the
+    ratio is back under 8x the baseline, with 0 (off) they are used."""
+    base = 1.7
+    flood = [35.0, 37.5, 26.5, 25.0, 24.0, 12.0, 2.0]
+    verdicts, was = [], False
+    for r in flood:
+        was = cluttered(r, was, 50.0, 30.0, base, 4.0, 8.0)
+        verdicts.append(was)
+    assert verdicts == [True] * 5 + [False] * 2
+    was, off = False, []
+    for r in flood:
+        was = cluttered(r, was, 50.0, 30.0, base, 4.0)
+        off.append(was)
+    assert off == [True, True] + [False] * 5
+    # the hold never starts a glint, and needs a baseline
+    assert not cluttered(26.5, False, 50.0, 30.0, base, 4.0, 8.0)
+    assert not cluttered(26.5, True, 50.0, 30.0, None, 4.0, 8.0)
+    with pytest.raises(InputError, match="clutter_hold_jump"):
+        ImageLoopParams(clutter_hold_jump=-1.0)

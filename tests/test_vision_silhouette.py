@@ -3,15 +3,18 @@ projected target leaves the image's bright pixels unexplained is dropped."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from conftest import TANGO_Q, TANGO_SUN, TANGO_T
 from spacepose.camera import load_camera
-from spacepose.errors import NoPoseFound
-from spacepose.models import load_wireframe
+from spacepose.errors import InputError, NoPoseFound
+from spacepose.models import load_mesh, load_wireframe
+from spacepose.render import render
 from spacepose.rotations import dcm_from_quat, quat_from_dcm
-from spacepose.vision import pose_init
+from spacepose.vision import initialize_pose, pose_init
 from spacepose.vision.pose_init import InitParams, PoseCandidate, _silhouette_consistent
 from spacepose.vision.silhouette import bright_region, silhouette_mask, unexplained_bright
 
@@ -154,3 +157,41 @@ def test_sun_direction_is_validated():
     with pytest.raises(Exception, match="sun_c"):
         InitParams(sun_c=(1.0, float("nan"), 0.0))
     assert InitParams(sun_c=(0.0, 0.0, -1.0)).sun_c == (0.0, 0.0, -1.0)
+
+
+# nutating_spin at 1 s: the Sun 78 deg off the boresight lights one square face; the rest of
+# the target is 4-6 DN above the black sky
+_Q_BACKLIT = np.array([0.58699787720763, -0.28291660591727, 0.50749197879868, 0.56377617695766])
+_T_BACKLIT = np.array([-0.17316442691799777, -0.09918805034488329, 5.859427024873211])
+_SUN_BACKLIT = np.array([0.978927183660035, -0.1946036934854238, -0.06189484286484398])
+
+
+def test_the_dark_end_stretch_finds_a_back_lit_target():
+    """With space behind the target known, an image that gets no answer is tried again with its
+    dark end stretched (InitParams.dark_stretch_dn): the shadowed faces' outline then fixes the
+    pose that the one lit face leaves ambiguous."""
+    from spacepose.vision.image_io import stretch_dark
+
+    cam, model = load_camera("prisma"), load_wireframe("tango")
+    img = render(load_mesh("tango"), cam, _Q_BACKLIT, _T_BACKLIT, _SUN_BACKLIT, rng=3).image
+    params = InitParams(range_m=(1.5, 30.0), dark_background=True, n_view_refine=0)
+    with pytest.raises(NoPoseFound):
+        initialize_pose(img, cam, model, replace(params, dark_stretch_dn=0.0))
+    est = initialize_pose(img, cam, model, params)
+    R_true = dcm_from_quat(_Q_BACKLIT)
+    err = np.degrees(np.arccos(np.clip((np.trace(est.R_c_t @ R_true.T) - 1) / 2, -1, 1)))
+    assert err < 3.0 and np.linalg.norm(est.t_c - _T_BACKLIT) < 0.03 * 5.86
+    # the map: the sky stays black, the shadowed body's contrast to it grows ~10x, the lit
+    # face stays the brightest
+    s = stretch_dark(img, 8.0)
+    sky = float(np.median(img))
+    body, space = (img > sky + 3) & (img < sky + 8), img <= sky
+    raw = np.median(img[body]) - np.median(img[space])
+    assert np.median(s[space]) < 5 and np.median(s[body]) - np.median(s[space]) > 5 * raw
+    assert s.max() >= 200 and s.dtype == np.uint8
+    with pytest.raises(InputError, match="dark_stretch_dn"):
+        InitParams(dark_stretch_dn=-1.0)
+    # an unknown background: no second try (the median need not be the sky)
+    with pytest.raises(NoPoseFound) as exc:
+        initialize_pose(img, cam, model, replace(params, dark_background=False))
+    assert "stretched" not in str(exc.value)

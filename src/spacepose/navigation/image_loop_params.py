@@ -93,6 +93,11 @@ class ImageLoopParams:
         RMS and the track was lost at the same time in most seeds; roe3's busiest ordinary
         frames (30-40 over a median of ~20) stay under it.
     clutter_baseline_frames: the ordinary TRACK frames whose median ratio is the baseline.
+    clutter_hold_jump: after a cluttered frame (no hypotheses open) the frames also stay
+        cluttered while their ratio is above this many times the baseline, even under
+        clutter_release_factor (0 = off): on roe2 a glint's flood stayed at ~300 segments
+        while the visible model lines rose from 8 to 12, so the ratio fell to 26.5, 16x the
+        baseline, and the frames were used with their lines 1.6-2.3 px off.
     symmetric_rivals: every initiation also starts, as parallel filters, the initiated
         chain's fixes under each proper approximate symmetry of the model
         (`vision.groups.model_symmetries`; Tango: 180 deg about its z axis) that no chain
@@ -171,6 +176,7 @@ class ImageLoopParams:
     clutter_release_factor: float = 30.0
     clutter_jump_factor: float = 4.0
     clutter_baseline_frames: int = 20
+    clutter_hold_jump: float = 0.0
     fix_prior_weight: float = 0.04
     symmetric_rivals: bool = True
     filter_sigma_px: float | None = None
@@ -203,6 +209,8 @@ class ImageLoopParams:
             raise InputError("ImageLoopParams.correlated_fixes_probability must be in (0, 1)")
         if self.fading_probability is not None and not 0 <= self.fading_probability < 1:
             raise InputError("ImageLoopParams.fading_probability must be in [0, 1) or None")
+        if not self.clutter_hold_jump >= 0:
+            raise InputError("ImageLoopParams.clutter_hold_jump must be >= 0")
         if not (self.clutter_jump_factor >= 0 and int(self.clutter_baseline_frames) >= 5):
             raise InputError(
                 "ImageLoopParams.clutter_jump_factor must be >= 0 and clutter_baseline_frames >= 5"

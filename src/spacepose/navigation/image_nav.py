@@ -448,8 +448,9 @@ class ImageNavigator(ParallelFilters):
         # set (seed 1004: skipped, the set lived on and was resolved for a wrong rival)
         release = p.clutter_factor if self.bank is not None else p.clutter_release_factor
         base = float(np.median(self._ratios)) if len(self._ratios) >= 5 else None
+        hold = p.clutter_hold_jump if self.bank is None else 0.0
         self._in_glint = cluttered(
-            ratio, self._in_glint, p.clutter_factor, release, base, p.clutter_jump_factor
+            ratio, self._in_glint, p.clutter_factor, release, base, p.clutter_jump_factor, hold
         )
         if not self._in_glint:
             self._ratios = [*self._ratios, float(ratio)][-int(p.clutter_baseline_frames) :]

@@ -205,15 +205,19 @@ def cluttered(
     release: float,
     baseline: float | None = None,
     jump: float = 0.0,
+    hold: float = 0.0,
 ) -> bool:
     """A frame's clutter verdict from its segments-per-model-line `ratio`, with hysteresis: above
     `factor`, or above `release` when the frame before was cluttered (`was`); factor 0 = never.
     With a `baseline` (the ratio of the track's recent ordinary frames) and `jump` > 0, also
     above `release` when the ratio jumped to more than `jump` times the baseline (a glint on a
-    target whose ordinary frames have few segments: roe2's 1.7 per line rising to 35-47)."""
+    target whose ordinary frames have few segments: roe2's 1.7 per line rising to 35-47); with
+    `hold` > 0, after a cluttered frame also while above `hold` times the baseline."""
     if factor <= 0:
         return False
     low = min(release, factor)
     if ratio > factor or (was and ratio > low):
+        return True
+    if was and hold > 0 and baseline is not None and ratio > hold * baseline:
         return True
     return bool(jump > 0 and baseline is not None and ratio > low and ratio > jump * baseline)

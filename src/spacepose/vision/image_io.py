@@ -92,3 +92,22 @@ def rectify_image(image: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.nda
 
 # ---------------------------------------------------------------------------------------------
 # gradients, WGE, ROI
+
+
+def stretch_dark(image: np.ndarray, scale_dn: float, blur_px: float = 1.5) -> np.ndarray:
+    """The image with its dark end stretched by a log tone map: 255 log(1 + x / s) /
+    log(1 + (255 - b) / s), x = max(G(I) - b, 0), G a Gaussian of `blur_px`, b the frame's
+    median (the black sky), s = `scale_dn`. A back-lit target's shadowed faces sit 4-6 DN above
+    the sky with ~1.5 DN of noise, invisible to the edge detector, while their outline fixes
+    the pose that a single lit face leaves ambiguous; the map lifts them ~12x (s = 8) and keeps
+    the lit faces' edges (compressed ~3x). Use only with space behind the target (the median
+    is then the sky)."""
+    img = np.asarray(image)
+    s = float(scale_dn)
+    if not s > 0:
+        raise InputError(f"scale_dn must be > 0, got {scale_dn}")
+    sm = cv2.GaussianBlur(img.astype(np.float32), (0, 0), float(blur_px))
+    sky = float(np.median(sm[::2, ::2]))
+    x = np.maximum(sm - sky, 0.0)
+    out = 255.0 * np.log1p(x / s) / np.log1p(max(255.0 - sky, 1.0) / s)
+    return np.clip(out, 0.0, 255.0).astype(np.uint8)

@@ -61,6 +61,10 @@ class InitParams:
         mirror-symmetric part of the target is lit, the flip explains the image as well and
         lowers the confidence. Off by default: on 180 realistic renders it turned one confident
         wrong answer into a refusal and refused two right ones (docs/pose_init.md).
+    dark_stretch_dn: with `dark_background`, an image that gets no answer is tried again with
+        its dark end stretched by a log tone map of this scale (DN above the sky;
+        `image_io.stretch_dark`; 0 = off): a back-lit target's shadowed faces, 4-6 DN above
+        the black sky, then show the outline that a single lit face leaves ambiguous.
     body_flips: the verified candidates' alternatives also include the rotations of the bus's
         bounding box that are not model symmetries (`ModelFeatures.body_rotations`: a box maps
         onto itself under 180 deg about each axis; the panel and the antennae break it):
@@ -155,6 +159,7 @@ class InitParams:
     n_alternatives: int = 2
     mirror_partners: bool = False
     body_flips: str = "rival"
+    dark_stretch_dn: float = 8.0
     max_border_contact: float = 0.5
     verify: VerifyParams = VerifyParams()
     n_verify: int = 8
@@ -205,6 +210,10 @@ class InitParams:
         for k in self.kinds:
             if k not in GROUP_KINDS:
                 raise InputError(f"InitParams.kinds: unknown kind {k!r}, use {GROUP_KINDS}")
+        if not (np.isfinite(self.dark_stretch_dn) and self.dark_stretch_dn >= 0):
+            raise InputError(
+                f"InitParams.dark_stretch_dn must be >= 0 (0 = off), got {self.dark_stretch_dn}"
+            )
         if self.body_flips not in ("off", "rival", "candidate"):
             raise InputError(
                 "InitParams.body_flips must be 'off', 'rival' or 'candidate', "

@@ -71,6 +71,7 @@ from .edges import (
     load_image,
 )
 from .groups import image_groups, model_features, symmetric_pose
+from .image_io import stretch_dark
 from .init_decision import BODY_RIVAL_SOURCE, MIRROR_SOURCE, _fallback_accepted, _verdict
 from .init_features import (
     _cheap_scores,
@@ -499,6 +500,24 @@ def initialize_pose(
         raise InputError(f"model must be a Wireframe, got {type(model).__name__}")
     img = load_image(image)
     check_image_size(img, camera)
+    try:
+        return _initialize_on(img, camera, model, params, t_start)
+    except NoPoseFound as exc:
+        if isinstance(exc, ImageSizeError) or not (
+            params.dark_background and params.dark_stretch_dn > 0
+        ):
+            raise
+        first = str(exc)
+    # space behind the target: again with the shadowed faces stretched up from the sky
+    try:
+        return _initialize_on(
+            stretch_dark(img, params.dark_stretch_dn), camera, model, params, t_start
+        )
+    except NoPoseFound as exc:
+        raise NoPoseFound(f"{first}; with the dark end stretched: {exc}") from None
+
+
+def _initialize_on(img, camera, model, params: InitParams, t_start: float) -> PoseEstimate:
     scale = float(np.hypot(*img.shape)) / REF_DIAG_PX
     sr = _search(img, camera, model, params)
     cands = sr.candidates
