@@ -17,6 +17,7 @@ from spacepose.rotations import dcm_from_quat, quat_from_dcm
 from spacepose.vision import initialize_pose, pose_init
 from spacepose.vision.pose_init import InitParams, PoseCandidate, _silhouette_consistent
 from spacepose.vision.silhouette import bright_region, silhouette_mask, unexplained_bright
+from spacepose.vision.tracker import TrackerParams
 
 Q, T = TANGO_Q, TANGO_T
 
@@ -174,7 +175,8 @@ def test_the_dark_end_stretch_finds_a_back_lit_target():
 
     cam, model = load_camera("prisma"), load_wireframe("tango")
     img = render(load_mesh("tango"), cam, _Q_BACKLIT, _T_BACKLIT, _SUN_BACKLIT, rng=3).image
-    params = InitParams(range_m=(1.5, 30.0), dark_background=True, n_view_refine=0)
+    params = replace(TrackerParams().init, dark_background=True)  # the loop's: stretch on
+    assert InitParams().dark_stretch_dn == 0.0 and params.dark_stretch_dn > 0
     with pytest.raises(NoPoseFound):
         initialize_pose(img, cam, model, replace(params, dark_stretch_dn=0.0))
     est = initialize_pose(img, cam, model, params)

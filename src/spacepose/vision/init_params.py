@@ -64,7 +64,10 @@ class InitParams:
     dark_stretch_dn: with `dark_background`, an image that gets no answer is tried again with
         its dark end stretched by a log tone map of this scale (DN above the sky;
         `image_io.stretch_dark`; 0 = off): a back-lit target's shadowed faces, 4-6 DN above
-        the black sky, then show the outline that a single lit face leaves ambiguous.
+        the black sky, then show the outline that a single lit face leaves ambiguous. Off by
+        default: on 140 black-sky renders it answered 25 more right and 8 more wrong (precision
+        92.8 -> 87.3 %); the image loop, whose validation and parallel hypotheses stand behind
+        its initialization, uses 8 (`vision.tracker.TrackerParams.init`).
     body_flips: the verified candidates' alternatives also include the rotations of the bus's
         bounding box that are not model symmetries (`ModelFeatures.body_rotations`: a box maps
         onto itself under 180 deg about each axis; the panel and the antennae break it):
@@ -159,7 +162,7 @@ class InitParams:
     n_alternatives: int = 2
     mirror_partners: bool = False
     body_flips: str = "rival"
-    dark_stretch_dn: float = 8.0
+    dark_stretch_dn: float = 0.0
     max_border_contact: float = 0.5
     verify: VerifyParams = VerifyParams()
     n_verify: int = 8

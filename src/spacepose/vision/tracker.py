@@ -91,9 +91,12 @@ class TrackerParams:
     # each refused attempt and the loop tries again on the next frame (not measured in the loop).
     # The range prior is that of any target this camera resolves (1.5-30 m), not a scenario's:
     # (1.5, 8) m, roe3's, refused or misplaced every pose of roe1's 10 m (docs/images_loop.md)
+    # With space behind the target, a frame without an answer is tried again with its dark end
+    # stretched (the shadowed faces' outline): nutating_spin's first frames, one lit face of a
+    # back-lit target, went from 0 of 8 answered to 8 of 8 right (docs/pose_init.md)
     init: InitParams = InitParams(
         range_m=(1.5, 30.0), range_slack=0.1, max_outside_fraction=0.8, max_border_contact=1.0,
-        n_view_refine=0,
+        n_view_refine=0, dark_stretch_dn=8.0,
     )  # fmt: skip
     min_lines: int = 2
     init_min_lines: int = 5
