@@ -317,14 +317,12 @@ def lit_edges(model: Wireframe, R_c_t, t_c, sun_t, edge_index, mid_c) -> np.ndar
     s = s / max(float(np.linalg.norm(s)), 1e-12)
     cam_t = -R.T @ np.asarray(t_c, float)
     fn, fd = np.asarray(model.face_normals), np.asarray(model.face_offsets)
-    toward = (cam_t @ fn.T > fd) & (fn @ s > 0.0) if len(fn) else np.zeros(0, bool)
-    adj = np.asarray(model.edge_faces)[idx]
-    valid = adj >= 0
-    lit = (
-        (toward[np.where(valid, adj, 0)] & valid).any(axis=1)
-        if len(fn)
-        else np.zeros(len(idx), bool)
-    )
+    lit = np.zeros(len(idx), bool)
+    if len(fn):  # a face towards both the camera and the Sun
+        toward = (cam_t @ fn.T > fd) & (fn @ s > 0.0)
+        adj = np.asarray(model.edge_faces)[idx]
+        valid = adj >= 0
+        lit = (toward[np.where(valid, adj, 0)] & valid).any(axis=1)
     ray = np.asarray(mid_c, float).reshape(-1, 3)
     ray = ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-12)
     rad = np.asarray(model.edge_radius, float)[idx]

@@ -1,6 +1,7 @@
 """Images in: reading a file or an array into a grey float image with clear errors
 (`load_image`), the size limits (`check_image_size`) and the rectification of a distorted
-camera's image to its ideal pinhole image (`rectify_image`)."""
+camera's image to its ideal pinhole image (`rectify_image`), and the dark end of a frame
+against space stretched (`stretch_dark`)."""
 
 from __future__ import annotations
 
@@ -88,10 +89,6 @@ def rectify_image(image: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.nda
     m1, m2, valid = _rectify_maps(camera)
     out = cv2.remap(image, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out, valid
-
-
-# ---------------------------------------------------------------------------------------------
-# gradients, WGE, ROI
 
 
 def stretch_dark(image: np.ndarray, scale_dn: float, blur_px: float = 1.5) -> np.ndarray:

@@ -156,7 +156,7 @@ def _check_image(img: np.ndarray, segments: Segments, params: InitParams):
         if st.get("roi_mode") == "straight":  # a cluttered frame (`edges.detect_segments`)
             raise NoPoseFound(
                 "target not isolated from the background: the straight-line evidence of a "
-                f"cluttered frame reaches {st.get('roi_border_sides', 3)} sides of the image "
+                f"cluttered frame reaches {round(4 * st['border_contact'])} sides of the image "
                 "(the Earth behind the target, or a target larger than the frame)"
             )
         raise NoPoseFound(
@@ -503,9 +503,7 @@ def initialize_pose(
     try:
         return _initialize_on(img, camera, model, params, t_start)
     except NoPoseFound as exc:
-        if isinstance(exc, ImageSizeError) or not (
-            params.dark_background and params.dark_stretch_dn > 0
-        ):
+        if not (params.dark_background and params.dark_stretch_dn > 0):
             raise
         first = str(exc)
     # space behind the target: again with the shadowed faces stretched up from the sky
