@@ -133,6 +133,47 @@ def test_augmented_propagation_against_solve_ivp_of_the_full_nonlinear_dynamics(
     assert 30 < r1 / r2 < 300  # second order: the linear part is exact
 
 
+def test_filter_gravity_gradient_model_against_the_truths_torque_on_an_orbit():
+    """The filter's Euler model with the gravity-gradient torque (`transition` inputs from the
+    chief and the camera's RTN, 1 s steps) against solve_ivp of J dw/dt = -w x J w + tau with
+    the truth's torque (`simulation.attitude.gravity_gradient_torque`) and the radial following
+    a Keplerian orbit: 10 min of a spin near the intermediate axis; servicer = camera =
+    inertial axes."""
+    from spacepose.navigation.mekf import gravity_gradient_input
+    from spacepose.orbits import MU_EARTH, rtn_matrix
+
+    J = np.diag([1.2, 1.6, 2.3])
+    q0 = rot.quat_normalize(np.array([0.9, 0.1, -0.3, 0.2]))
+    w0 = np.deg2rad([0.05, 2.5, 0.06])
+    T = 600.0
+
+    def f(t, y):
+        r_i, _ = CHIEF.propagate(t).to_cartesian()
+        r_b = rot.dcm_from_quat(y[:4] / np.linalg.norm(y[:4])).T @ r_i
+        tau = gravity_gradient_torque(r_b, J, MU_EARTH)
+        w = y[4:]
+        return np.r_[
+            0.5 * rot.quat_multiply(y[:4], np.r_[0.0, w]),
+            np.linalg.solve(J, tau - np.cross(w, J @ w)),
+        ]
+
+    y = solve_ivp(f, (0, T), np.r_[q0, w0], rtol=1e-11, atol=1e-13).y[:, -1]
+    q_true = y[:4] / np.linalg.norm(y[:4])
+
+    def run(with_gg):
+        q, w = q0, w0
+        for k in range(int(T)):
+            chief = CHIEF.propagate(float(k))
+            geom = ServicerGeometry(chief=chief, R_c_rtn=rtn_matrix(*chief.to_cartesian()).T)
+            gg = gravity_gradient_input(geom) if with_gg else None
+            q, w, _ = propagate_attitude_euler(q, w, J, 1.0, gg_s=gg)
+        return rot.rotation_angle(rot.quat_multiply(rot.quat_conj(q), q_true))
+
+    free, modelled = run(False), run(True)
+    assert free > np.deg2rad(0.1)  # measured 0.17 deg: the torque matters on this spin
+    assert modelled < 1e-2 * free  # measured 4e-4 deg (the radial held over each 1 s step)
+
+
 def test_gravity_gradient_torque_against_a_point_mass_sum():
     """tau = 3 mu/r^5 (r x J r) against sum_i m_i rho_i x g(r + rho_i) for a cloud of points."""
     rng = np.random.default_rng(4)
@@ -171,6 +212,9 @@ def test_noise_sensitivities_equal_finite_differences_of_the_covariance():
         inertia_excitation_deg=0.0,  # exact at the optimal gain: no consider states here
         # a rotational noise large enough to stand out of P's round-off in the differences
         alpha_noise_euler_rad_s2=1e-4,
+        # a small inertia walk: the central differences' large step (below) is second-order
+        # accurate only while the noise sources dominate P's growth (2 % off at 3e-3)
+        inertia_walk=3e-4,
     )
     q_c_t = rot.quat_normalize(np.array([0.8, 0.3, -0.4, 0.3]))
     t_c = np.array([0.1, -0.2, 8.0])
@@ -353,3 +397,45 @@ def test_consider_states_keep_value_and_covariance_while_euler_is_off():
         FilterConfig(attitude_dynamics="euler", estimate_inertia=True),
     )
     assert not np.allclose(on.inertia_l, st.inertia_l)
+
+
+# ---- the inertia walk at a high information rate ------------------------------------------------
+def test_image_loop_raises_the_inertia_walk_to_its_floor():
+    from spacepose.navigation.image_loop_params import ImageLoopParams
+
+    p = ImageLoopParams()
+    assert p.filter_config(FilterConfig(inertia_walk=3e-4), 1.0).inertia_walk == 3e-3
+    assert p.filter_config(FilterConfig(inertia_walk=1e-2), 1.0).inertia_walk == 1e-2
+    off = ImageLoopParams(inertia_walk_min=0.0)
+    assert off.filter_config(FilterConfig(inertia_walk=3e-4), 1.0).inertia_walk == 3e-4
+    with pytest.raises(InputError, match="inertia_walk_min"):
+        ImageLoopParams(inertia_walk_min=-1.0)
+
+
+@pytest.mark.parametrize("walk, honest", [(3e-4, False), (3e-3, True)])
+def test_intermediate_axis_inertia_at_the_image_loops_information_rate(walk, honest):
+    """Simulated lines at the image loop's rate (10 lines at 1 px), a spin near the
+    intermediate axis through two flips (1500 s): with the scenario's walk the ratios end
+    5.7 sigma off (measured; the 12-seed campaign's NEES median 15.9), with the image loop's
+    floor within 3 sigma. Measured with the full force model."""
+    from spacepose.analysis.run import run_scenario
+    from spacepose.simulation import load_scenario, with_overrides
+
+    sc = with_overrides(
+        load_scenario("intermediate_axis"),
+        {
+            "duration_s": 1500.0,
+            "measurements.lines": 10,
+            "measurements.pixel_noise_px": 1.0,
+            "filter.inertia_walk": walk,
+        },
+    )
+    i = run_scenario(sc).summary["inertia"]
+    z = np.abs(np.subtract(i["ratios_estimate"], i["ratios_truth_about_estimated_axes"]))
+    z = z / np.asarray(i["ratios_sigma"])
+    z_axes = np.asarray(i["axes_error_deg"]) / np.asarray(i["axes_sigma_deg"])
+    assert max(abs(x) for x in i["ratios_error_relative"]) < 0.05  # learnt in both cases
+    if honest:
+        assert z.max() < 3.0 and z_axes.max() < 3.0
+    else:
+        assert z.max() > 4.0

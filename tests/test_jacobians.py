@@ -49,6 +49,7 @@ from spacepose.navigation.dynamics import (
     euler_parameter_jacobian,
     euler_rate_derivative,
     euler_rate_jacobian,
+    gravity_gradient_attitude_jacobian,
     propagate_attitude_euler,
 )
 from spacepose.navigation.inertia import (
@@ -351,6 +352,65 @@ def case_euler_parameters(rng):
     return Fp, central(f, 5, 1e-6), 1e-6
 
 
+def _gg(rng):
+    """A gravity-gradient input (3 mu / r^3 at 700 km, a random unit radial)."""
+    r = rng.normal(size=3)
+    return 3.0 * 3.986004418e14 / 7.078e6**3, r / np.linalg.norm(r)
+
+
+def case_gravity_gradient_attitude(rng):
+    """gravity_gradient_attitude_jacobian: d(dw/dt)/da_p, the radial turning with the body."""
+    k, r = _gg(rng)
+    w = np.deg2rad(rng.uniform(-10, 10, 3))
+    G = gravity_gradient_attitude_jacobian(J_GENERAL, (k, r))
+
+    def f(a):  # R_true = R_ref exp([a x]): the body-axes radial is exp(-[a x]) r
+        return euler_rate_derivative(
+            w, J_GENERAL, (k, rot.dcm_from_quat(rot.quat_from_rotvec(a)).T @ r)
+        )
+
+    return G, central(f, 3, 1e-5), 1e-6
+
+
+def case_euler_parameters_gravity_gradient(rng):
+    """euler_parameter_jacobian F_p with the gravity-gradient torque."""
+    l, q = params_from_inertia(J_GENERAL)
+    w = np.deg2rad(rng.uniform(-3, 3, 3))
+    gg = _gg(rng)
+    Fp = euler_parameter_jacobian(w, inertia_tensor(l, q), inertia_partials(l, q), gg)
+
+    def f(p):
+        return euler_rate_derivative(w, inertia_tensor(*apply_inertia_error(l, q, p)), gg)
+
+    return Fp, central(f, 5, 1e-6), 1e-6
+
+
+def case_euler_augmented_stm_gravity_gradient(rng):
+    """The augmented Phi with the gravity-gradient torque over 20 s (its attitude columns now
+    carry G = d(dw/dt)/da_p): against central differences of the RK4 propagation."""
+    l, qtp = params_from_inertia(J_GENERAL)
+    q0, w0 = rot.random_quaternion(rng), np.deg2rad(rng.uniform(-0.3, 0.3, 3))
+    k, r_s = _gg(rng)
+    gg_s = (1e3 * k, r_s)  # 1000x the torque, so that its columns are not lost in the rounding
+    dt = 20.0
+    q1, w1, Phi = propagate_attitude_euler(
+        q0, w0, inertia_tensor(l, qtp), dt, dJ=inertia_partials(l, qtp), gg_s=gg_s
+    )
+    _, _, Phi0 = propagate_attitude_euler(
+        q0, w0, inertia_tensor(l, qtp), dt, dJ=inertia_partials(l, qtp)
+    )
+    assert np.abs(Phi[3:6, :3] - Phi0[3:6, :3]).max() > 1e-3 * np.abs(Phi[3:6, :3]).max()
+
+    def f(x):
+        q = rot.quat_multiply(q0, rot.quat_from_mrp(x[:3]))
+        ll, qq = apply_inertia_error(l, qtp, x[6:])
+        qf, wf, _ = propagate_attitude_euler(q, w0 + x[3:6], inertia_tensor(ll, qq), dt, gg_s=gg_s)
+        a = rot.mrp_from_quat(rot.quat_multiply(rot.quat_conj(q1), qf))
+        return np.r_[a, wf - w1, x[6:]]
+
+    return Phi, central(f, 11, 1e-6), 2e-4
+
+
 def case_euler_augmented_stm(rng):
     """propagate_attitude_euler's augmented Phi (11 x 11) of [a_p, d_omega, dl, theta] over 5 s
     of a general tumble. Phi is the product of mid-step linearisations (F with J(w) and F_p),
@@ -541,6 +601,13 @@ CASES = {
     "dynamics.euler_rate_jacobian": case_euler_rate,
     "dynamics.euler_parameter_jacobian F_p": case_euler_parameters,
     "dynamics.propagate_attitude_euler augmented Phi": case_euler_augmented_stm,
+    "dynamics.gravity_gradient_attitude_jacobian": case_gravity_gradient_attitude,
+    "dynamics.euler_parameter_jacobian F_p (gravity gradient)": (
+        case_euler_parameters_gravity_gradient
+    ),
+    "dynamics.propagate_attitude_euler augmented Phi (gravity gradient)": (
+        case_euler_augmented_stm_gravity_gradient
+    ),
     "inertia.inertia_partials": case_inertia_partials,
     "inertia.moment_ratios": case_moment_ratios,
     "initiation._line_residuals": case_initiation_line_residuals,

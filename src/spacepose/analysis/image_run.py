@@ -238,12 +238,7 @@ def _run_images(
     )
     if window_s is not None:
         settings = replace(settings, steady_state_window_s=float(window_s))
-    scale_sigma = params.line_scale_sigma(settings.interval_s)
-    if scale_sigma > 0:
-        settings = replace(settings, filter=replace(settings.filter, line_scale_sigma=scale_sigma))
-    if params.fading_probability is not None:
-        fading = replace(settings.filter, fading_probability=float(params.fading_probability))
-        settings = replace(settings, filter=fading)
+    settings = replace(settings, filter=params.filter_config(settings.filter, settings.interval_s))
     out = None if out_dir is None else Path(out_dir)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -657,6 +657,8 @@ def settings_from_scenario(scenario, seed: int | None = None, model=None) -> Run
             inertia_kg_m2=f.inertia_kg_m2 if fixed else None,
             estimate_inertia=f.attitude_dynamics == "euler" and f.estimate_inertia,
             inertia_walk=f.inertia_walk,
+            gravity_gradient=f.gravity_gradient,
+            inertia_excitation_deg=f.inertia_excitation_deg,
             adaptive_noise=f.adaptive_noise,
             adapt_time_s=f.adapt_time_s,
         ),

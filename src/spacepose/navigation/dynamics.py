@@ -11,7 +11,8 @@ in closed form (Rodrigues) plus Gauss-Legendre quadrature (`attitude_stm_and_noi
 
 Beyond the paper, `attitude_dynamics = "euler"`: the target's inertial rate follows Euler's
 torque-free equations I dw/dt = -w x I w (principal axes) instead of staying constant, and
-F22 = J(w) = I^-1 ([I w x] - [w x] I) (`propagate_attitude_euler`).
+F22 = J(w) = I^-1 ([I w x] - [w x] I) (`propagate_attitude_euler`); optionally with the
+gravity-gradient torque 3 mu / r^3 r x I r, which adds F21 = d(dw/dt)/da_p.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from ..orbits import KeplerianElements, roe_to_rtn_matrix, stm_j2, stm_keplerian
-from ..rotations import quat_integrate, quat_multiply, skew
+from ..rotations import dcm_from_quat, quat_integrate, quat_multiply, skew
 
 
 def _rodrigues_terms(w2: float, s: np.ndarray):
@@ -132,40 +133,69 @@ def _tensor(inertia) -> np.ndarray:
     return np.diag(J) if J.shape == (3,) else J
 
 
-def euler_rate_derivative(omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
-    """Torque-free Euler equations dw/dt = -J^-1 (w x J w) (rad/s^2); ``inertia`` the tensor
-    (3, 3) in body axes or its 3 principal moments (body = principal axes)."""
+def euler_rate_derivative(omega: np.ndarray, inertia: np.ndarray, gg=None) -> np.ndarray:
+    """Euler's equations dw/dt = J^-1 (-w x J w + k r x J r) (rad/s^2); ``inertia`` the tensor
+    (3, 3) in body axes or its 3 principal moments (body = principal axes). ``gg = (k, r)``
+    adds the gravity-gradient torque of a point-mass Earth, k = 3 mu / |r|^3 and r the unit
+    vector from the Earth's centre in body axes (Hughes, Spacecraft Attitude Dynamics, 8.2);
+    it depends on the inertia only up to scale, like the torque-free part. None: torque-free."""
     J = _tensor(inertia)
-    return -np.linalg.solve(J, np.cross(omega, J @ omega))
+    rhs = -np.cross(omega, J @ omega)
+    if gg is not None:
+        k, r = gg
+        rhs = rhs + k * np.cross(r, J @ r)
+    return np.linalg.solve(J, rhs)
 
 
 def euler_rate_jacobian(omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
-    """d(dw/dt)/dw = J^-1 ([J w x] - [w x] J) (3,3)."""
+    """d(dw/dt)/dw = J^-1 ([J w x] - [w x] J) (3,3) (the torque does not depend on w)."""
     J = _tensor(inertia)
     return np.linalg.solve(J, skew(J @ omega) - skew(omega) @ J)
 
 
-def euler_parameter_jacobian(omega: np.ndarray, inertia: np.ndarray, dJ: np.ndarray) -> np.ndarray:
-    """d(dw/dt)/dp (3, m) for inertia partials dJ (m, 3, 3) = dJ/dp:
-    column i = -J^-1 (dJ_i f + w x dJ_i w), f = dw/dt (differentiating J f = -w x J w)."""
+def gravity_gradient_attitude_jacobian(inertia: np.ndarray, gg) -> np.ndarray:
+    """d(dw/dt)/da (3, 3) of the gravity-gradient term for the body-frame attitude error a
+    (R_true = R_ref (I + [a x]), so the body-axes radial r becomes r + r x a):
+    k J^-1 ([r x] J - [(J r) x]) [r x]."""
     J = _tensor(inertia)
-    f = euler_rate_derivative(omega, J)
+    k, r = gg
+    return k * np.linalg.solve(J, (skew(r) @ J - skew(J @ r)) @ skew(r))
+
+
+def euler_parameter_jacobian(
+    omega: np.ndarray, inertia: np.ndarray, dJ: np.ndarray, gg=None
+) -> np.ndarray:
+    """d(dw/dt)/dp (3, m) for inertia partials dJ (m, 3, 3) = dJ/dp: differentiating
+    J f = -w x J w + k r x J r, column i = -J^-1 (dJ_i f + w x dJ_i w - k r x dJ_i r)."""
+    J = _tensor(inertia)
+    f = euler_rate_derivative(omega, J, gg)
     cols = np.einsum("mij,j->mi", dJ, f) + np.cross(omega, np.einsum("mij,j->mi", dJ, omega))
+    if gg is not None:
+        k, r = gg
+        cols = cols - k * np.cross(r, np.einsum("mij,j->mi", dJ, r))
     return -np.linalg.solve(J, cols.T)
 
 
 def propagate_attitude_euler(
-    q_s_t, omega_t, inertia, dt: float, max_step_s: float = 1.0, dJ: np.ndarray | None = None
+    q_s_t,
+    omega_t,
+    inertia,
+    dt: float,
+    max_step_s: float = 1.0,
+    dJ: np.ndarray | None = None,
+    gg_s=None,
 ):
-    """(q, omega, Phi) after `dt` s of torque-free rotation.
+    """(q, omega, Phi) after `dt` s of rotation under Euler's equations.
 
     ``inertia``: the tensor (3, 3) in target axes (or 3 principal moments, target = principal
     axes); ``dJ`` (m, 3, 3): partials of the tensor w.r.t. m estimated parameters, which adds
-    their m columns/rows to Phi ((6 + m) square, parameters constant). The rate by RK4 in
-    sub-steps of at most `max_step_s`; the attitude with each sub-step's mean rate (second
-    order in the rate change: the rate of a tumbling body changes by ~1e-4 rad/s per second);
-    Phi = prod expm(F h) with F = [[-[w x], I, 0], [0, J(w), F_p], [0, 0, 0]] at that rate,
-    J(w) = J^-1([J w x] - [w x] J), F_p = euler_parameter_jacobian.
+    their m columns/rows to Phi ((6 + m) square, parameters constant). ``gg_s = (k, r_s)``: the
+    gravity-gradient torque (`euler_rate_derivative`), r_s the unit radial in the axes q_s_t
+    maps into, held fixed over dt (it turns at the orbit rate, ~1e-3 rad/s); None:
+    torque-free. The rate and attitude by RK4 in sub-steps of at most `max_step_s`;
+    Phi = prod expm(F h) with F = [[-[w x], I, 0], [G(q), J(w), F_p], [0, 0, 0]] at the
+    sub-step's mid rate and attitude, J(w) = J^-1([J w x] - [w x] J), F_p =
+    euler_parameter_jacobian, G = gravity_gradient_attitude_jacobian (0 when torque-free).
     """
     J = _tensor(inertia)
     m = 0 if dJ is None else len(dJ)
@@ -176,10 +206,14 @@ def propagate_attitude_euler(
     Phi = np.eye(6 + m)
     F = np.zeros((6 + m, 6 + m))
     F[:3, 3:6] = np.eye(3)
+    k, r_s = (None, None) if gg_s is None else (float(gg_s[0]), np.asarray(gg_s[1], float))
+
+    def gg_body(q_):
+        return None if k is None else (k, dcm_from_quat(q_ / np.linalg.norm(q_)).T @ r_s)
 
     def rhs(q_, w_):
         qd = 0.5 * quat_multiply(q_, np.r_[0.0, w_])
-        return qd, euler_rate_derivative(w_, J)
+        return qd, euler_rate_derivative(w_, J, gg_body(q_))
 
     for _ in range(n):
         # classical RK4 on (q, w) jointly (fourth order in the attitude too), then normalise
@@ -190,10 +224,13 @@ def propagate_attitude_euler(
         q_new = q + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         w_new = w + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
         w_mid = 0.5 * (w + w_new)
+        gg_mid = gg_body(q + 0.5 * h * a2)
         F[:3, :3] = -skew(w_mid)
         F[3:6, 3:6] = euler_rate_jacobian(w_mid, J)
+        if gg_mid is not None:
+            F[3:6, :3] = gravity_gradient_attitude_jacobian(J, gg_mid)
         if m:
-            F[3:6, 6:] = euler_parameter_jacobian(w_mid, J, dJ)
+            F[3:6, 6:] = euler_parameter_jacobian(w_mid, J, dJ, gg_mid)
         Phi = expm(F * h) @ Phi
         q, w = q_new / np.linalg.norm(q_new), w_new
     return q, w, Phi

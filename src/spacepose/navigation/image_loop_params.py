@@ -9,6 +9,7 @@ from ..camera import Camera
 from ..errors import InputError
 from ..simulation.camera_feed import FrameChecks, half_fov_diagonal_deg
 from ..vision.tracker import TrackerParams
+from .mekf import FilterConfig
 from .monitor import MonitorConfig
 from .track_manager import ManagerParams
 
@@ -143,6 +144,14 @@ class ImageLoopParams:
         0.999 on fresh seeds 201-210 (docs/images_loop.md, "Fading memory"): black sky 9.6 %
         of the tracking samples beyond 3 sigma against 7.6 %, a flip tracked 37 s instead of
         10 s; with the Earth behind the target no change. Kept as an option.
+    inertia_walk_min: the image loop raises the filter's inertia random walk
+        (FilterConfig.inertia_walk, 1/sqrt(s)) to at least this. The loop's lines (8-10 per
+        frame at ~1 px) carry ~60x the information of the paper's 4 lines at 5 px, and at that
+        rate the EKF's inertia estimate goes over-confident through the flips of an
+        intermediate-axis spin: simulated lines at 10 lines / 1 px, 12 seeds, the ratios' NEES
+        median 15.9 (2 expected) with the scenario's 3e-4, 1.95 with 3e-3; with images
+        (intermediate_axis 3401) 157 tracking samples of 1127 beyond 3 sigma against 16 of 1189
+        (docs/navigation.md, "Inertia"). 0: the scenario's setting.
     """
 
     tracker: TrackerParams = TrackerParams()
@@ -189,6 +198,7 @@ class ImageLoopParams:
     correlated_fixes_probability: float = 0.001
     rival_asymmetry: bool = False
     fading_probability: float | None = None
+    inertia_walk_min: float = 3e-3
 
     def __post_init__(self):
         if int(self.init_every) < 1 or int(self.min_hypothesis_frames) < 1:
@@ -209,6 +219,8 @@ class ImageLoopParams:
             raise InputError("ImageLoopParams.correlated_fixes_probability must be in (0, 1)")
         if self.fading_probability is not None and not 0 <= self.fading_probability < 1:
             raise InputError("ImageLoopParams.fading_probability must be in [0, 1) or None")
+        if not self.inertia_walk_min >= 0:
+            raise InputError("ImageLoopParams.inertia_walk_min must be >= 0")
         if not self.clutter_hold_jump >= 0:
             raise InputError("ImageLoopParams.clutter_hold_jump must be >= 0")
         if not (self.clutter_jump_factor >= 0 and int(self.clutter_baseline_frames) >= 5):
@@ -225,6 +237,19 @@ class ImageLoopParams:
         if self.frames.half_fov_deg is not None:
             return self.frames
         return replace(self.frames, half_fov_deg=half_fov_diagonal_deg(camera))
+
+    def filter_config(self, config: FilterConfig, interval_s: float) -> FilterConfig:
+        """The scenario's filter configuration as the image loop runs it: the lines' range-scale
+        error at its white-equivalent level (`line_scale_sigma`), the fading-memory test if
+        set, and the inertia walk raised to `inertia_walk_min`."""
+        scale_sigma = self.line_scale_sigma(interval_s)
+        if scale_sigma > 0:
+            config = replace(config, line_scale_sigma=scale_sigma)
+        if self.fading_probability is not None:
+            config = replace(config, fading_probability=float(self.fading_probability))
+        if self.inertia_walk_min > config.inertia_walk:
+            config = replace(config, inertia_walk=float(self.inertia_walk_min))
+        return config
 
     def line_scale_sigma(self, interval_s: float) -> float:
         """The white-equivalent 1-sigma of the lines' range-scale error for updates every

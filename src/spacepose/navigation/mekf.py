@@ -13,7 +13,7 @@ from functools import cached_property
 import numpy as np
 
 from ..errors import InputError, as_array, check_fields
-from ..orbits import KeplerianElements, roe_to_rtn_matrix
+from ..orbits import MU_EARTH, KeplerianElements, roe_to_rtn_matrix
 from ..rotations import (
     dcm_from_quat,
     quat_from_dcm,
@@ -124,6 +124,10 @@ class FilterConfig:
         taken as independent frame to frame, sigma is their white-equivalent level
         (`navigation.image_loop_params.ImageLoopParams.line_bias_*`). 0 (simulated lines,
         whose noise is white) = off.
+    gravity_gradient: the Euler model includes the gravity-gradient torque of a point-mass
+        Earth, 3 mu / r^3 r x J r at the chief's radius (`gravity_gradient_input`); it needs only
+        the inertia's shape, which the filter has (docs/navigation.md, "Gravity-gradient
+        torque"). The constant-rate fallback stays torque-free.
     """
 
     accel_noise_m_s2: float = 5e-6
@@ -147,6 +151,7 @@ class FilterConfig:
     fading_probability: float = 0.0
     fading_max: float = 10.0
     line_scale_sigma: float = 0.0
+    gravity_gradient: bool = False
 
     def __post_init__(self):
         check_fields(
@@ -483,6 +488,14 @@ def predict(state: FilterState, geom, dt: float, config: FilterConfig) -> Filter
     return replace(new, P=0.5 * (P_new + P_new.T), adapt=adapt)
 
 
+def gravity_gradient_input(geom: ServicerGeometry) -> tuple[float, np.ndarray]:
+    """(3 mu / r^3, the unit radial in servicer axes) at the chief, for the gravity-gradient
+    torque of `dynamics.propagate_attitude_euler` (the target is metres from the chief: its
+    own radius and radial differ by ~1e-6)."""
+    r_s = geom.R_c_s.T @ geom.R_c_rtn[:, 0]
+    return 3.0 * MU_EARTH / geom.chief.radius**3, r_s / np.linalg.norm(r_s)
+
+
 def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: FilterConfig):
     """The mean over dt and the error-state transition: (state with the propagated mean and the
     old P, Phi (n, n), the unit process noises Q_units (2, n, n) of the translational and
@@ -509,12 +522,13 @@ def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: Fi
     Phi_att[:6, :6] = Phi6
     if config.attitude_dynamics == "euler":
         # Q_att stays the constant-rate one (J(w) dt ~ 1e-3: a second-order change of Q)
+        gg_s = gravity_gradient_input(geom) if config.gravity_gradient else None
         if state.inertia_l is not None:
             if euler_active:
                 J = inertia_tensor(state.inertia_l, state.q_t_p)
                 dJ = inertia_partials(state.inertia_l, state.q_t_p)
                 q, omega, Phi_att = propagate_attitude_euler(
-                    state.q_s_t, state.omega_t, J, dt, dJ=dJ
+                    state.q_s_t, state.omega_t, J, dt, dJ=dJ, gg_s=gg_s
                 )
         elif config.estimate_inertia:
             raise InputError(
@@ -523,7 +537,7 @@ def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: Fi
             )
         else:
             q, omega, Phi_att[:6, :6] = propagate_attitude_euler(
-                state.q_s_t, state.omega_t, config.inertia_tensor, dt
+                state.q_s_t, state.omega_t, config.inertia_tensor, dt, gg_s=gg_s
             )
     if state.rate_model == "inertial" and np.any(geom.omega_s):
         # q_s_t(t+dt) = exp(-w_s dt) * q_s_t * exp(w_t dt): the servicer turns under the target

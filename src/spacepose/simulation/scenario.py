@@ -316,6 +316,10 @@ class FilterConfig:
     inertia_ratio_sigma: float = 0.3
     inertia_axes_sigma_deg: float = 10.0
     inertia_walk: float = 3e-4
+    # the Euler model includes the gravity-gradient torque (with the estimated inertia's shape)
+    gravity_gradient: bool = True
+    # the inertia states run only while the rate is this far from the angular momentum (deg)
+    inertia_excitation_deg: float = 2.0
     adaptive_noise: bool = True
     adapt_time_s: float = 300.0
     # track initiation: epochs of lines fitted by batch least squares before the MEKF starts
@@ -610,6 +614,8 @@ _FILTER_INERTIA_KEYS = (
     "inertia_ratio_sigma",
     "inertia_axes_sigma_deg",
     "inertia_walk",
+    "gravity_gradient",
+    "inertia_excitation_deg",
     "adaptive_noise",
     "adapt_time_s",
     "initiation_fixes",
@@ -772,6 +778,10 @@ def _parse_filter(data) -> FilterConfig:
         "inertia_axes_sigma_deg", d.inertia_axes_sigma_deg, gt=0.0, le=90.0
     )
     kw["inertia_walk"] = t.number("inertia_walk", d.inertia_walk, ge=0.0)
+    kw["gravity_gradient"] = t.boolean("gravity_gradient", d.gravity_gradient)
+    kw["inertia_excitation_deg"] = t.number(
+        "inertia_excitation_deg", d.inertia_excitation_deg, ge=0.0, le=90.0
+    )
     kw["adaptive_noise"] = t.boolean("adaptive_noise", d.adaptive_noise)
     kw["adapt_time_s"] = t.number("adapt_time_s", d.adapt_time_s, gt=0.0)
     kw["initiation_fixes"] = t.integer("initiation_fixes", d.initiation_fixes, ge=0)
