@@ -1,6 +1,7 @@
 """Median time of one filter step: propagate (1 s) + update with 4 line normals, for the
 12-state filter (the paper's constant-rate model) and the 17-state one (Euler's equations with
-the inertia estimated, adaptive process noise: the default).
+the inertia estimated, adaptive process noise), with and without the gravity-gradient torque
+(the scenarios' default).
 
 Run: .venv/bin/python benchmarks/filter_step.py  (prints JSON with the medians in ms)
 """
@@ -32,6 +33,16 @@ CONFIGS = {
     ),
     "17-state, Euler + inertia + adaptive noise": (
         dict(iterations=1, attitude_dynamics="euler", estimate_inertia=True, adaptive_noise=True),
+        True,
+    ),
+    "17-state, + gravity-gradient torque (the scenarios' default)": (
+        dict(
+            iterations=1,
+            attitude_dynamics="euler",
+            estimate_inertia=True,
+            adaptive_noise=True,
+            gravity_gradient=True,
+        ),
         True,
     ),
 }
