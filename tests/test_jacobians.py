@@ -68,6 +68,7 @@ from spacepose.navigation.mekf import (
     pose_covariance_camera,
 )
 from spacepose.orbits import (
+    MU_EARTH,
     KeplerianElements,
     elements_from_roe,
     propagate_mean_elements_j2,
@@ -355,7 +356,7 @@ def case_euler_parameters(rng):
 def _gg(rng):
     """A gravity-gradient input (3 mu / r^3 at 700 km, a random unit radial)."""
     r = rng.normal(size=3)
-    return 3.0 * 3.986004418e14 / 7.078e6**3, r / np.linalg.norm(r)
+    return 3.0 * MU_EARTH / 7.078e6**3, r / np.linalg.norm(r)
 
 
 def case_gravity_gradient_attitude(rng):

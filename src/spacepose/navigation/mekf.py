@@ -522,7 +522,7 @@ def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: Fi
     Phi_att[:6, :6] = Phi6
     if config.attitude_dynamics == "euler":
         # Q_att stays the constant-rate one (J(w) dt ~ 1e-3: a second-order change of Q)
-        gg_s = gravity_gradient_input(geom) if config.gravity_gradient else None
+        gg_s = gravity_gradient_input(geom) if config.gravity_gradient and euler_active else None
         if state.inertia_l is not None:
             if euler_active:
                 J = inertia_tensor(state.inertia_l, state.q_t_p)
