@@ -320,8 +320,9 @@ def test_blank_saturated_eclipse_and_sun_frames_are_skipped(roe3_window, model, 
 
     rec = FrameRecorder()
     nav = ImageNavigator(
-        frames, model, cam, tr.t_s, settings.filter, ImageLoopParams(), rec, mode=Mode.TRACK
-    )
+        frames, model, cam, tr.t_s, settings.filter, ImageLoopParams(), rec,
+        inertia_prior=settings.inertia_prior, mode=Mode.TRACK,
+    )  # fmt: skip
     run = run_filter(tr, model, cam, settings, source=nav, state0=_stand_in_state(tr, 0))
     for reason in ("blank_frame", "saturated_frame", "eclipse", "sun_in_fov"):
         assert run.skipped.get(reason, 0) >= 5, (reason, run.skipped)
@@ -722,3 +723,19 @@ def test_pose_initialization_is_told_what_the_servicer_knows():
     assert ImageNavigator._init_params(nav, unknown) is nav.tp
     off = SimpleNamespace(tp=nav.tp, p=ImageLoopParams(init_with_sun=False))
     assert ImageNavigator._init_params(off, black).init.sun_c is None
+
+
+def test_the_navigator_needs_an_inertia_prior_when_it_estimates_the_inertia(model, cam):
+    """A re-initiation after a lost track starts from the fixes alone: without the inertia
+    prior it could not, so the navigator says so when it is made, not mid-run."""
+    settings = _image_loop_settings(load_scenario("tumble_box"))
+    assert settings.filter.estimate_inertia and settings.inertia_prior is not None
+    t_s = np.arange(3.0)
+    with pytest.raises(InputError, match="inertia_prior"):
+        ImageNavigator(lambda k: None, model, cam, t_s, settings.filter, ImageLoopParams())
+    nav = ImageNavigator(
+        lambda k: None, model, cam, t_s, settings.filter, ImageLoopParams(),
+        inertia_prior=settings.inertia_prior,
+    )  # fmt: skip
+    assert nav.tp_update.track.rival_offset_px == ImageLoopParams().update_rival_offset_px
+    assert nav.tp.track.rival_offset_px == 0.0  # the pose fixes' association: off

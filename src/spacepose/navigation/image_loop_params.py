@@ -56,6 +56,14 @@ class ImageLoopParams:
         1/sqrt(weight) = 5 times the prediction's sigma);
         fix_floor_sigma_pos_m / fix_floor_sigma_att_deg: added to every fix's covariance (biases
         of the model and the detector that the line noise does not describe).
+    update_rival_offset_px: `TrackParams.rival_offset_px` (the rival-detection test) in the
+        association of the filter's updates (the track and its parallel filters); 0 = off,
+        the default: tried, it ended a wrong first track held by a cell gap (intermediate_axis_b
+        seed 3602) but kept a wrong flip's misfitting lines from the NIS test (tumble_c seed
+        3702: 72 silent wrong samples instead of 9; docs/images_loop.md, "Rival
+        detections"). The pose fixes of acquisition and initiation keep the tracker's own:
+        they are refined in wide gates, where the test drops the lines a fix needs (tumble_c:
+        the first track 22 frames after the first lit one instead of 4).
     llr_threshold / min_hypothesis_frames / max_hypothesis_frames: parallel filters are resolved
         after at least min frames by the two tests below (or when the others lost their
         track); after max frames the set is ambiguous.
@@ -173,6 +181,7 @@ class ImageLoopParams:
     fix_max_rms_px: float = 3.0
     fix_floor_sigma_pos_m: float = 0.01
     fix_floor_sigma_att_deg: float = 1.0
+    update_rival_offset_px: float = 0.0
     llr_threshold: float = math.log(100.0)
     min_hypothesis_frames: int = 5
     max_hypothesis_frames: int = 60
@@ -219,6 +228,8 @@ class ImageLoopParams:
             raise InputError("ImageLoopParams.correlated_fixes_probability must be in (0, 1)")
         if self.fading_probability is not None and not 0 <= self.fading_probability < 1:
             raise InputError("ImageLoopParams.fading_probability must be in [0, 1) or None")
+        if not self.update_rival_offset_px >= 0:
+            raise InputError("ImageLoopParams.update_rival_offset_px must be >= 0")
         if not self.inertia_walk_min >= 0:
             raise InputError("ImageLoopParams.inertia_walk_min must be >= 0")
         if not self.clutter_hold_jump >= 0:

@@ -47,7 +47,7 @@ import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
 from ..camera import Camera
-from ..errors import SpaceposeError
+from ..errors import InputError, SpaceposeError
 from ..simulation.camera_feed import frame_condition
 from ..vision.groups import model_symmetries, symmetry_residual
 from ..vision.tracker import (
@@ -115,6 +115,13 @@ class ImageNavigator(ParallelFilters):
         inertia_prior=None,
         mode: Mode = Mode.ACQUIRE,
     ):
+        if (
+            config.attitude_dynamics == "euler"
+            and config.estimate_inertia
+            and inertia_prior is None
+        ):
+            # a re-initiation after a lost track starts from the fixes alone and needs it
+            raise InputError("ImageNavigator with filter.estimate_inertia needs an inertia_prior")
         self.frames = frames
         self.model = model
         self.camera = camera
@@ -124,6 +131,9 @@ class ImageNavigator(ParallelFilters):
         self.config = config
         self.p = params
         self.tp = params.tracker
+        # the filter updates' association: with the rival-detection test
+        tr = replace(self.tp.track, rival_offset_px=params.update_rival_offset_px)
+        self.tp_update = replace(self.tp, track=tr)
         self.mp = params.manager
         self.checks = params.checks(camera)
         self.obs = observer if observer is not None else NullObserver()
@@ -399,7 +409,7 @@ class ImageNavigator(ParallelFilters):
         if why is not None:
             self._coast_rivals(t, geom)
             return Quality(frame=why, monitor_lost=self.monitor.lost), None
-        res = track(det, q, tc, P, self.camera, self.model, self.tp)
+        res = track(det, q, tc, P, self.camera, self.model, self.tp_update)
         a = res.association
         row.update(
             n_model=a.n_model,

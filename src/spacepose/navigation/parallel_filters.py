@@ -29,8 +29,8 @@ __all__ = ["ParallelFilters"]
 
 class ParallelFilters:
     """The parallel-filter methods of ImageNavigator (its attributes: `bank`, `chains`, `p`,
-    `mp`, `tp`, `config`, `camera`, `model`, `counts`, `obs`, `resolutions`, `symmetries`,
-    `symmetry_centre`; its methods `_measurements`, `_same`, `_batch`)."""
+    `mp`, `tp`, `tp_update`, `config`, `camera`, `model`, `counts`, `obs`, `resolutions`,
+    `symmetries`, `symmetry_centre`; its methods `_measurements`, `_same`, `_batch`)."""
 
     def _advance(self, c: Chain, t: float, geom: ServicerGeometry):
         if c.state.t < t - 1e-9:
@@ -58,7 +58,7 @@ class ParallelFilters:
             self._advance(c, t, geom)
             q, tc = predicted_pose(c.state, geom)
             P = pose_covariance_camera(c.state, geom)
-            res = track(det, q, tc, P, self.camera, self.model, self.tp)
+            res = track(det, q, tc, P, self.camera, self.model, self.tp_update)
             ang, dist = pose_distance(res.q_c_t, res.t_c, *lead_pose)
             if ang < self.p.agree_deg and dist < self.p.agree_m:
                 # converged onto the lead: the same hypothesis (merged, not a rival)

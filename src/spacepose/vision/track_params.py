@@ -23,6 +23,17 @@ class TrackParams:
     min_model_px: shorter visible model segments are not matched.
     ambiguity_ratio: a detected segment whose best model line has cost c1 and second-best c2
         with c2 < ambiguity_ratio * c1 + ambiguity_floor is rejected ("ambiguous"); 0 = off.
+    rival_offset_px: the same test from the model line's side: a model line whose best
+        detection has cost c1 and a rival detection, whose mean perpendicular offset from the
+        line differs from the best's by more than this (not a fragment of the same edge: an
+        edge the wireframe lacks beside it, a solar-cell gap, a panel's second face, a
+        material boundary), has cost c2 < ambiguity_ratio * c1 + ambiguity_floor, is not
+        matched, and the detections in its gate are matched to no other line ("ambiguous");
+        0 = off (the default; `ImageLoopParams.update_rival_offset_px` sets it for the image
+        loop's filter updates, an option measured in docs/images_loop.md). Thin edges are
+        exempt (the detector finds either side of a whip, `thin_edges`). As the gates shrink
+        with the pose covariance the far rival stops competing, so a converged track keeps
+        such edges.
     coverage_weight: cost term (1 - covered fraction of the model segment): prefers the longest
         of several fragments of one edge.
     silhouette_min_px: thick edges whose radius projects to more are "thick" in the image.
@@ -61,6 +72,7 @@ class TrackParams:
     min_model_px: float = 15.0
     ambiguity_ratio: float = 1.5
     ambiguity_floor: float = 0.25
+    rival_offset_px: float = 0.0
     coverage_weight: float = 0.3
     silhouette_min_px: float = 2.0
     thick_edges: str = "skip"
@@ -93,6 +105,7 @@ class TrackParams:
                 "min_model_px",
                 "ambiguity_ratio",
                 "ambiguity_floor",
+                "rival_offset_px",
                 "coverage_weight",
                 "silhouette_min_px",
                 "thin_side_fraction",

@@ -76,7 +76,9 @@ class TrackerParams:
     flip_deg: an alternative farther than this from the answer is a flip.
     ll_gate_nis / detection_probability: the track score of TrackResult.log_likelihood: a
         matched line gains 0.5 (ll_gate_nis - NIS) (0 at the gate), a visible model line
-        without a match costs -log(1 - detection_probability).
+        without a match costs -log(1 - detection_probability) (not one the rival-detection test
+        left out: it was seen, ambiguously, and a pose on real edges beside unmodelled ones,
+        a panel's cell gaps, must not lose to a flip whose lines fall on nothing).
     detection_probability_unlit: the same for a visible model line that the Sun does not
         light (`models.lit_edges`) when the frame's lighting is known and space is behind the
         target (`detect(..., sun_c=, dark_background=True)`): such an edge between a shadowed
@@ -337,7 +339,8 @@ def _misses(a: Association, model, q, t, det: Detections, params: TrackerParams)
     """(lit, unlit) visible model lines at the prediction without a match: all lit unless the
     frame's lighting is known, space is behind the target and detection_probability_unlit is
     set (`models.lit_edges` at the predicted pose)."""
-    n_miss = max(a.n_model - len(a), 0)
+    rival = np.zeros(0, np.int64) if a.rival_edge_index is None else a.rival_edge_index
+    n_miss = max(a.n_model - len(a) - len(rival), 0)  # a rival-test line is seen: no miss
     ml = a.predicted
     if (
         params.detection_probability_unlit is None
@@ -352,8 +355,9 @@ def _misses(a: Association, model, q, t, det: Detections, params: TrackerParams)
     lit = lit_edges(model, R, t, R.T @ det.sun_c, ml.edge_index, mid_c)
     # matched lines per model edge (a thin part has two silhouette lines on one edge)
     n_e = int(max(ml.edge_index.max(initial=-1), np.max(a.edge_index, initial=-1))) + 1
+    n_e = max(n_e, int(np.max(rival, initial=-1)) + 1)
     left = np.bincount(ml.edge_index, minlength=n_e) - np.bincount(a.edge_index, minlength=n_e)
-    left = np.maximum(left, 0)
+    left = np.maximum(left - np.bincount(rival, minlength=n_e), 0)
     lit_e = np.zeros(n_e, bool)
     lit_e[ml.edge_index[lit]] = True
     n_lit = int(left[lit_e].sum())

@@ -22,7 +22,10 @@ Steps (all vectorised over the N detected x M model lines):
    along the line (partial edges are fine, a detected segment must lie mostly on its edge).
 4. One-to-one assignment on cost = (d/d_gate)^2 + (angle/angle_gate)^2 + coverage term with
    `scipy.optimize.linear_sum_assignment` (Hungarian) or greedy best-first; an ambiguity test
-   drops a detected segment whose second-best model line is almost as close (parallel edges).
+   drops a detected segment whose second-best model line is almost as close (parallel edges),
+   and, as an option (off by default), a model line with a second detection almost as close
+   that is not a fragment of the same edge (an edge the wireframe lacks beside it:
+   `TrackParams.rival_offset_px`).
 5. Each detected segment ends up associated or rejected for one reason (`REJECT_REASONS`).
 
 Pixels: the segments and `camera` must agree; when the detector rectified the image
@@ -84,7 +87,9 @@ class Association:
     pred_sigma2_px (K,) their predicted 1-sigma from the pose covariance (`nis_at`).
     n_detected, n_model (visible model lines), rejected {reason: count} over the detected
     segments (each unassociated segment has exactly one reason), n_model_unmatched;
-    predicted: the visible model lines at the prediction (ModelLines, n_model rows).
+    predicted: the visible model lines at the prediction (ModelLines, n_model rows);
+    rival_edge_index: the model edges left unmatched by the rival-detection test
+    (`TrackParams.rival_offset_px`): seen, but ambiguously, so neither a match nor a miss.
     """
 
     det_index: np.ndarray
@@ -112,6 +117,7 @@ class Association:
     pred_sigma1_px: np.ndarray | None = None
     pred_sigma2_px: np.ndarray | None = None
     predicted: ModelLines | None = None
+    rival_edge_index: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.det_index)
@@ -248,7 +254,7 @@ def associate(
             rejected["angle"] = n - rejected["short"]
         return replace(Association.empty(n, m0, rejected, p.sigma_px), predicted=ml0)
     ml = ml0
-    rows, cols, reason = _match(seg, ml, p)
+    rows, cols, reason, rivals = _match(seg, ml, p)
     R_fin, t_fin = R, t
     if p.refine_iterations > 0:
         P_prior = (
@@ -270,10 +276,10 @@ def associate(
             ml_new = model_lines(model, camera, Rk, tk, Pk, p)
             if len(ml_new) == 0:
                 break
-            r2, c2, reason2 = _match(seg, ml_new, p)
+            r2, c2, reason2, rivals2 = _match(seg, ml_new, p)
             if len(r2) < len(rows) * p.refine_keep_fraction:
                 break  # the correction lost the matches: keep the previous association
-            ml, rows, cols, reason = ml_new, r2, c2, reason2
+            ml, rows, cols, reason, rivals = ml_new, r2, c2, reason2, rivals2
             R_fin, t_fin = Rk, tk
             if np.linalg.norm(delta[:3]) < 1e-5 and np.linalg.norm(delta[3:]) < 1e-5:
                 break
@@ -325,6 +331,7 @@ def associate(
         pred_sigma1_px=np.asarray(sg1, float),
         pred_sigma2_px=np.asarray(sg2, float),
         predicted=ml0,
+        rival_edge_index=ml.edge_index[rivals],
     )
 
 
@@ -368,7 +375,8 @@ def _pair_geometry(a, b, ml: ModelLines, cols):
 
 
 def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams):
-    """One-to-one matching of detected segments to model lines: (rows, cols, reason (N,))."""
+    """One-to-one matching of detected segments to model lines: (rows, cols, reason (N,),
+    the model lines the rival-detection test left unmatched)."""
     n = len(seg)
     a, b = seg[:, :2], seg[:, 2:]
     dd = b - a
@@ -410,6 +418,7 @@ def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams):
     cost = np.where(feas, cost, _BIG)
 
     reason = np.full(n, "", dtype=object)
+    rival_cols = np.zeros(0, np.int64)
     reason[~long_] = "short"
     reason[long_ & ~ok_ang.any(axis=1)] = "angle"
     reason[(reason == "") & ~ok_dist.any(axis=1)] = "distance"
@@ -425,6 +434,32 @@ def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams):
             idx = np.flatnonzero(cand)[amb]
             reason[idx] = "ambiguous"
             cost[idx] = _BIG
+    # rival detections: a model line with two feasible detections that are not fragments of
+    # one edge (their mean offsets from it differ by more than rival_offset_px) and nearly as
+    # good (the same ratio test) is not matched: an edge the wireframe lacks beside it (a
+    # solar-cell gap, a panel's second face, a material boundary) would otherwise be taken for
+    # it whenever it lies nearer the prediction, and hold a wrong pose in a weakly observed
+    # direction (intermediate_axis_b seed 3602: a cell gap 8 px inside the panel's rim)
+    if p.rival_offset_px > 0 and n > 1:
+        off = 0.5 * (da + db)
+        live = cost < _BIG
+        best = np.argmin(cost, axis=0)
+        m_idx = np.arange(cost.shape[1])
+        c1 = cost[best, m_idx]
+        apart = np.abs(off - off[best, m_idx][None]) > p.rival_offset_px
+        c2 = np.where(live & apart, cost, _BIG).min(axis=0)
+        amb_c = (c1 < _BIG) & (c2 < _BIG) & (c2 < p.ambiguity_ratio * c1 + p.ambiguity_floor)
+        amb_c &= ml.extra_px == 0  # a thin edge's two sides are both expected (`_thin_sides`)
+        rival_cols = np.flatnonzero(amb_c)
+        if amb_c.any():
+            had = live.any(axis=1)
+            # the competing detections go too: one of them is an edge the wireframe lacks, and
+            # it would otherwise be assigned to a worse, still feasible neighbour (measured on
+            # tumble_c, same predictions: 4.0 % of the matches > 3 px off at the truth, 3.2 %
+            # with the line left out, 2.8 % with its detections too)
+            cost[:, amb_c] = _BIG
+            cost[live[:, amb_c].any(axis=1)] = _BIG
+            reason[(reason == "") & had & ~(cost < _BIG).any(axis=1)] = "ambiguous"
     live_r = np.flatnonzero((cost < _BIG).any(axis=1))
     live_c = np.flatnonzero((cost < _BIG).any(axis=0))
     if len(live_r) and len(live_c):
@@ -446,7 +481,7 @@ def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams):
         drop = np.setdiff1d(np.arange(len(rows)), keep)
         reason[rows[drop]] = "duplicate"
         rows, cols = rows[keep], cols[keep]
-    return rows.astype(np.int64), cols.astype(np.int64), reason
+    return rows.astype(np.int64), cols.astype(np.int64), reason, rival_cols
 
 
 def _pose_correction(seg, ml: ModelLines, rows, cols, P_prior, p: TrackParams):
