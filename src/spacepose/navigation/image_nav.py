@@ -99,7 +99,9 @@ class ImageNavigator(ParallelFilters):
     """Measurement source `nav(k, geom, state) -> action` of `analysis.run.run_filter` from
     images (module docstring). `initializer` replaces `vision.initialize_pose` and `initiator`
     `navigation.initiation.initiate` (same signatures); `mode`: the first mode (TRACK for a run
-    started from a trusted state)."""
+    started from a trusted state); `inertia_prior` (`navigation.inertia.InertiaPrior`) is
+    required when `config` estimates the inertia with the Euler model (InputError otherwise):
+    every (re-)initiation starts from it."""
 
     def __init__(
         self,
