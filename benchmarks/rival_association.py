@@ -49,8 +49,9 @@ def wrong_matches(a, camera, R, t) -> tuple[int, int]:
 
 
 def main(scenario: str, seed: int, duration_s: float, out: Path, rival_px: float) -> dict:
-    sc = with_overrides(load_scenario(scenario), {"duration_s": duration_s})
-    sc = with_overrides(sc, {"measurements.seed": seed})
+    sc = with_overrides(
+        load_scenario(scenario), {"duration_s": duration_s, "measurements.seed": seed}
+    )
     truth = simulate_truth(sc)
     variants = {"off": 0.0, "on": 2.5}
     stats = {v: {"frames": 0, "matches": 0, "wrong": 0} for v in variants}

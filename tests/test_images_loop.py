@@ -734,8 +734,9 @@ def test_the_navigator_needs_an_inertia_prior_when_it_estimates_the_inertia(mode
     with pytest.raises(InputError, match="inertia_prior"):
         ImageNavigator(lambda k: None, model, cam, t_s, settings.filter, ImageLoopParams())
     nav = ImageNavigator(
-        lambda k: None, model, cam, t_s, settings.filter, ImageLoopParams(),
-        inertia_prior=settings.inertia_prior,
+        lambda k: None, model, cam, t_s, settings.filter,
+        ImageLoopParams(update_rival_offset_px=2.5), inertia_prior=settings.inertia_prior,
     )  # fmt: skip
-    assert nav.tp_update.track.rival_offset_px == ImageLoopParams().update_rival_offset_px
-    assert nav.tp.track.rival_offset_px == 0.0  # the pose fixes' association: off
+    # the option reaches the filter updates' association only, not the pose fixes'
+    assert nav.tp_update.track.rival_offset_px == 2.5
+    assert nav.tp.track.rival_offset_px == 0.0

@@ -23,9 +23,8 @@ from spacepose.camera import load_camera
 from spacepose.errors import InputError
 from spacepose.models import load_wireframe, visible_segments
 from spacepose.vision.tracking import TrackParams, associate
+from test_tracking_refine import Q_C_T, T_C  # the same 3/4 view of Tango at 2.9 m
 
-Q_C_T = rot.quat_normalize(np.array([0.14182, -0.2032, -0.60846, -0.75391]))
-T_C = np.array([0.0049, -0.0991, 2.9039])
 WIDE = np.diag([0.02**2] * 3 + [np.deg2rad(1.0) ** 2] * 3)  # gates of tens of px
 TIGHT = np.diag([0.0005**2] * 3 + [np.deg2rad(0.02) ** 2] * 3)  # gates at their 4 px base
 NO_REFINE = TrackParams(refine_iterations=0, rival_offset_px=2.5)

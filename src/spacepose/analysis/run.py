@@ -103,8 +103,7 @@ class RunSettings:
     def state_options(self) -> dict:
         """Keyword arguments of `initialize_state` that this run's filter needs (the inertia
         prior when the inertia is estimated)."""
-        f = self.filter
-        if f.attitude_dynamics == "euler" and f.estimate_inertia:
+        if self.filter.estimates_inertia:
             if self.inertia_prior is None:
                 raise InputError("filter.estimate_inertia needs RunSettings.inertia_prior")
             return {"inertia_prior": self.inertia_prior}

@@ -117,11 +117,7 @@ class ImageNavigator(ParallelFilters):
         inertia_prior=None,
         mode: Mode = Mode.ACQUIRE,
     ):
-        if (
-            config.attitude_dynamics == "euler"
-            and config.estimate_inertia
-            and inertia_prior is None
-        ):
+        if config.estimates_inertia and inertia_prior is None:
             # a re-initiation after a lost track starts from the fixes alone and needs it
             raise InputError("ImageNavigator with filter.estimate_inertia needs an inertia_prior")
         self.frames = frames

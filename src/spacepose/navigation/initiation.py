@@ -325,12 +325,7 @@ def initiate(
         raise InputError("fixes must be in strictly increasing time order")
     if prior is None and not isinstance(fixes[0], PoseFix):
         raise InputError("initiation from line fixes needs an a-priori state (prior)")
-    if (
-        prior is None
-        and inertia_prior is None
-        and config.attitude_dynamics == "euler"
-        and config.estimate_inertia
-    ):
+    if prior is None and inertia_prior is None and config.estimates_inertia:
         raise InputError("initiation with filter.estimate_inertia needs an inertia_prior")
     W_sqrt = []
     for f in fixes:

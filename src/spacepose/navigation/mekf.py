@@ -210,6 +210,12 @@ class FilterConfig:
             )
 
     @property
+    def estimates_inertia(self) -> bool:
+        """Whether the filter carries inertia states (the Euler model with estimate_inertia):
+        a state started without a prior state then needs an InertiaPrior."""
+        return self.attitude_dynamics == "euler" and self.estimate_inertia
+
+    @property
     def inertia_tensor(self) -> np.ndarray | None:
         """The fixed inertia (3, 3) in T axes (None when not given)."""
         if self.inertia_kg_m2 is None:
