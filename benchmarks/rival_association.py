@@ -48,13 +48,16 @@ def wrong_matches(a, camera, R, t) -> tuple[int, int]:
     return len(a), int(np.count_nonzero(np.sqrt(0.5 * (e1**2 + e2**2)) > WRONG_PX))
 
 
-def main(scenario: str, seed: int, duration_s: float, out: Path, rival_px: float) -> dict:
+def compare(scenario, seed, duration_s, out, field, variants, params=None) -> dict:
+    """On every TRACK / CONFIRM / COAST frame of a black-sky run (`params`: its loop
+    parameters), the association again with `TrackParams.<field>` set to each of `variants`
+    {name: value}, from the same prediction, counted against the truth: per variant the frames,
+    matches, wrong ones (> WRONG_PX off the true edge), right ones and the wrong fraction."""
     sc = with_overrides(
         load_scenario(scenario), {"duration_s": duration_s, "measurements.seed": seed}
     )
     truth = simulate_truth(sc)
-    variants = {"off": 0.0, "on": 2.5}
-    stats = {v: {"frames": 0, "matches": 0, "wrong": 0} for v in variants}
+    stats = {v: {"frames": 0, "matches": 0, "wrong": 0, "right": 0} for v in variants}
     now = {}
     call, track = image_nav.ImageNavigator.__call__, image_nav.track
 
@@ -66,26 +69,32 @@ def main(scenario: str, seed: int, duration_s: float, out: Path, rival_px: float
         res = track(det, q, tc, P, camera, model, tp)
         if now.get("mode") in ("track", "confirm", "coast"):
             R, t = dcm_from_quat(truth.q_c_t[now["k"]]), truth.t_c[now["k"]]
-            for name, px in variants.items():
-                tv = replace(tp, track=replace(tp.track, rival_offset_px=px))
+            for name, value in variants.items():
+                tv = replace(tp, track=replace(tp.track, **{field: value}))
                 n, bad = wrong_matches(track(det, q, tc, P, camera, model, tv).association,
                                        det.camera, R, t)  # fmt: skip
                 s = stats[name]
                 s["frames"] += 1
                 s["matches"] += n
                 s["wrong"] += bad
+                s["right"] += n - bad
         return res
 
     image_nav.ImageNavigator.__call__, image_nav.track = spy_call, spy_track
     try:
-        params = ImageLoopParams(update_rival_offset_px=rival_px)
         run_images(sc, out, earth=False, compare_simulated=False, contact_sheet=False,
-                   truth=truth, params=params)  # fmt: skip
+                   truth=truth, params=params or ImageLoopParams())  # fmt: skip
     finally:
         image_nav.ImageNavigator.__call__, image_nav.track = call, track
     for s in stats.values():
         s["wrong_fraction"] = s["wrong"] / max(s["matches"], 1)
     return {"scenario": sc.name, "seed": seed, "duration_s": duration_s, "variants": stats}
+
+
+def main(scenario: str, seed: int, duration_s: float, out: Path, rival_px: float) -> dict:
+    params = ImageLoopParams(update_rival_offset_px=rival_px)
+    variants = {"off": 0.0, "on": 2.5}
+    return compare(scenario, seed, duration_s, out, "rival_offset_px", variants, params)
 
 
 if __name__ == "__main__":

@@ -131,7 +131,7 @@ def test_an_initiation_always_weighs_the_models_symmetric_flip():
     """Tango's solid part is near-symmetric under 180 deg about its z axis: a chain initiated
     alone gets that flip as a rival (its fixes: the symmetric poses, the model's symmetry
     centre where it was), initiated from those fixes; a chain set that holds the flip already
-    gets none; with symmetric_rivals off, none."""
+    gets it too (twins are merged later); with symmetric_rivals off, none."""
     calls = []
     nav = _symmetric_nav(calls)
     assert len(nav.symmetries) == 1
@@ -150,8 +150,11 @@ def test_an_initiation_always_weighs_the_models_symmetric_flip():
         np.testing.assert_allclose(Rg, R @ A, atol=1e-9)
         np.testing.assert_allclose(Rg @ c + g.t_c, R @ c + f.t_c, atol=1e-12)
         assert pose_distance(f.q_c_t, f.t_c, g.q_c_t, g.t_c)[0] > 170.0
-    # the flip already held by a chain: no rival
-    assert ImageNavigator._symmetric_rivals(nav, lead, [lead, rivals[0]], None) == []
+    # the flip already held by another chain: the rival is still made (that chain may be a
+    # poor initiation of the same flip, tumble_c seed 3702: 11 deg off, where the mapped fixes
+    # were 1 deg off); twins are merged by the parallel filters
+    again = ImageNavigator._symmetric_rivals(nav, lead, [lead, rivals[0]], None)
+    assert len(again) == 1
     nav.p = ImageLoopParams(symmetric_rivals=False)
     assert ImageNavigator._symmetric_rivals(nav, lead, [lead], None) == []
 
@@ -269,3 +272,123 @@ def test_an_unresolved_hypothesis_set_is_not_tracking_even_in_a_coast(mode, bank
 
     nav = SimpleNamespace(mode=ModeState(Mode(mode)), bank=bank)
     assert ImageNavigator.reported_mode.fget(nav) == reported
+
+
+def _geometry_and_state():
+    from spacepose.navigation import ServicerGeometry, initialize_state
+    from spacepose.orbits import KeplerianElements
+
+    chief = KeplerianElements(7078100.0, 0.001, np.deg2rad(98.2), 0.0, 0.0, 0.3)
+    geom = ServicerGeometry(chief=chief, R_c_rtn=np.array([[0.0, 0, -1], [1, 0, 0], [0, -1, 0]]))
+    q = np.array([0.3, -0.6, 0.5, 0.55]) / np.linalg.norm([0.3, -0.6, 0.5, 0.55])
+    return geom, initialize_state(0.0, q, [0.1, -0.05, 5.0], geom, omega_c=[0.02, -0.01, 0.03])
+
+
+def test_a_pose_offset_covariance_is_exactly_q_in_the_camera_and_leaves_the_rates():
+    """add_pose_offset_covariance adds a pose offset common to every fix (a symmetric rival's
+    asymmetry): the camera-frame pose covariance grows by exactly Q; the offset is at rest, so
+    the relative velocity's covariance ([rho; rho_dot] = M roe) and the rates' do not change."""
+    from dataclasses import replace
+
+    from spacepose.navigation.mekf import add_pose_offset_covariance, pose_covariance_camera
+
+    geom, st = _geometry_and_state()
+    st = replace(st, P=1e-8 * np.eye(12))  # (an acquisition's km-scale a*da would swamp Q)
+    rng = np.random.default_rng(11)
+    A = rng.normal(size=(6, 6))
+    Q = A @ A.T * 1e-4
+    new = add_pose_offset_covariance(st, geom, Q)
+    np.testing.assert_allclose(
+        pose_covariance_camera(new, geom) - pose_covariance_camera(st, geom), Q, atol=1e-12
+    )
+    V = geom.roe_map[3:] / st.a_ref  # the relative velocity's rows of the error-state map
+    dP = new.P - st.P
+    np.testing.assert_allclose(V @ dP[:6, :6] @ V.T, 0.0, atol=1e-15)
+    np.testing.assert_array_equal(dP[9:12, :], 0.0)
+    assert np.all(np.linalg.eigvalsh(new.P) > 0)
+
+
+def test_the_asymmetry_takes_the_scale_along_the_line_of_sight():
+    rms, radius = 0.024, 0.4
+    t = np.array([0.3, -0.2, 5.0])
+    Q = asymmetry_cov(rms, radius, t)
+    u = t / np.linalg.norm(t)
+    assert math.isclose(u @ Q[:3, :3] @ u, (np.linalg.norm(t) * rms / radius) ** 2, rel_tol=1e-12)
+    e = np.cross(u, [1.0, 0, 0])
+    e /= np.linalg.norm(e)
+    assert math.isclose(e @ Q[:3, :3] @ e, rms**2, rel_tol=1e-12)
+    np.testing.assert_allclose(Q[3:, 3:], np.eye(3) * (rms / radius) ** 2)
+    np.testing.assert_allclose(asymmetry_cov(rms, radius), np.diag([rms**2] * 3 + [0.0036] * 3))
+
+
+def test_a_symmetric_rival_carries_the_asymmetry_once_for_all_its_fixes():
+    """With rival_asymmetry the rival's fixes are the plain mapped poses (the error is common
+    to all of them: a batch would average it down), and the asymmetry is added once to the
+    initiated state (line of sight at the last fix)."""
+    from spacepose.navigation.mekf import add_pose_offset_covariance
+
+    geom, st = _geometry_and_state()
+    calls = []
+    nav = _symmetric_nav(calls)
+    model = load_wireframe("tango")
+    A = nav.symmetries[0][0]
+    asym = symmetry_residual(model, A)
+    nav.symmetries = [(A, asym)]
+    nav.initiator = lambda fixes, config, prior, ip: (
+        calls.append(fixes) or Initiation(state=st, ok=True, chi2=30.0, dof=30, reason="")
+    )
+    rng = np.random.default_rng(5)
+    fixes = [
+        pose_fix(float(k), random_quaternion(rng), np.r_[0.1, 0.0, 4.0 + 0.1 * k], 1e-4 * np.eye(6),
+                 geom)
+        for k in range(6)
+    ]  # fmt: skip
+    (rival,) = ImageNavigator._symmetric_rivals(nav, Chain(list(fixes)), [], None)
+    plain = symmetric_fix(fixes[-1], A, nav.symmetry_centre)
+    np.testing.assert_allclose(calls[0][-1].cov, plain.cov)  # no extra on the fixes
+    want = add_pose_offset_covariance(st, geom, asymmetry_cov(*asym, plain.t_c))
+    np.testing.assert_allclose(rival.state.P, want.P)
+
+
+def test_two_rivals_on_one_pose_are_merged_and_the_better_scored_stays(monkeypatch):
+    """A symmetric rival and a pose-initialization alternative can hold the same flip: when
+    their tracked poses agree (agree_deg, agree_m) the one with the higher score so far stays,
+    the other is dropped (count `merged`); a rival that agrees with neither is kept."""
+    from spacepose.navigation import parallel_filters as pf
+
+    lls = {}
+
+    def fake_track(det, q, tc, P, *a, **k):
+        return SimpleNamespace(q_c_t=q, t_c=tc, log_likelihood=lls[float(tc[0])], association=[])
+
+    monkeypatch.setattr(pf, "predicted_pose", lambda s, g: s.pose)
+    monkeypatch.setattr(pf, "pose_covariance_camera", lambda s, g: np.eye(6))
+    monkeypatch.setattr(pf, "track", fake_track)
+    zero = SimpleNamespace(net_a=0.0, net_b=0.0, weight=0.0)
+    monkeypatch.setattr(pf, "discriminate", lambda *a, **k: zero)
+    q0 = np.array([1.0, 0, 0, 0])
+    flip = np.array([0.0, 0, 0, 1.0])
+    near = quat_from_dcm(dcm_from_quat(flip) @ dcm_from_quat([np.cos(0.01), np.sin(0.01), 0, 0]))
+
+    def chain(q, x, ll, score):
+        lls[x] = score
+        return Chain([], ll=ll, state=SimpleNamespace(t=1.0, pose=(q, np.array([x, 0.0, 5.0]))))
+
+    for prior_a, prior_b, kept in ((0.0, 5.0, 1), (5.0, 0.0, 0)):
+        lead = Chain([], ll=0.0)
+        a, b = chain(flip, 0.0, prior_a, 1.0), chain(near, 0.01, prior_b, 1.0)
+        other = chain(flip, 0.5, 0.0, 2.0)  # 0.5 m away: another hypothesis
+        nav = SimpleNamespace(
+            bank=HypothesisSet([lead, a, b, other], 0.0), p=P, mp=P.manager, counts={"merged": 0},
+            camera=None, model=None, tp_update=None,
+        )  # fmt: skip
+        nav._advance = lambda c, t, g: None
+        nav._agree = lambda x, y, nav=nav: pf.ParallelFilters._agree(nav, x, y)
+        lead_res = SimpleNamespace(log_likelihood=3.0, q_c_t=q0, t_c=np.array([0.0, 0, 5.0]))
+        frame = SimpleNamespace(image=None, sun_c=None)
+        assert pf.ParallelFilters._hypothesis_test(nav, 1, 1.0, None, None, lead_res, frame) == (
+            None,
+            False,
+        )
+        assert nav.counts["merged"] == 1
+        assert nav.bank.chains == [lead, (a, b)[kept], other]

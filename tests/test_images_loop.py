@@ -683,11 +683,15 @@ def test_a_flipped_answer_is_resolved_by_parallel_filters(roe3_window, model, ca
     kinds = [e["event"] for e in rec.events]
     assert "initiated" in kinds and "hypotheses_resolved" in kinds
     ini = next(e for e in rec.events if e["event"] == "initiated")
-    assert ini["hypotheses"] == 2 and ini["flips"] == 1
+    # the answer, its alternative and the answer's symmetric rival (the alternative's twin:
+    # they hold the same pose, and the parallel filters keep the better scored of the two)
+    assert ini["hypotheses"] == 3 and ini["flips"] == 2
     assert nav.counts["hypothesis_sets"] == 1 and nav.counts["flips_resolved"] == 1
+    assert nav.counts["merged"] >= 1
     (res,) = nav.resolutions
-    # the truth is the alternative (rank 1), a flip of the answer (flags are relative to it)
-    assert res["flip_involved"] and res["winner_rank"] == 1 and res["winner_flip"]
+    # the truth is the alternative (rank 1) or its twin (rank 2), a flip of the answer (flags
+    # are relative to it)
+    assert res["flip_involved"] and res["winner_rank"] in (1, 2) and res["winner_flip"]
     assert 0 < res["after_s"] <= ImageLoopParams().max_hypothesis_frames * settings.interval_s
     ea = np.rad2deg(np.linalg.norm(run.e_r, axis=1))
     k_init = int(np.flatnonzero(np.isfinite(run.t_c[:, 0]))[0])

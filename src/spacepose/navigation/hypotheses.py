@@ -165,16 +165,26 @@ def symmetric_fix(f: PoseFix, A: np.ndarray, c: np.ndarray, extra_cov=None) -> P
     return pose_fix(f.t, quat_normalize(quat_from_dcm(R)), t, cov, f.geom)
 
 
-def asymmetry_cov(rms_m: float, radius_m: float) -> np.ndarray:
-    """(6, 6) covariance [dt, dw] of the error of a symmetric pose from the model's asymmetry:
-    the lines of a pose fitted with the model in one orientation sit, on average, rms_m from
-    where the edges of the mapped model are (`vision.groups.symmetry_residual`), so the mapped
-    pose errs by about rms_m in position and rms_m / radius_m in attitude on each axis. Measured
-    on a flip that was tracked for 5 s and then won (roe3 seed 101): without it the flip's
-    initiated filter started 3 cm off in range, 40 m off in a da, under a 1 cm 3-sigma."""
+def asymmetry_cov(rms_m: float, radius_m: float, t_c=None) -> np.ndarray:
+    """(6, 6) covariance [dt, dw] (camera axes) of the error of a symmetric pose from the
+    model's asymmetry: the lines of a pose fitted with the model in one orientation sit, on
+    average, rms_m from where the edges of the mapped model are
+    (`vision.groups.symmetry_residual`), so the mapped pose errs by about rms_m in position and
+    rms_m / radius_m in attitude on each axis; with the target's position t_c, the line of
+    sight takes the fit's scale error instead, |t_c| rms_m / radius_m (a model rms_m off over
+    its radius makes the fitted size, so the range, off by that fraction). The error is common
+    to every fix mapped from one fit (`ImageNavigator._symmetric_rivals` adds it to the
+    initiated state, `mekf.add_pose_offset_covariance`). Measured on a flip that was tracked
+    for 5 s and then won (roe3 seed 101): without it the flip's initiated filter started 3 cm
+    off in range, 40 m off in a da, under a 1 cm 3-sigma."""
     r = float(rms_m)
     w = r / max(float(radius_m), 1e-9)
-    return np.diag([r * r] * 3 + [w * w] * 3)
+    Q = np.diag([r * r] * 3 + [w * w] * 3)
+    if t_c is not None:
+        rng = float(np.linalg.norm(t_c))
+        u = np.asarray(t_c, float) / max(rng, 1e-9)
+        Q[:3, :3] += ((rng * w) ** 2 - r * r) * np.outer(u, u)
+    return Q
 
 
 def extrapolate(fixes, t: float) -> tuple[np.ndarray, np.ndarray]:

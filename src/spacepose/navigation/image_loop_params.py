@@ -109,8 +109,11 @@ class ImageLoopParams:
         baseline, and the frames were used with their lines 1.6-2.3 px off.
     symmetric_rivals: every initiation also starts, as parallel filters, the initiated
         chain's fixes under each proper approximate symmetry of the model
-        (`vision.groups.model_symmetries`; Tango: 180 deg about its z axis) that no chain
-        holds; a rival that converges within agree_deg / agree_m of the lead is merged.
+        (`vision.groups.model_symmetries`; Tango: 180 deg about its z axis), also when
+        another chain holds that pose (it may be a poor initiation of it: tumble_c seed 3702,
+        11 deg off where the mapped fixes were 1 deg off); a rival that converges within
+        agree_deg / agree_m of the lead is merged, and of two rivals that converge on each
+        other the one with the higher score so far stays.
     score_frames / min_track_score: in TRACK the lead's line track score
         (`TrackResult.log_likelihood`: the log-likelihood ratio of "the matched lines are the
         target's" against "they are clutter") summed over its last score_frames frames with
@@ -143,10 +146,12 @@ class ImageLoopParams:
         the black sky one run of the first five tracked a rival 32 samples wrong and the
         hypothesis sets took longer (docs/images_loop.md, "Over-confidence after an
         initiation").
-    rival_asymmetry: a symmetric rival's fixes also carry the model's asymmetry as covariance
+    rival_asymmetry: a symmetric rival's initiated state also carries the model's asymmetry
         (`hypotheses.asymmetry_cov`, `vision.groups.symmetry_residual`: 2.4 cm and 3.5 deg for
-        Tango's z flip). Off: on fresh seeds 201-210 it changed one run of ten, for the worse (a
-        flip won a later hypothesis set and was tracked for 10 s; docs/images_loop.md).
+        Tango's z flip, the line of sight by the fit's scale error, |t| x 3.5 deg) as one pose
+        offset common to all its mapped fixes (`mekf.add_pose_offset_covariance`): the batch
+        cannot average it down. (Added to each fix instead, the former option, it was averaged
+        down and changed one run of ten for the worse.)
     fading_probability: the filter's fading-memory test (FilterConfig.fading_probability) in
         the image loop (None: the scenario's filter setting, off by default). Measured with
         0.999 on fresh seeds 201-210 (docs/images_loop.md, "Fading memory"): black sky 9.6 %
@@ -205,7 +210,7 @@ class ImageLoopParams:
     min_track_score: float = 0.0
     correlated_fixes: bool = False
     correlated_fixes_probability: float = 0.001
-    rival_asymmetry: bool = False
+    rival_asymmetry: bool = True
     fading_probability: float | None = None
     inertia_walk_min: float = 3e-3
 

@@ -62,7 +62,6 @@ from ..vision.tracker import (
 from .hypotheses import (
     Chain,
     HypothesisSet,
-    asymmetry_cov,
     extrapolate,
     pose_fix,
     symmetric_pose,
@@ -143,7 +142,7 @@ class ImageNavigator(ParallelFilters):
         self.symmetries = [
             (
                 np.asarray(A, float),
-                asymmetry_cov(*symmetry_residual(model, A)) if params.rival_asymmetry else None,
+                symmetry_residual(model, A) if params.rival_asymmetry else None,
             )
             for A, proper in syms
             if proper

@@ -359,6 +359,20 @@ def pose_covariance_camera(state: FilterState, geom: ServicerGeometry) -> np.nda
     return J @ state.P @ J.T
 
 
+def add_pose_offset_covariance(state: FilterState, geom: ServicerGeometry, Q_c) -> FilterState:
+    """The state with the covariance Q_c (6, 6) of a pose offset [t_c (m), rotation about
+    camera axes (rad)] added: the position offset at rest (dROE = a_ref M^-1 [R_rtn_c dt; 0],
+    the relative velocity unchanged), the rotation as an attitude error (a_p = R_t_c dw), the
+    rates untouched. pose_covariance_camera grows by exactly Q_c. For an error common to every
+    fix of a batch (a symmetric rival's: the model's asymmetry), which the batch cannot
+    average down."""
+    Q_c = np.asarray(Q_c, float)
+    G = np.zeros((state.n_err, 6))
+    G[:6, :3] = state.a_ref * np.linalg.solve(geom.roe_map, np.eye(6))[:, :3] @ geom.R_c_rtn.T
+    G[6:9, 3:] = (geom.R_c_s @ dcm_from_quat(state.q_s_t)).T
+    return replace(state, P=state.P + G @ Q_c @ G.T)
+
+
 # ---------------------------------------------------------------------------------------------
 def initialize_state(
     t: float,
@@ -977,6 +991,7 @@ __all__ = [
     "initialize_state",
     "measurement_jacobian",
     "pose_covariance_camera",
+    "add_pose_offset_covariance",
     "pose_sigma_camera",
     "predict",
     "predicted_pose",

@@ -13,10 +13,18 @@ from __future__ import annotations
 
 from ..errors import InputError
 from ..vision.tracker import discriminate, pose_distance, track
-from .hypotheses import Chain, HypothesisSet, agreed_winner, resolution_info, symmetric_fix
+from .hypotheses import (
+    Chain,
+    HypothesisSet,
+    agreed_winner,
+    asymmetry_cov,
+    resolution_info,
+    symmetric_fix,
+)
 from .mekf import (
     ServicerGeometry,
     UpdateStats,
+    add_pose_offset_covariance,
     carry_inertia,
     pose_covariance_camera,
     predict,
@@ -54,17 +62,28 @@ class ParallelFilters:
         lead = b.chains[0]
         lead.ll += lead_res.log_likelihood
         lead_pose = (lead_res.q_c_t, lead_res.t_c)
+        tracked = []
         for c in b.chains[1:]:
             self._advance(c, t, geom)
             q, tc = predicted_pose(c.state, geom)
             P = pose_covariance_camera(c.state, geom)
             res = track(det, q, tc, P, self.camera, self.model, self.tp_update)
-            ang, dist = pose_distance(res.q_c_t, res.t_c, *lead_pose)
-            if ang < self.p.agree_deg and dist < self.p.agree_m:
+            if self._agree((res.q_c_t, res.t_c), lead_pose):
                 # converged onto the lead: the same hypothesis (merged, not a rival)
                 c.few = self.mp.lost_after
                 self.counts["merged"] += 1
                 continue
+            twin = next((o for o in tracked if self._agree(o[1], (res.q_c_t, res.t_c))), None)
+            if twin is not None:
+                # two rivals on one pose (a symmetric rival beside an alternative that holds
+                # the same flip): the one with the higher score so far stays
+                self.counts["merged"] += 1
+                if c.ll + res.log_likelihood <= twin[0].ll + twin[2]:
+                    c.few = self.mp.lost_after
+                    continue
+                twin[0].few = self.mp.lost_after
+                tracked.remove(twin)
+            tracked.append((c, (res.q_c_t, res.t_c), res.log_likelihood))
             c.ll += res.log_likelihood
             c.few = c.few + 1 if len(res.association) < self.mp.min_lines else 0
             d = discriminate(frame.image, self.camera, self.model, (res.q_c_t, res.t_c),
@@ -92,6 +111,11 @@ class ParallelFilters:
         self.counts["switches"] += 1
         return win.state, False
 
+    def _agree(self, a, b) -> bool:
+        """Whether poses a and b, (q_c_t, t_c), are one hypothesis (agree_deg, agree_m)."""
+        ang, dist = pose_distance(*a, *b)
+        return ang < self.p.agree_deg and dist < self.p.agree_m
+
     def _agreed_winner(self, chains) -> tuple:
         p = self.p
         return agreed_winner(chains, p.llr_threshold, p.edge_margin, p.edge_veto, p.edge_min_px)
@@ -108,21 +132,28 @@ class ParallelFilters:
         self.bank = None
 
     def _symmetric_rivals(self, c: Chain, chains: list, state) -> list:
-        """The initiated chain's fixes under each proper symmetry of the model that no chain
-        holds already, initiated (a body and its near-symmetric 180 deg flip explain the
-        shared lines about equally well and follow the same dynamics: pose initialization
-        does not always offer the flip, so the parallel filters always weigh it)."""
+        """The initiated chain's fixes under each proper symmetry of the model, initiated (a
+        body and its near-symmetric 180 deg flip explain the shared lines about equally well
+        and follow the same dynamics: pose initialization does not always offer the flip, so
+        the parallel filters always weigh it). Also when another chain holds that pose: it may
+        be a poor initiation of it (tumble_c seed 3702: 11 deg off, the mapped fixes 1 deg);
+        twins are merged in `_hypothesis_test`. With `rival_asymmetry` the model's asymmetry
+        is added once to the initiated state, as an offset common to all the mapped fixes."""
         if not self.p.symmetric_rivals:
             return []
         out = []
-        for A, extra in self.symmetries:
-            fixes = [symmetric_fix(f, A, self.symmetry_centre, extra) for f in c.fixes]
-            if any(self._same(fixes[-1], o.fixes[-1]) for o in chains + out):
+        for A, asym in self.symmetries:
+            fixes = [symmetric_fix(f, A, self.symmetry_centre) for f in c.fixes]
+            if any(self._same(fixes[-1], o.fixes[-1]) for o in [c, *out]):
                 continue
             r = self._batch(fixes[-self.p.initiate_fixes :], None)
             if r.ok:
+                s = r.state
+                if asym is not None:  # one fit's asymmetry error, common to all its fixes
+                    last = fixes[-1]
+                    s = add_pose_offset_covariance(s, last.geom, asymmetry_cov(*asym, last.t_c))
                 rank = len(chains) + len(out)
-                out.append(Chain(fixes, flip=True, rank=rank, state=carry_inertia(r.state, state)))
+                out.append(Chain(fixes, flip=True, rank=rank, state=carry_inertia(s, state)))
         self.counts["symmetric_rivals"] += len(out)
         return out
 

@@ -34,6 +34,11 @@ class TrackParams:
         exempt (the detector finds either side of a whip, `thin_edges`). As the gates shrink
         with the pose covariance the far rival stops competing, so a converged track keeps
         such edges.
+    outline_probe_px: the outline test (`vision.outline`), with space behind the target (the
+        frame's `Detections.sides`): a model edge on the target's outline is not matched to a
+        detection whose side towards the sky, sampled this far from it, is brighter than the
+        frame's dark level ("outline"); 0 = off. Measured in docs/images_loop.md ("The outline
+        test"): tumble_c's and intermediate_axis_b's silent wrong tracks ended.
     coverage_weight: cost term (1 - covered fraction of the model segment): prefers the longest
         of several fragments of one edge.
     silhouette_min_px: thick edges whose radius projects to more are "thick" in the image.
@@ -73,6 +78,7 @@ class TrackParams:
     ambiguity_ratio: float = 1.5
     ambiguity_floor: float = 0.25
     rival_offset_px: float = 0.0
+    outline_probe_px: float = 3.0
     coverage_weight: float = 0.3
     silhouette_min_px: float = 2.0
     thick_edges: str = "skip"
@@ -106,6 +112,7 @@ class TrackParams:
                 "ambiguity_ratio",
                 "ambiguity_floor",
                 "rival_offset_px",
+                "outline_probe_px",
                 "coverage_weight",
                 "silhouette_min_px",
                 "thin_side_fraction",

@@ -33,6 +33,7 @@ from ..errors import InputError, NoPoseFound, SpaceposeError, as_array
 from ..models import lit_edges
 from ..rotations import dcm_from_quat
 from .edges import REF_DIAG_PX, load_image, rectify_image
+from .outline import SegmentSides, segment_sides
 from .pose_init import InitParams, initialize_pose
 from .tracking import (
     Association,
@@ -140,13 +141,16 @@ class Detections:
     """Line segments (N, 4) [u1, v1, u2, v2] of one frame in the pixels of `camera` (the ideal
     camera of a rectified image) and the time the detection took; the frame's lighting as the
     servicer knows it: `sun_c` the unit Sun direction (camera axes; its attitude and the
-    ephemeris) and `dark_background` (space, not the Earth, behind the target), or None."""
+    ephemeris) and `dark_background` (space, not the Earth, behind the target), or None;
+    `sides` the intensities beside the segments for the association's outline test
+    (`vision.outline`; with dark_background and TrackParams.outline_probe_px > 0)."""
 
     segments: np.ndarray
     camera: Camera
     seconds: float = 0.0
     sun_c: np.ndarray | None = None
     dark_background: bool = False
+    sides: SegmentSides | None = None
 
     def __len__(self) -> int:
         return len(self.segments)
@@ -160,7 +164,8 @@ def detect(
     dark_background: bool = False,
 ):
     """Detections of a uint8 image (`vision.tracking.detect_lines`), with the frame's lighting
-    (`Detections.sun_c`, `dark_background`) when known."""
+    (`Detections.sun_c`, `dark_background`) when known, and with a dark background the
+    intensities beside the segments (`Detections.sides`) when the outline test is on."""
     t0 = time.perf_counter()
     seg, cam = detect_lines(image, camera, params.detect)
     sun = None
@@ -168,7 +173,15 @@ def detect(
         sun = as_array(sun_c, (3,), "sun_c")
         n = float(np.linalg.norm(sun))
         sun = sun / n if n > 0 else None
-    return Detections(seg, cam, time.perf_counter() - t0, sun, bool(dark_background))
+    sides = None
+    probe = float(params.track.outline_probe_px)
+    if dark_background and probe > 0 and len(seg):
+        gray = load_image(image)
+        if cam is not camera:  # segments in the ideal pixels of the rectified image
+            gray, _ = rectify_image(gray, camera)
+        sides = segment_sides(gray, seg, probe)
+    dt = time.perf_counter() - t0
+    return Detections(seg, cam, dt, sun, bool(dark_background), sides)
 
 
 @dataclass(frozen=True, eq=False)
@@ -317,7 +330,8 @@ def track(
     t = as_array(t_c, (3,), "t_c")
     P = _check_pose_cov(P_pose)
     t0 = time.perf_counter()
-    a = associate(det.segments, model, det.camera, q, t, P, params.track)
+    sides = det.sides if det.dark_background else None
+    a = associate(det.segments, model, det.camera, q, t, P, params.track, sides)
     H = None
     if a.q_c_t_refined is not None and len(a):
         H = _line_information(a, model, det.camera, params.track)

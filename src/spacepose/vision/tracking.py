@@ -51,9 +51,10 @@ from ..models import Wireframe
 from ..rotations import dcm_from_quat, quat_from_dcm, rot_exp, rot_log
 from .line_detection import DETECTORS, DetectParams, detect_lines, ideal_camera, stretch_contrast
 from .model_lines import ModelLines, model_lines
+from .outline import SegmentSides, bright_outer_side, outline_sides
 from .track_params import TrackParams
 
-REJECT_REASONS = ("short", "angle", "distance", "overlap", "ambiguous", "duplicate")
+REJECT_REASONS = ("short", "angle", "distance", "overlap", "outline", "ambiguous", "duplicate")
 _BIG = 1e6
 
 __all__ = [
@@ -218,6 +219,7 @@ def associate(
     t_c_pred,
     P_pose=None,
     params: TrackParams = TrackParams(),
+    sides: SegmentSides | None = None,
 ) -> Association:
     """Match detected segments (N,4) [u1, v1, u2, v2] px (or a `Segments`) to the model edges
     projected from the predicted pose (q_c_t_pred, t_c_pred), gates widened by the pose
@@ -229,6 +231,10 @@ def associate(
     few cm / degrees, where a neighbouring parallel line is closer than the true one, recovers.
     The returned distances and NIS are those of the final matches w.r.t. the original
     prediction (the innovations the filter sees).
+
+    `sides` (the intensities beside the segments, `outline.segment_sides`; given when space is
+    behind the target) turns on the outline test (`outline`, `params.outline_probe_px`): a
+    model edge on the target's outline is not matched to a detection whose outer side is bright.
 
     Returns an Association (one-to-one). Never raises for an empty image or an empty model view
     (zero matches); InputError for malformed inputs.
@@ -254,7 +260,16 @@ def associate(
             rejected["angle"] = n - rejected["short"]
         return replace(Association.empty(n, m0, rejected, p.sigma_px), predicted=ml0)
     ml = ml0
-    rows, cols, reason, rivals = _match(seg, ml, p)
+    test = sides is not None and p.outline_probe_px > 0 and len(sides.dn) == n
+
+    def outline(ml_k, R_k, t_k):
+        return (
+            (sides, outline_sides(model, camera, R_k, t_k, ml_k, p.outline_probe_px))
+            if test
+            else None
+        )
+
+    rows, cols, reason, rivals = _match(seg, ml, p, outline(ml, R, t))
     R_fin, t_fin = R, t
     if p.refine_iterations > 0:
         P_prior = (
@@ -276,7 +291,7 @@ def associate(
             ml_new = model_lines(model, camera, Rk, tk, Pk, p)
             if len(ml_new) == 0:
                 break
-            r2, c2, reason2, rivals2 = _match(seg, ml_new, p)
+            r2, c2, reason2, rivals2 = _match(seg, ml_new, p, outline(ml_new, Rk, tk))
             if len(r2) < len(rows) * p.refine_keep_fraction:
                 break  # the correction lost the matches: keep the previous association
             ml, rows, cols, reason, rivals = ml_new, r2, c2, reason2, rivals2
@@ -374,9 +389,10 @@ def _pair_geometry(a, b, ml: ModelLines, cols):
     return da, db, np.sqrt(0.5 * (da * da + db * db)), ang
 
 
-def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams):
+def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams, outline=None):
     """One-to-one matching of detected segments to model lines: (rows, cols, reason (N,),
-    the model lines the rival-detection test left unmatched)."""
+    the model lines the rival-detection test left unmatched); `outline` (the segments'
+    `SegmentSides`, the model lines' outer sides) the outline test's inputs, or None."""
     n = len(seg)
     a, b = seg[:, :2], seg[:, 2:]
     dd = b - a
@@ -414,6 +430,12 @@ def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams):
     ok_ang = (ang <= ag[None]) & long_[:, None]
     ok_dist = ok_ang & (dist <= dg[None])
     feas = ok_dist & (frac >= p.min_overlap)
+    outlined = np.zeros(n, bool)
+    if outline is not None and outline[1].any():
+        # the outline test: an outline edge is dark on its outer side (`outline`)
+        bright = bright_outer_side(ud, nm, *outline)
+        outlined = feas.any(axis=1) & ~(feas & ~bright).any(axis=1)
+        feas &= ~bright
     cost = (dist / dg[None]) ** 2 + (ang / ag[None]) ** 2 + p.coverage_weight * (1.0 - cover)
     cost = np.where(feas, cost, _BIG)
 
@@ -422,6 +444,7 @@ def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams):
     reason[~long_] = "short"
     reason[long_ & ~ok_ang.any(axis=1)] = "angle"
     reason[(reason == "") & ~ok_dist.any(axis=1)] = "distance"
+    reason[(reason == "") & outlined] = "outline"
     reason[(reason == "") & ~feas.any(axis=1)] = "overlap"
     # ambiguity: a second model line nearly as good (parallel edges close in the image)
     if p.ambiguity_ratio > 0 and len(ml) > 1:
