@@ -374,9 +374,14 @@ def test_two_rivals_on_one_pose_are_merged_and_the_better_scored_stays(monkeypat
         lls[x] = score
         return Chain([], ll=ll, state=SimpleNamespace(t=1.0, pose=(q, np.array([x, 0.0, 5.0]))))
 
-    for prior_a, prior_b, kept in ((0.0, 5.0, 1), (5.0, 0.0, 0)):
+    # the twin's score includes this frame's once: 0.5 + 1 against 0 + 2 keeps b
+    for prior_a, prior_b, score_b, kept in (
+        (0.0, 5.0, 1.0, 1),
+        (5.0, 0.0, 1.0, 0),
+        (0.5, 0.0, 2.0, 1),
+    ):
         lead = Chain([], ll=0.0)
-        a, b = chain(flip, 0.0, prior_a, 1.0), chain(near, 0.01, prior_b, 1.0)
+        a, b = chain(flip, 0.0, prior_a, 1.0), chain(near, 0.01, prior_b, score_b)
         other = chain(flip, 0.5, 0.0, 2.0)  # 0.5 m away: another hypothesis
         nav = SimpleNamespace(
             bank=HypothesisSet([lead, a, b, other], 0.0), p=P, mp=P.manager, counts={"merged": 0},

@@ -78,12 +78,12 @@ class ParallelFilters:
                 # two rivals on one pose (a symmetric rival beside an alternative that holds
                 # the same flip): the one with the higher score so far stays
                 self.counts["merged"] += 1
-                if c.ll + res.log_likelihood <= twin[0].ll + twin[2]:
+                if c.ll + res.log_likelihood <= twin[0].ll:  # (the twin's has this frame's)
                     c.few = self.mp.lost_after
                     continue
                 twin[0].few = self.mp.lost_after
                 tracked.remove(twin)
-            tracked.append((c, (res.q_c_t, res.t_c), res.log_likelihood))
+            tracked.append((c, (res.q_c_t, res.t_c)))
             c.ll += res.log_likelihood
             c.few = c.few + 1 if len(res.association) < self.mp.min_lines else 0
             d = discriminate(frame.image, self.camera, self.model, (res.q_c_t, res.t_c),
