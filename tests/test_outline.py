@@ -166,3 +166,11 @@ def test_a_halo_beside_the_rim_is_still_sky(scene):
         assert sides.dark_dn < 12
         got = associate(seg, model, cam, Q_C_T, T_C, WIDE, P, sides)
         assert (edge in set(got.edge_index.tolist())) == kept
+
+
+def test_sides_of_other_segments_are_refused(scene):
+    from spacepose.errors import InputError
+
+    cam, model, seg, img, k, edge, inward = scene
+    with pytest.raises(InputError, match="rows for"):
+        associate(seg, model, cam, Q_C_T, T_C, WIDE, P, segment_sides(img, seg[:-1], 3.0))

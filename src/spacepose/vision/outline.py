@@ -86,7 +86,7 @@ def segment_sides(
         ok = np.isfinite(vals).sum(axis=1) >= 3
         if ok.any():
             dn[ok, col] = np.nanmedian(vals[ok], axis=1)
-    level = max(dark_level(g, dark_fraction), float(min_dn)) if g.size else float(min_dn)
+    level = dark_level(g, dark_fraction, float(min_dn))
     return SegmentSides(dn, level, float(probe_px))
 
 
@@ -98,7 +98,7 @@ def outline_sides(model, camera: Camera, R, t, ml: ModelLines, probe_px: float) 
     2 probe_px, inside at probe_px."""
     M = len(ml)
     out = np.zeros(M, np.int8)
-    if M == 0 or not getattr(model, "faces", None):
+    if M == 0 or not model.faces:
         return out
     shape = (int(camera.height), int(camera.width))
     mask = silhouette_mask(model, camera, R, t, shape, 1)

@@ -67,7 +67,7 @@ def bright_region(
     f = max(1, int(round(factor_px * scale)))
     h, w = gray.shape[0] // f, gray.shape[1] // f
     small = cv2.resize(gray[: h * f, : w * f], (w, h), interpolation=cv2.INTER_AREA)
-    level = max(dark_level(small, dark_fraction), float(min_dn))
+    level = dark_level(small, dark_fraction, float(min_dn))
     mask = small > level
     return BrightRegion(mask, f, int(mask.sum()))
 

@@ -260,14 +260,14 @@ def associate(
             rejected["angle"] = n - rejected["short"]
         return replace(Association.empty(n, m0, rejected, p.sigma_px), predicted=ml0)
     ml = ml0
-    test = sides is not None and p.outline_probe_px > 0 and len(sides.dn) == n
+    if sides is not None and len(sides.dn) != n:
+        raise InputError(f"sides: {len(sides.dn)} rows for {n} segments (outline.segment_sides)")
+    test = sides is not None and p.outline_probe_px > 0
 
-    def outline(ml_k, R_k, t_k):
-        return (
-            (sides, outline_sides(model, camera, R_k, t_k, ml_k, p.outline_probe_px))
-            if test
-            else None
-        )
+    def outline(ml_k, R_k, t_k):  # the outline test's inputs at a pose, or None (off)
+        if not test:
+            return None
+        return sides, outline_sides(model, camera, R_k, t_k, ml_k, p.outline_probe_px)
 
     rows, cols, reason, rivals = _match(seg, ml, p, outline(ml, R, t))
     R_fin, t_fin = R, t

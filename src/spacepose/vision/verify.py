@@ -196,13 +196,14 @@ def build_evidence(
     return EdgeEvidence(K, (u0, v0, u1, v1), e, eb, dt, B, scale, W, H, sub, dark)
 
 
-def dark_level(gray: np.ndarray, fraction: float) -> float:
+def dark_level(gray: np.ndarray, fraction: float, floor: float = -1.0) -> float:
     """Dark level of an image crop: `fraction` of the way from its 2nd to its 99.5th intensity
-    percentile (-1 when `fraction` <= 0 or the crop is empty: nothing is dark)."""
+    percentile, at least `floor` (-1 by default: when `fraction` <= 0 or the crop is empty
+    nothing is dark)."""
     if fraction <= 0 or gray.size == 0:
-        return -1.0
+        return float(max(-1.0, floor))
     lo, hi = np.percentile(gray[::2, ::2], (2.0, 99.5))
-    return float(lo + fraction * (hi - lo))
+    return float(max(lo + fraction * (hi - lo), floor))
 
 
 def observable(ev: EdgeEvidence, uv: np.ndarray, nrm: np.ndarray, probe_px: float) -> np.ndarray:
