@@ -107,6 +107,18 @@ class ImageLoopParams:
         clutter_release_factor (0 = off): on roe2 a glint's flood stayed at ~300 segments
         while the visible model lines rose from 8 to 12, so the ratio fell to 26.5, 16x the
         baseline, and the frames were used with their lines 1.6-2.3 px off.
+    nis_jump_factor / nis_jump_floor / nis_jump_frames: in TRACK with no hypotheses open, a
+        frame right after an update whose lines' mean NIS at the prediction is above the floor
+        and above the factor times the median of the track's last 10 updated frames is not
+        used (status "nis_jump", the filter coasts; the divergence monitor still sees it), at
+        most nis_jump_frames in a row: a jump that lasts longer is a state error, and the
+        frames are used until one is back under the test (`track_manager.nis_jump`); factor 0
+        = off. On
+        tumble_c a glint's onset biased the lines to 1.0-1.4 px for 3-4 frames (mean NIS
+        0.9-1.7 against a baseline of 0.1-0.25) while the segment count stayed under
+        clutter_factor, and the updates pulled the attitude 0.3-0.7 deg off under a 0.15-0.3
+        deg sigma before the glint was coasted (docs/images_loop.md: 133 instead of 202
+        samples beyond 3 sigma over six runs).
     symmetric_rivals: every initiation also starts, as parallel filters, the initiated
         chain's fixes under each proper approximate symmetry of the model
         (`vision.groups.model_symmetries`; Tango: 180 deg about its z axis), also when
@@ -200,6 +212,9 @@ class ImageLoopParams:
     clutter_jump_factor: float = 4.0
     clutter_baseline_frames: int = 20
     clutter_hold_jump: float = 0.0
+    nis_jump_factor: float = 5.0
+    nis_jump_floor: float = 0.5
+    nis_jump_frames: int = 3
     fix_prior_weight: float = 0.04
     symmetric_rivals: bool = True
     filter_sigma_px: float | None = None
@@ -237,6 +252,10 @@ class ImageLoopParams:
             raise InputError("ImageLoopParams.update_rival_offset_px must be >= 0")
         if not self.inertia_walk_min >= 0:
             raise InputError("ImageLoopParams.inertia_walk_min must be >= 0")
+        if not (self.nis_jump_factor >= 0 and self.nis_jump_floor >= 0):
+            raise InputError("ImageLoopParams.nis_jump_factor and nis_jump_floor must be >= 0")
+        if int(self.nis_jump_frames) < 1:
+            raise InputError("ImageLoopParams.nis_jump_frames must be >= 1")
         if not self.clutter_hold_jump >= 0:
             raise InputError("ImageLoopParams.clutter_hold_jump must be >= 0")
         if not (self.clutter_jump_factor >= 0 and int(self.clutter_baseline_frames) >= 5):

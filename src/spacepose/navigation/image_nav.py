@@ -80,7 +80,17 @@ from .mekf import (
 )
 from .monitor import TrackMonitor, monitor_update, nis_verdict
 from .parallel_filters import ParallelFilters
-from .track_manager import Mode, ModeState, Quality, Reset, Update, cluttered, step
+from .track_manager import (
+    Mode,
+    ModeState,
+    Quality,
+    Reset,
+    Skip,
+    Update,
+    cluttered,
+    nis_jump,
+    step,
+)
 
 __all__ = [
     "CONFIRM",
@@ -171,6 +181,9 @@ class ImageNavigator(ParallelFilters):
         self.scores: list[float] = []  # the lead's last track scores (TrackResult)
         self._in_glint = False  # the last TRACK frame was cluttered (`_cluttered`)
         self._ratios: list[float] = []  # ratios of the track's last ordinary TRACK frames
+        self._nis: list[float] = []  # mean NIS of the track's last updated frames (`_nis_jump`)
+        self._nis_run = 0  # suspect frames in a row (`_nis_jump`)
+        self._prev_used = False  # the last frame was an update (or a suspect frame after one)
 
     # ---- the source -----------------------------------------------------------------------
     def __call__(self, k: int, geom: ServicerGeometry, state: FilterState | None):
@@ -210,6 +223,9 @@ class ImageNavigator(ParallelFilters):
         )
         self.modes.append((k, self.reported_mode))
         self._row = row if isinstance(action, Update) else None
+        self._prev_used = isinstance(action, Update) or (
+            isinstance(action, Skip) and action.reason == "nis_jump"
+        )
         self._t_return = time.perf_counter()
         return action
 
@@ -426,6 +442,12 @@ class ImageNavigator(ParallelFilters):
         if self.p.nis_innovations == "tracker" and len(a) >= self.mp.min_lines:
             self.assoc_nis.append(self._nis_epoch(a))
             nis_verdict(self.monitor, t, self.assoc_nis, self.p.monitor)
+        if self._nis_jump(a):
+            # the lines' errors jumped against their own recent level: biased lines (a glint's
+            # onset), not used; the divergence monitor above has seen them (a state error that
+            # persists is taken after nis_jump_frames, and said lost by the monitor)
+            self._coast_rivals(t, geom)
+            return Quality(frame="nis_jump", monitor_lost=self.monitor.lost), None
         switch, ambiguous = self._hypothesis_test(k, t, geom, det, res, frame)
         row["track_score"] = res.log_likelihood
         n = self.p.score_frames
@@ -463,6 +485,30 @@ class ImageNavigator(ParallelFilters):
             self._ratios = [*self._ratios, float(ratio)][-int(p.clutter_baseline_frames) :]
         return self._in_glint
 
+    def _nis_jump(self, a) -> bool:
+        """Whether this TRACK frame's associations `a` are suspect (`track_manager.nis_jump`,
+        ImageLoopParams.nis_jump_*): only right after an update (a coast or a gap grows the
+        state's error, and the frame after it must correct it), with at least min_lines lines
+        and no hypotheses open (their track scores need every frame). After nis_jump_frames
+        suspect frames in a row the NIS is taken as a state error: the frames are used until
+        one is back under the test. Only such ordinary frames join the baseline."""
+        p = self.p
+        if self.bank is not None or len(a) < self.mp.min_lines or not np.isfinite(a.mean_nis):
+            self._nis_run = 0
+            return False
+        nis = float(a.mean_nis)
+        base = float(np.median(self._nis[-10:])) if len(self._nis) >= 5 else None
+        high = nis_jump(nis, base, p.nis_jump_factor, p.nis_jump_floor)
+        if high and self._nis_run >= int(p.nis_jump_frames):
+            return False  # persistent: a state error, taken until the NIS is back down
+        if high and self._prev_used:
+            self._nis_run += 1
+            return True
+        if not high:
+            self._nis_run = 0
+            self._nis = [*self._nis, nis][-10:]
+        return False
+
     def _nis_epoch(self, a) -> tuple:
         """The NIS test's epoch of a frame's associations `a`: (lines, 0, summed NIS, scalars),
         the NIS at one frame's end-point noise (ImageLoopParams.frame_line_sigma_px: the white
@@ -492,6 +538,9 @@ class ImageNavigator(ParallelFilters):
         if m not in (Mode.TRACK, Mode.COAST):
             self._in_glint = False
             self._ratios = []
+        if isinstance(action, Reset) or m not in (Mode.TRACK, Mode.COAST):
+            self._nis = []
+            self._nis_run = 0
         if isinstance(action, Reset):
             self.monitor = self._new_monitor()
             self.acquired = True

@@ -54,6 +54,7 @@ __all__ = [
     "Skip",
     "Update",
     "cluttered",
+    "nis_jump",
     "step",
 ]
 
@@ -221,3 +222,20 @@ def cluttered(
     if was and hold > 0 and baseline is not None and ratio > hold * baseline:
         return True
     return bool(jump > 0 and baseline is not None and ratio > low and ratio > jump * baseline)
+
+
+def nis_jump(mean_nis: float, baseline: float | None, factor: float, floor: float) -> bool:
+    """Whether a TRACK frame whose lines' mean NIS at the prediction is `mean_nis` jumped: above
+    `floor` and above `factor` times the `baseline` (the median mean NIS of the track's recent
+    ordinary frames); factor 0 or no baseline = never. The line errors then jumped against their
+    own recent level while the prediction's covariance did not grow: biased lines (a glint's
+    onset, before the segment count calls it clutter) or a state error; the navigator tells
+    them apart by the duration (`ImageNavigator._nis_jump`: a state error persists). An
+    innovation-sequence test against the sequence's own statistics (Mehra & Peschon 1971,
+    "An innovations approach to fault detection and diagnosis in dynamic systems",
+    Automatica 7)."""
+    if factor <= 0 or baseline is None:
+        return False
+    if not (math.isfinite(mean_nis) and math.isfinite(baseline)):
+        return False
+    return bool(mean_nis > floor and mean_nis > factor * baseline)
