@@ -109,8 +109,9 @@ class ImageLoopParams:
         baseline, and the frames were used with their lines 1.6-2.3 px off.
     nis_jump_factor / nis_jump_floor / nis_jump_frames: in TRACK with no hypotheses open, a
         frame right after an update whose lines' mean NIS at the prediction is above the floor
-        and above the factor times the median of the track's last 10 updated frames is not
-        used (status "nis_jump", the filter coasts; the divergence monitor still sees it), at
+        and above the factor times the median of the track's last 10 ordinary frames is not
+        used (status "nis_jump", the filter coasts; with nis_innovations "tracker" the
+        divergence monitor still sees it), at
         most nis_jump_frames in a row: a jump that lasts longer is a state error, and the
         frames are used until one is back under the test (`track_manager.nis_jump`); factor 0
         = off. On

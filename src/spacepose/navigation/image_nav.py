@@ -181,7 +181,7 @@ class ImageNavigator(ParallelFilters):
         self.scores: list[float] = []  # the lead's last track scores (TrackResult)
         self._in_glint = False  # the last TRACK frame was cluttered (`_cluttered`)
         self._ratios: list[float] = []  # ratios of the track's last ordinary TRACK frames
-        self._nis: list[float] = []  # mean NIS of the track's last updated frames (`_nis_jump`)
+        self._nis: list[float] = []  # mean NIS of the track's last ordinary frames (`_nis_jump`)
         self._nis_run = 0  # suspect frames in a row (`_nis_jump`)
         self._prev_used = False  # the last frame was an update (or a suspect frame after one)
 
@@ -445,8 +445,8 @@ class ImageNavigator(ParallelFilters):
         if self._nis_jump(a):
             # the lines' errors jumped against their own recent level: biased lines (a glint's
             # onset), not used; the divergence monitor above has seen them (a state error that
-            # persists is taken after nis_jump_frames, and said lost by the monitor)
-            self._coast_rivals(t, geom)
+            # persists is taken after nis_jump_frames, and said lost by the monitor). No rival
+            # to coast: the test runs only without open hypotheses
             return Quality(frame="nis_jump", monitor_lost=self.monitor.lost), None
         switch, ambiguous = self._hypothesis_test(k, t, geom, det, res, frame)
         row["track_score"] = res.log_likelihood
