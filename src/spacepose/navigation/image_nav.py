@@ -92,6 +92,9 @@ from .track_manager import (
     step,
 )
 
+_NIS_BASELINE_FRAMES = 10  # ordinary frames whose median mean NIS is the jump test's baseline
+_NIS_BASELINE_MIN = 5  # fewer: no baseline yet, no jump test
+
 __all__ = [
     "CONFIRM",
     "ImageLoopParams",
@@ -497,7 +500,7 @@ class ImageNavigator(ParallelFilters):
             self._nis_run = 0
             return False
         nis = float(a.mean_nis)
-        base = float(np.median(self._nis[-10:])) if len(self._nis) >= 5 else None
+        base = float(np.median(self._nis)) if len(self._nis) >= _NIS_BASELINE_MIN else None
         high = nis_jump(nis, base, p.nis_jump_factor, p.nis_jump_floor)
         if high and self._nis_run >= int(p.nis_jump_frames):
             return False  # persistent: a state error, taken until the NIS is back down
@@ -506,7 +509,7 @@ class ImageNavigator(ParallelFilters):
             return True
         if not high:
             self._nis_run = 0
-            self._nis = [*self._nis, nis][-10:]
+            self._nis = [*self._nis, nis][-_NIS_BASELINE_FRAMES:]
         return False
 
     def _nis_epoch(self, a) -> tuple:
