@@ -260,10 +260,16 @@ def project_ideal(K, X_c) -> np.ndarray:
     """Ideal-pinhole pixels (..., 2) of camera points X_c (..., 3) (no distortion, no checks: the
     hot loops' projection; depths are floored at 1e-9 m). K: (3,3) intrinsics or a Camera."""
     K = _intrinsics(K)
+    fx, sk, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    x, y = X_c[..., 0], X_c[..., 1]
     z = np.maximum(X_c[..., 2], 1e-9)
-    u = K[0, 0] * X_c[..., 0] / z + K[0, 1] * X_c[..., 1] / z + K[0, 2]
-    v = K[1, 1] * X_c[..., 1] / z + K[1, 2]
-    return np.stack([u, v], axis=-1)
+    out = np.empty(X_c.shape[:-1] + (2,))
+    out[..., 0] = fx * x / z
+    if sk != 0.0:
+        out[..., 0] += sk * y / z
+    out[..., 0] += cx
+    out[..., 1] = fy * y / z + cy
+    return out
 
 
 def projection_jacobian(K, X_c) -> np.ndarray:

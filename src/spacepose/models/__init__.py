@@ -8,7 +8,13 @@ Frames and geometry of the bundled models: docs/models.md.
 """
 
 from .builtin import tango, tango_speed, write_bundled
-from .visibility import VisibleSegments, lit_edges, silhouette_offset, visible_segments
+from .visibility import (
+    VisibleSegments,
+    lit_edges,
+    silhouette_offset,
+    visible_segments,
+    visible_segments_recent,
+)
 from .wireframe import (
     BUNDLED_MODELS,
     MATERIALS,
@@ -36,6 +42,7 @@ __all__ = [
     "tango",
     "tango_speed",
     "visible_segments",
+    "visible_segments_recent",
     "wireframe_from_mesh",
     "write_bundled",
 ]

@@ -19,12 +19,14 @@ Antennae do not hide anything (they have no faces). Faces seen exactly edge-on c
 from __future__ import annotations
 
 import weakref
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..camera import Camera, load_camera
 from ..errors import InputError, as_array
+from ..rotations import cross
 from .wireframe import Wireframe
 
 _T_TOL = 1e-6  # an occluder must be nearer than (1 - _T_TOL) * distance to the sample
@@ -71,7 +73,7 @@ def silhouette_offset(p1_c, p2_c, radius, fx: float | None = None, min_px: float
     r fx / z of the middle is under min_px pixels (too thin to show two lines)."""
     p1_c, p2_c = np.asarray(p1_c, float), np.asarray(p2_c, float)
     mid = 0.5 * (p1_c + p2_c)
-    o = np.cross(p2_c - p1_c, mid)
+    o = cross(p2_c - p1_c, mid)
     o /= np.maximum(np.linalg.norm(o, axis=-1, keepdims=True), 1e-12)
     r = np.asarray(radius, float)
     if min_px > 0:
@@ -118,10 +120,10 @@ class _Scene:
             tri_idx = tri_idx[front[owner]]
         tri = model.vertices[tri_idx] @ R.T + t  # (T,3,3)
         v0, v1, v2 = tri[:, 0], tri[:, 1], tri[:, 2]
-        self.c12 = np.cross(v1, v2)  # sign of P . (v1 x v2) ~ barycentric weight of v0
-        self.c20 = np.cross(v2, v0)
-        self.c01 = np.cross(v0, v1)
-        self.n = np.cross(v1 - v0, v2 - v0)
+        self.c12 = cross(v1, v2)  # sign of P . (v1 x v2) ~ barycentric weight of v0
+        self.c20 = cross(v2, v0)
+        self.c01 = cross(v0, v1)
+        self.n = cross(v1 - v0, v2 - v0)
         self.d0 = np.einsum("ij,ij->i", self.n, v0)
         self.stack = np.vstack([self.c12, self.c20, self.c01, self.n]).T  # (3, 4T)
         self.nt = len(tri)
@@ -299,6 +301,30 @@ def visible_segments(
         uv2=uv2[keep],
         fraction=fraction[keep],
     )
+
+
+_RECENT: OrderedDict = OrderedDict()
+_RECENT_SIZE = 32
+
+
+def visible_segments_recent(model: Wireframe, R_c_t, t_c, camera: Camera) -> VisibleSegments:
+    """`visible_segments(model, R_c_t, t_c, camera)` (default options), remembered for the last
+    32 poses: a pose search scores, fits and verifies the same pose several times. The result's
+    arrays are read-only (shared between callers)."""
+    R = np.ascontiguousarray(R_c_t, float)
+    t = np.ascontiguousarray(t_c, float)
+    key = (id(model), id(camera), R.tobytes(), t.tobytes())
+    hit = _RECENT.get(key)
+    if hit is not None and hit[0] is model and hit[1] is camera:
+        _RECENT.move_to_end(key)
+        return hit[2]
+    vis = visible_segments(model, R, t, camera)
+    for a in (vis.edge_index, vis.p1_c, vis.p2_c, vis.uv1, vis.uv2, vis.fraction):
+        a.flags.writeable = False
+    _RECENT[key] = (model, camera, vis)
+    while len(_RECENT) > _RECENT_SIZE:
+        _RECENT.popitem(last=False)
+    return vis
 
 
 def lit_edges(model: Wireframe, R_c_t, t_c, sun_t, edge_index, mid_c) -> np.ndarray:

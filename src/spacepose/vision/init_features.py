@@ -6,7 +6,7 @@ texture-aware) of a projected target."""
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -103,6 +103,11 @@ class _ImageData:
     gray: np.ndarray | None = None  # smoothed (rectified) image, crop frame
     roi_compact: bool = True  # the ROI isolates the target (no clutter-filled frame)
     beta: float = 1.0  # F-beta of inlier fraction and coverage for this image
+    table: np.ndarray | None = field(default=None, repr=False)  # truncated_table(dt, tau)
+
+    def __post_init__(self):
+        if self.table is None:
+            self.table = truncated_table(self.dt, self.tau)
 
 
 def _angle_bin(dx, dy, bins: int):
@@ -163,22 +168,47 @@ def _beta(segments: Segments, params: InitParams) -> float:
     return float(params.coverage_beta)
 
 
-def _dt_lookup(img: _ImageData, uv: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Truncated oriented chamfer distances at pixels uv (..., 2) with orientation bins b (...)."""
-    u = np.rint(uv[..., 0]).astype(np.int64) - img.crop[0]
-    v = np.rint(uv[..., 1]).astype(np.int64) - img.crop[1]
-    nb, ch, cw = img.dt.shape
-    inside = (u >= 0) & (u < cw) & (v >= 0) & (v < ch)
+def truncated_table(dt: np.ndarray, tau: float) -> np.ndarray:
+    """The oriented distance transforms dt (B, h, w) truncated at tau, with a 1-pixel border
+    of tau around each bin (B, h + 2, w + 2) float32: `_dt_lookup` clips its indices into the
+    border, so a pixel outside the crop reads tau without a test."""
+    nb, ch, cw = dt.shape
+    tab = np.full((nb, ch + 2, cw + 2), np.float32(tau), np.float32)
+    np.minimum(dt, np.float32(tau), out=tab[:, 1:-1, 1:-1])
+    return tab
+
+
+def _dt_lookup(img, uv: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Truncated oriented chamfer distances (float32) at pixels uv (..., 2) with orientation bins
+    b (...); `img` has crop, tau and table (`truncated_table`)."""
+    tab = img.table
+    nb, ph, pw = tab.shape
+    u = np.rint(uv[..., 0]).astype(np.int64)
+    u -= img.crop[0] - 1
+    v = np.rint(uv[..., 1]).astype(np.int64)
+    v -= img.crop[1] - 1
+    np.clip(u, 0, pw - 1, out=u)
+    np.clip(v, 0, ph - 1, out=v)
     # one flat gather with clipped indices (faster than boolean-mask fancy indexing)
-    flat = (np.clip(b, 0, nb - 1) * ch + np.clip(v, 0, ch - 1)) * cw + np.clip(u, 0, cw - 1)
-    val = np.where(inside, img.dt.reshape(-1).take(flat), np.float32(img.tau))
-    return np.minimum(val, img.tau)
+    v += np.clip(b, 0, nb - 1) * ph
+    v *= pw
+    v += u
+    return tab.reshape(-1).take(v)
 
 
 def _silhouette_offsets(E1, E2, radius, fx, min_px: float = 1.5):
     """Camera-frame offsets (..., E, 3) from a thick edge's axis to its silhouette lines
     (`models.silhouette_offset`); zero where the half-width is under `min_px` pixels."""
     return silhouette_offset(E1, E2, radius, fx, min_px)
+
+
+def _transform(X: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Points X (P, 3) under H poses: (H, P, 3) = R[h] X[p] + t[h], as one matrix product
+    (the same three products and sums per element as a stacked matmul, much faster)."""
+    H = len(R)
+    Y = X @ R.transpose(2, 0, 1).reshape(3, 3 * H)  # (P, 3H): M[j, 3h + i] = R[h, i, j]
+    Y += t.reshape(1, 3 * H)
+    return Y.reshape(len(X), H, 3).transpose(1, 0, 2)  # a view, (H, P, 3)
 
 
 def _cheap_scores(ms: _ModelSamples, img: _ImageData, R: np.ndarray, t: np.ndarray, chunk=1500):
@@ -188,21 +218,20 @@ def _cheap_scores(ms: _ModelSamples, img: _ImageData, R: np.ndarray, t: np.ndarr
     for a in range(0, H, chunk):
         Rc, tc = R[a : a + chunk], t[a : a + chunk]
         vis = _edge_visible(ms, Rc, tc)  # (h, E)
-        RT = np.swapaxes(Rc, 1, 2)
-        Xc = np.matmul(ms.X[None], RT) + tc[:, None, :]
-        E1 = np.matmul(ms.e1[None], RT) + tc[:, None, :]
-        E2 = np.matmul(ms.e2[None], RT) + tc[:, None, :]
+        Xc = _transform(ms.X, Rc, tc)
+        E1 = _transform(ms.e1, Rc, tc)
+        E2 = _transform(ms.e2, Rc, tc)
         thick = ms.sign != 0
-        if thick.any():
-            off = _silhouette_offsets(E1, E2, ms.radius, img.K[0, 0])  # (h, E, 3)
-            et = ms.edge[thick]
-            Xc[:, thick] += ms.sign[thick][None, :, None] * off[:, et]
+        if thick.any():  # the thick edges' offsets only
+            te, inv = np.unique(ms.edge[thick], return_inverse=True)
+            off = _silhouette_offsets(E1[:, te], E2[:, te], ms.radius[te], img.K[0, 0])
+            Xc[:, thick] += ms.sign[thick][None, :, None] * off[:, inv]
         uv = project_ideal(img.K, Xc)
         e1 = project_ideal(img.K, E1)
         e2 = project_ideal(img.K, E2)
         de = e2 - e1
         eb = _angle_bin(de[..., 0], de[..., 1], img.bins)  # (h, E)
-        b = np.take_along_axis(eb, np.broadcast_to(ms.edge, (len(Rc), len(ms.edge))), axis=1)
+        b = eb[:, ms.edge]
         d = _dt_lookup(img, uv, b) / img.tau
         wv = vis[:, ms.edge] * ms.w[None, :]
         wsum = wv.sum(axis=1)
@@ -226,15 +255,19 @@ def _coverage_lite(ms: _ModelSamples, img: _ImageData, R, t, tol: float, chunk: 
     for a in range(0, H, chunk):
         Rc, tc = R[a : a + chunk], t[a : a + chunk]
         vis = _edge_visible(ms, Rc, tc)  # (h, E)
-        RT = np.swapaxes(Rc, 1, 2)
-        e1 = project_ideal(img.K, np.matmul(ms.e1[None], RT) + tc[:, None, :])  # (h, E, 2)
-        e2 = project_ideal(img.K, np.matmul(ms.e2[None], RT) + tc[:, None, :])
-        d = e2 - e1
-        L2 = np.maximum((d**2).sum(-1), 1e-12)  # (h, E)
-        rel = pts[None, :, None, :] - e1[:, None, :, :]  # (h, M, E, 2)
-        sp = np.clip((rel * d[:, None]).sum(-1) / L2[:, None], 0.0, 1.0)
-        dist2 = ((rel - sp[..., None] * d[:, None]) ** 2).sum(-1)  # (h, M, E)
-        dist2 = np.where(vis[:, None, :], dist2, np.inf)
+        e1 = project_ideal(img.K, _transform(ms.e1, Rc, tc))  # (h, E, 2)
+        e2 = project_ideal(img.K, _transform(ms.e2, Rc, tc))
+        dx, dy = e2[..., 0] - e1[..., 0], e2[..., 1] - e1[..., 1]  # (h, E)
+        L2 = np.maximum(dx * dx + dy * dy, 1e-12)
+        # point-to-segment distances, per component: (h, M, E)
+        rx = pts[None, :, 0, None] - e1[:, None, :, 0]
+        ry = pts[None, :, 1, None] - e1[:, None, :, 1]
+        sp = (rx * dx[:, None] + ry * dy[:, None]) / L2[:, None]
+        np.clip(sp, 0.0, 1.0, out=sp)
+        rx -= sp * dx[:, None]
+        ry -= sp * dy[:, None]
+        dist2 = rx * rx + ry * ry
+        dist2[np.broadcast_to(~vis[:, None, :], dist2.shape)] = np.inf
         ok = dist2.min(axis=2) < tol * tol
         # only detected segments near the projected target count (clutter elsewhere, e.g. on
         # the Earth, says nothing about this pose)
@@ -258,13 +291,15 @@ def _in_roi(img: _ImageData, pts: np.ndarray) -> np.ndarray:
 
 def _segments_2d_distance(pts, pdir, s1, s2, ext=0.0):
     """Distance (M, S) of points to 2D segments (S,2)-(S,2), and |cos| of the direction angle."""
-    d = s2 - s1
-    L2 = np.maximum((d**2).sum(-1), 1e-12)
-    rel = pts[:, None, :] - s1[None, :, :]
-    s = np.clip((rel * d[None]).sum(-1) / L2[None], -ext, 1.0 + ext)
-    closest = s1[None] + s[..., None] * d[None]
-    dist = np.linalg.norm(pts[:, None, :] - closest, axis=-1)
-    cosang = np.abs((pdir[:, None, :] * d[None]).sum(-1)) / np.sqrt(L2)[None]
+    dx, dy = s2[:, 0] - s1[:, 0], s2[:, 1] - s1[:, 1]
+    L2 = np.maximum(dx * dx + dy * dy, 1e-12)
+    px, py = pts[:, 0:1], pts[:, 1:2]
+    rx, ry = px - s1[:, 0], py - s1[:, 1]  # (M, S)
+    s = np.clip((rx * dx + ry * dy) / L2, -ext, 1.0 + ext)
+    ex = px - (s1[:, 0] + s * dx)
+    ey = py - (s1[:, 1] + s * dy)
+    dist = np.sqrt(ex * ex + ey * ey)
+    cosang = np.abs(pdir[:, 0:1] * dx + pdir[:, 1:2] * dy) / np.sqrt(L2)
     return dist, cosang
 
 

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from ..camera import line_pose_jacobian, project_ideal
-from ..models import visible_segments
+from ..models import visible_segments_recent
 from ..rotations import quat_from_dcm, rot_exp
 from .groups import orderings
 from .init_features import (
@@ -98,7 +98,7 @@ def _visible_samples(model, R, t, camera, spacing_px, antenna_weight: float = 1.
     """Visible model edge samples for pose (R, t): target-frame points (P,3), edge directions in
     the target frame (P,3) and weights (P,) (metres of edge, times `antenna_weight` on thin
     parts), plus the visible lines (camera frame end-points)."""
-    vis = visible_segments(model, R, t, camera)
+    vis = visible_segments_recent(model, R, t, camera)
     if len(vis) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), vis
     q1, q2 = vis.p1_c, vis.p2_c

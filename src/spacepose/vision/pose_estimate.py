@@ -5,6 +5,7 @@ dictionary of docs/conventions.md)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -49,9 +50,12 @@ class PoseCandidate:
     dark_where_lit: float = float("nan")
     silhouette_ok: bool = True
 
-    @property
+    @cached_property
     def R_c_t(self) -> np.ndarray:
-        return dcm_from_quat(self.q_c_t)
+        """Rotation matrix of q_c_t (computed once, read-only)."""
+        R = dcm_from_quat(self.q_c_t)
+        R.flags.writeable = False
+        return R
 
 
 COVARIANCE_CONVENTION = (
@@ -114,9 +118,12 @@ class PoseEstimate:
     covariance: np.ndarray | None = field(default=None, repr=False)
     alternatives: tuple = ()
 
-    @property
+    @cached_property
     def R_c_t(self) -> np.ndarray:
-        return dcm_from_quat(self.q_c_t)
+        """Rotation matrix of q_c_t (computed once, read-only)."""
+        R = dcm_from_quat(self.q_c_t)
+        R.flags.writeable = False
+        return R
 
     def to_dict(self) -> dict:
         """Pose-file dictionary (docs/conventions.md): the pose, its confidence and 6x6

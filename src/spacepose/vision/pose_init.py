@@ -58,6 +58,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..camera import Camera, project_ideal
 from ..errors import InputError, NoPoseFound
@@ -415,12 +416,14 @@ def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams,
     out: list[PoseCandidate] = list(done)
 
     def known(R, t, tol_deg=3.0, tol_t=0.02):
-        return any(
-            (lambda d: d[0] < np.deg2rad(tol_deg) and d[1] < tol_t)(
-                _pose_distance(R, t, c.R_c_t, c.t_c)
-            )
-            for c in out
-        )
+        """Whether a candidate of `out` is within tol_deg and tol_t (of the range) of (R, t)."""
+        if not out:
+            return False
+        Rs = np.stack([c.R_c_t for c in out])
+        ts = np.stack([c.t_c for c in out])
+        cos = (np.einsum("ij,kij->k", R, Rs) - 1.0) / 2.0  # trace(R Rk^T)
+        near_t = np.linalg.norm(ts - t, axis=1) < tol_t * max(float(np.linalg.norm(t)), 1e-9)
+        return bool(np.any(near_t & (cos > np.cos(np.deg2rad(tol_deg)))))
 
     def add(R, t, kind, source):
         if known(R, t):
@@ -500,6 +503,14 @@ def initialize_pose(
         raise InputError(f"model must be a Wireframe, got {type(model).__name__}")
     img = load_image(image)
     check_image_size(img, camera)
+    # BLAS on one thread: the search's matrix products are small and many, and OpenBLAS's
+    # threads spin between them (measured: twice the CPU time of the products on 2 cores)
+    with threadpool_limits(1):
+        return _initialize_with_retry(img, camera, model, params, t_start)
+
+
+def _initialize_with_retry(img, camera, model, params: InitParams, t_start: float):
+    """`_initialize_on`, and with `dark_background` again on the dark-end stretched image."""
     try:
         return _initialize_on(img, camera, model, params, t_start)
     except NoPoseFound as exc:

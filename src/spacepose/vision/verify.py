@@ -47,7 +47,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..camera import Camera, line_pose_jacobian, project_ideal
-from ..models import Wireframe, lit_edges, silhouette_offset, visible_segments
+from ..models import Wireframe, lit_edges, silhouette_offset, visible_segments_recent
 from ..rotations import rot_exp
 
 __all__ = [
@@ -261,7 +261,7 @@ def _samples(
     Sun direction `sun_t` (target axes) each sample is flagged `lit` when one of its edge's
     faces is both towards the camera and towards the Sun (a thin part: when the Sun is not
     behind it, within 60 deg of the line of sight)."""
-    vis = visible_segments(model, R, t, camera)
+    vis = visible_segments_recent(model, R, t, camera)
     if len(vis) == 0:
         z = np.zeros((0, 3))
         return _Samples(z, z, np.zeros(0), np.zeros(0, bool), np.zeros(0, bool))

@@ -6,7 +6,7 @@ chamfer fit and segment coverage, then a coarse-to-fine local chamfer descent.""
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,6 +23,7 @@ from .init_features import (
     _edge_visible,
     _f_beta,
     _model_samples,
+    truncated_table,
 )
 from .init_params import InitParams
 from .init_refine import score_pose
@@ -100,6 +101,11 @@ class _DenseChamfer:
     dt: np.ndarray
     bins: int
     tau: float
+    table: np.ndarray | None = field(default=None, repr=False)  # truncated_table(dt, tau)
+
+    def __post_init__(self):
+        if self.table is None:
+            object.__setattr__(self, "table", truncated_table(self.dt, self.tau))
 
 
 @dataclass(frozen=True)
