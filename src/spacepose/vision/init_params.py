@@ -97,6 +97,11 @@ class InitParams:
         the segment coverage (two-sided);
     n_view_refine: distinct poses of that ranking refined (local chamfer descent) and verified;
     view_symmetric: their symmetric alternatives (model symmetries, mirror flip) too.
+    n_silhouette_refine: with space behind the target (dark_background, or the image's border
+        band dark: `silhouette_scan.border_dark`) the best distinct poses of the silhouette
+        scan (`vision.silhouette_scan`) join those refined and verified (0: off, the default:
+        measured, it puts a right pose first in 7-10 % more images but answers 1 more in 180,
+        the flips it brings along refuse the rest, for 0.1-0.4 s more; docs/pose_init.md).
     view_min_margin: a new answer that the fallback brings must not trail any other candidate
         that is a different answer on the edges where they differ: its margin over each is at
         least this (`_fallback_accepted`; -1: no such test).
@@ -181,6 +186,7 @@ class InitParams:
     view_candidate_depth_factors: tuple[float, ...] = (0.85, 1.0, 1.15)
     view_scan_keep: int = 300
     view_symmetric: bool = True
+    n_silhouette_refine: int = 0
     view_min_margin: float = 0.0
     n_view_refine: int = 6
     view_fallback_below: float = 0.0

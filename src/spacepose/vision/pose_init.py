@@ -98,6 +98,7 @@ from .init_refine import (
 )
 from .pose_estimate import PoseCandidate, PoseEstimate, _pose_distance
 from .silhouette import bright_region, dark_where_lit, unexplained_bright
+from .silhouette_scan import border_dark
 from .verify import (
     EdgeEvidence,
     _sample_evidence,
@@ -337,7 +338,12 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
             # the feature groups gave no answer (it would be refused): search the view sphere
             t_v = time.perf_counter()
             first = cands[0] if cands else None
-            view = _view_scan_candidates(model, camera, segments, imd, ev, feats, cands, params)
+            dark_sky = params.n_silhouette_refine > 0 and (
+                params.dark_background or border_dark(img)
+            )
+            view = _view_scan_candidates(
+                model, camera, segments, imd, ev, feats, cands, params, dark_sky
+            )
             if view:
                 pool = _verify_candidates(model, camera, imd, ev, view, feats, params, cands)
                 if bright is not None:

@@ -28,6 +28,7 @@ from .init_features import (
 from .init_params import InitParams
 from .init_refine import score_pose
 from .pose_estimate import _pose_distance
+from .silhouette_scan import silhouette_poses, target_mask
 
 _VIEW_ROTATIONS: dict = {}
 
@@ -182,11 +183,15 @@ def _scan_centres(segments: Segments, K, feats, cands, params: InitParams):
     return out, size
 
 
-def _view_scan_candidates(model, camera, segments, imd, ev, feats, cands, params: InitParams):
+def _view_scan_candidates(
+    model, camera, segments, imd, ev, feats, cands, params: InitParams, dark_sky: bool = False
+):
     """Candidates from a scan of the view sphere over target centres and depths (coarse
     level: few model samples, a wide chamfer truncation; `_scan_costs`), two-sided re-ranking
     (oriented chamfer and segment coverage), then a coarse-to-fine local chamfer descent of
-    the best few; the dense refinement and the verification follow in `_verify_candidates`."""
+    the best few; the dense refinement and the verification follow in `_verify_candidates`.
+    With `dark_sky` (space behind the target) the best `n_silhouette_refine` poses of the
+    silhouette scan (`silhouette_scan`) are descended and verified too."""
     scale = imd.scale
     zlo = params.range_m[0] * (1.0 - params.range_slack)
     zhi = params.range_m[1] * (1.0 + params.range_slack)
@@ -240,6 +245,12 @@ def _view_scan_candidates(model, camera, segments, imd, ev, feats, cands, params
             picked.append((Rk[k], tk[k]))
         if len(picked) >= params.n_view_refine:
             break
+    if dark_sky and params.n_silhouette_refine > 0:
+        sm = target_mask(segments.debug["smooth"])
+        if sm is not None:
+            n_sil = params.n_silhouette_refine
+            sil = silhouette_poses(sm, K, model, tpl.R, feats.centroid_m, n_sil)
+            picked += [(Rq, tq) for Rq, tq, _ in sil if zlo <= tq[2] <= zhi]
     if params.view_symmetric and feats.symmetries:
         # the near-symmetric body matches its flips about as well: try them too
         c_t = feats.symmetry_centre_m
