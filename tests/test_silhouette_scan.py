@@ -108,3 +108,15 @@ def test_the_fallback_takes_silhouette_poses_against_a_dark_sky_only(tango_frame
     except NoPoseFound:
         pass
     assert calls == []
+
+
+def test_bad_images_are_named():
+    import pytest
+
+    from spacepose.errors import InputError
+
+    for bad in (np.zeros((5, 5), np.uint8), np.zeros((100, 100, 3), np.uint8)):
+        with pytest.raises(InputError, match="grayscale image"):
+            border_dark(bad)
+        with pytest.raises(InputError, match="grayscale image"):
+            target_mask(bad)

@@ -203,8 +203,9 @@ def _silhouette_offsets(E1, E2, radius, fx, min_px: float = 1.5):
 
 
 def _transform(X: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Points X (P, 3) under H poses: (H, P, 3) = R[h] X[p] + t[h], as one matrix product
-    (the same three products and sums per element as a stacked matmul, much faster)."""
+    """Points X (P, 3) under H poses: (H, P, 3) = R[h] X[p] + t[h], as one (P, 3) x (3, 3H)
+    matrix product (the same three products and two sums per element as a stacked matmul, to
+    the rounding of the BLAS kernel; 7x faster for 729 poses of 266 points)."""
     H = len(R)
     Y = X @ R.transpose(2, 0, 1).reshape(3, 3 * H)  # (P, 3H): M[j, 3h + i] = R[h, i, j]
     Y += t.reshape(1, 3 * H)

@@ -96,7 +96,8 @@ class PoseEstimate:
     distinct other refined candidate (or None); candidates: all refined candidates, best first;
     timings: seconds spent in image_processing (edges + groups), hypotheses (PnP + cheap
     scoring) and refinement (+ final scoring); segments: the detections (overlays/debugging);
-    group_counts: image groups per kind.
+    group_counts: image groups per kind. R_c_t (property) is computed once and read-only
+    (copy it to modify it).
     """
 
     q_c_t: np.ndarray

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..errors import InputError
 from ..models import Wireframe
 
 __all__ = ["SilhouetteMask", "border_dark", "silhouette_poses", "target_mask"]
@@ -51,6 +52,16 @@ class SilhouetteMask:
     canvas: np.ndarray
 
 
+def _gray(gray, blur_px: float = 2.0) -> np.ndarray:
+    """The image blurred by `blur_px` (float32); InputError unless 2-D and >= 17 px a side."""
+    g = np.asarray(gray)
+    if g.ndim != 2 or min(g.shape) < 2 * _BAND + 1:
+        raise InputError(
+            f"a grayscale image of at least {2 * _BAND + 1} px a side is needed, got {g.shape}"
+        )
+    return cv2.GaussianBlur(g.astype(np.float32), (0, 0), blur_px)
+
+
 def _band(g: np.ndarray) -> np.ndarray:
     b = _BAND
     parts = (g[:b], g[-b:], g[b:-b, :b], g[b:-b, -b:])
@@ -63,8 +74,7 @@ def border_dark(gray: np.ndarray, fraction: float = 0.95, dn: float = 8.0) -> bo
     black-sky render >= 99.7 %, 4 of 140 renders over the Earth >= 95 % (its night side, or
     the Earth outside the frame), the dark lightbox photograph 99.8 %, two photographs over the
     Earth 19-25 %."""
-    g = cv2.GaussianBlur(np.asarray(gray, np.float32), (0, 0), 2.0)
-    band = _band(g)
+    band = _band(_gray(gray))
     return bool(np.mean(band <= np.percentile(band, 5) + dn) >= fraction)
 
 
@@ -80,8 +90,9 @@ def target_mask(
     min_area_px: float = 200.0,
 ) -> SilhouetteMask | None:  # fmt: skip
     """The target's mask against a dark sky (module docstring), None when no region of at
-    least `min_area_px` pixels stands above the sky."""
-    g = cv2.GaussianBlur(np.asarray(gray, np.float32), (0, 0), blur_px)
+    least `min_area_px` pixels stands above the sky. InputError for an image that is not 2-D
+    or under 17 px a side."""
+    g = _gray(gray, blur_px)
     band = _band(g)
     sky = float(np.median(band))
     noise = 1.4826 * float(np.median(np.abs(band - sky)))
