@@ -128,8 +128,23 @@ class _Scene:
         self.stack = np.vstack([self.c12, self.c20, self.c01, self.n]).T  # (3, 4T)
         self.nt = len(tri)
         self.camera = camera
+        self.K = camera.K
+        self.distorted = camera.has_distortion
         self.near = near
         self.bounds = _normalized_bounds(camera)
+        self.u_max, self.v_max = camera.width - 0.5, camera.height - 0.5
+
+    def _pixels(self, P: np.ndarray) -> np.ndarray:
+        """`Camera.project` of points known to be in front of the camera (no checks)."""
+        x = P[:, 0] / P[:, 2]
+        y = P[:, 1] / P[:, 2]
+        if self.distorted:
+            x, y = self.camera._distort(x, y)
+        K = self.K
+        uv = np.empty((len(P), 2))
+        uv[:, 0] = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+        uv[:, 1] = K[1, 1] * y + K[1, 2]
+        return uv
 
     def occluded(self, P: np.ndarray) -> np.ndarray:
         """(N,) True where a face crosses the open segment camera centre -> P (P: (N,3))."""
@@ -138,7 +153,8 @@ class _Scene:
         m = P @ self.stack  # (N, 4T)
         T = self.nt
         a, b, c, dp = m[:, :T], m[:, T : 2 * T], m[:, 2 * T : 3 * T], m[:, 3 * T :]
-        inside = ((a >= 0) & (b >= 0) & (c >= 0)) | ((a <= 0) & (b <= 0) & (c <= 0))
+        # all three of one sign (NaN: neither)
+        inside = (np.minimum(np.minimum(a, b), c) >= 0) | (np.maximum(np.maximum(a, b), c) <= 0)
         # ray X = s P meets the plane n.X = d0 at s = d0 / (n.P); occluder if 0 < s < 1 - tol
         d0 = self.d0
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -159,8 +175,13 @@ class _Scene:
         ok &= (x >= b[0]) & (x <= b[1]) & (y >= b[2]) & (y <= b[3])
         idx = np.flatnonzero(ok)
         if len(idx):
-            uvk = self.camera.project(P[idx])
-            inside = self.camera.in_image(uvk)
+            uvk = self._pixels(P[idx])
+            inside = (
+                (uvk[:, 0] >= -0.5)
+                & (uvk[:, 0] <= self.u_max)
+                & (uvk[:, 1] >= -0.5)
+                & (uvk[:, 1] <= self.v_max)
+            )  # Camera.in_image
             idx = idx[inside]
             uvk = uvk[inside]
             if len(idx):
