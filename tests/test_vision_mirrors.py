@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from spacepose.camera import load_camera, project_ideal
-from spacepose.errors import InputError, NoPoseFound
+from spacepose.errors import AmbiguousPose, InputError, NoPoseFound
 from spacepose.models import load_mesh, load_wireframe
 from spacepose.render import RenderSettings, render
 from spacepose.render.realism import Realism, realistic_image
@@ -170,3 +170,40 @@ def test_bus_flip_rivals_refuse_a_confident_flip(bus_flip_image):
         assert "confidence" in str(exc)
         return
     assert _angle_deg(est.R_c_t, R_true) < 10.0
+
+
+def test_a_flip_that_ties_is_an_ambiguous_pair_with_the_truth_in_it(bus_flip_image):
+    """The refusal of that image is an AmbiguousPose: the best pose and the bus flip 176 deg
+    away score alike, every other pose is excluded, and the truth is one of the two."""
+    img, cam, R_true, t_true = bus_flip_image
+    model = load_wireframe("tango-speed")
+    with pytest.raises(AmbiguousPose) as info:
+        initialize_pose(img, cam, model, InitParams())
+    hyp = info.value.hypotheses
+    assert len(hyp) == 2 and hyp[1]["flip"] and hyp[1]["rotation_from_answer_deg"] > 120
+    errs = [_angle_deg(dcm_from_quat(np.array(h["q_c_t"])), R_true) for h in hyp]
+    assert min(errs) < 10.0 and max(errs) > 120.0
+    near = [np.linalg.norm(np.array(h["t_c_m"]) - t_true) / np.linalg.norm(t_true) for h in hyp]
+    assert min(near) < 0.05
+    assert "ambiguous" in str(info.value) and "against any other pose" in str(info.value)
+
+
+def test_cli_writes_the_two_hypotheses_of_an_ambiguous_image(bus_flip_image, tmp_path):
+    """`spacepose init --out` on that image: exit 1 (no single pose), the pose file says
+    "ambiguous" and holds the two hypotheses."""
+    import json
+
+    import cv2
+    from typer.testing import CliRunner
+
+    from spacepose.cli import app
+
+    img, _, _, _ = bus_flip_image
+    path = tmp_path / "flip.png"
+    cv2.imwrite(str(path), img)
+    out = tmp_path / "pose.json"
+    res = CliRunner().invoke(app, ["init", str(path), "--model", "tango-speed", "--out", str(out)])
+    assert res.exit_code == 1
+    doc = json.loads(out.read_text())
+    assert doc["status"] == "ambiguous" and len(doc["hypotheses"]) == 2
+    assert all(len(h["q_c_t"]) == 4 and len(h["t_c_m"]) == 3 for h in doc["hypotheses"])

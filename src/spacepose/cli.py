@@ -18,7 +18,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from typer.core import TyperGroup
 
-from .errors import FilterDiverged, NoPoseFound, SpaceposeError
+from .errors import AmbiguousPose, FilterDiverged, NoPoseFound, SpaceposeError
 from .io_atomic import COMMITTED
 from .validation import (
     check_number,
@@ -480,6 +480,16 @@ def init_cmd(
             check_output_dir(debug, "--debug")
         cam, mdl = load_camera(camera), load_wireframe(model)
         est = initialize_pose(str(image), cam, mdl, InitParams(dark_background=dark_background))
+    except AmbiguousPose as exc:  # no pose, but two: written for a filter to start from both
+        typer.echo(f"no single pose: {' '.join(str(exc).split())}", err=True)
+        if out is not None:
+            doc = {"status": "ambiguous", "reason": str(exc), "hypotheses": list(exc.hypotheses)}
+            out.parent.mkdir(parents=True, exist_ok=True)
+            write_text_atomic(out, json.dumps(doc, indent=2))
+            typer.echo(f"hypotheses: {out}", err=True)
+        if debug is not None:
+            write_debug(None)
+        raise typer.Exit(1) from exc
     except NoPoseFound as exc:
         typer.echo(f"no pose found: {' '.join(str(exc).split())}", err=True)
         if debug is not None:
@@ -539,7 +549,8 @@ def init_eval_cmd(
             speed = "-" if b["mean_speed_score"] is None else f"{b['mean_speed_score']:.4f}"
             typer.echo(
                 f"{key}: success {b['n_success']}/{b['n_labelled']}, answered {b['n_found']}, "
-                f"precision {prec}, mean SPEED+ score {speed}, median runtime "
+                f"precision {prec}, ambiguous {b['n_ambiguous']} (the truth one of the two in "
+                f"{b['n_ambiguous_truth_among']}), mean SPEED+ score {speed}, median runtime "
                 f"{b['median_runtime_s']:.2f} s"
             )
     typer.echo(f"results: {res.csv_path}\nreport: {res.markdown_path}")

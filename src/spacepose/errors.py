@@ -26,6 +26,17 @@ class NoPoseFound(SpaceposeError):
     """Pose initialization could not produce a trustworthy pose; the message says why."""
 
 
+class AmbiguousPose(NoPoseFound):
+    """No single pose, but the image narrows it to two: the best pose and its flip score
+    alike, while every other pose is confidently excluded. `hypotheses`: the two, best
+    first, as pose-file dictionaries (q_c_t, t_c_m, scores). A NoPoseFound, so callers that
+    need one pose treat it as "no pose"; a filter can start from both (parallel hypotheses)."""
+
+    def __init__(self, message: str, hypotheses: tuple = ()):
+        super().__init__(message)
+        self.hypotheses = tuple(hypotheses)
+
+
 def as_array(value, shape: tuple[int | None, ...], name: str) -> np.ndarray:
     """Return `value` as a float64 array of `shape` (None = any length), all finite.
 

@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from ..camera import Camera, load_camera
-from ..errors import InputError, NoPoseFound, as_array
+from ..errors import AmbiguousPose, InputError, NoPoseFound, as_array
 from ..io_atomic import staged_dir
 from ..models import Wireframe, load_wireframe, visible_segments
 from ..render.labels import pose_from_speed_label as pose_from_speed
@@ -88,6 +88,8 @@ class ImageResult:
     score: float | None = None
     hypotheses_tried: int | None = None
     timings: dict = field(default_factory=dict)
+    ambiguous: bool = False  # no pose, but two (the best and its flip): AmbiguousPose
+    truth_among: bool | None = None  # ambiguous and one of the two within the success tolerance
 
 
 @dataclass(frozen=True)
@@ -307,8 +309,17 @@ def evaluate_image(image_path, camera, model, label=None, params=InitParams()):
     t0 = time.perf_counter()
     est = None
     reason = ""
+    kw_amb = {}
     try:
         est = initialize_pose(img, camera, model, params)
+    except AmbiguousPose as exc:
+        reason = str(exc)
+        kw_amb: dict = {"ambiguous": True}
+        if q_true is not None:
+            kw_amb["truth_among"] = any(
+                _errors(np.asarray(h["q_c_t"]), np.asarray(h["t_c_m"]), q_true, t_true)[5]
+                for h in exc.hypotheses
+            )
     except NoPoseFound as exc:
         reason = str(exc)
     runtime = time.perf_counter() - t0
@@ -348,6 +359,7 @@ def evaluate_image(image_path, camera, model, label=None, params=InitParams()):
         q_true=q_true,
         t_true=t_true,
         **kw,
+        **kw_amb,
     )
     return res, est, img
 
@@ -371,6 +383,8 @@ def summarize(results) -> dict:
             "n_labelled": len(lab),
             "n_found": len([r for r in rows if r.found]),
             "n_success": len(succ),
+            "n_ambiguous": len([r for r in rows if r.ambiguous]),
+            "n_ambiguous_truth_among": len([r for r in lab if r.truth_among]),
             "success_rate": len(succ) / len(lab) if lab else None,
             "found_rate": len(found) / len(lab) if lab else None,
             "precision": len(succ) / len(found) if found else None,
@@ -464,6 +478,11 @@ def write_markdown(path, results, summary, folder, camera, model) -> None:
             f"{_fmt(b['median_abs_E_T_m'], 3)} | {_fmt(b['median_abs_E_R_deg'])} | {ms} | "
             f"{b['median_runtime_s']:.3f} / {b['p95_runtime_s']:.3f} | {split} |"
         )
+    amb = summary.get("all", {}).get("n_ambiguous", 0)
+    if amb:
+        lines += ["", f"Ambiguous (no pose, but the best pose and its flip, every other pose "
+                      f"excluded): {amb} images, the truth one of the two in "
+                      f"{summary['all']['n_ambiguous_truth_among']}."]  # fmt: skip
     lines += ["", "## Images without a pose", ""]
     for r in results:
         if not r.found:
@@ -478,7 +497,7 @@ CSV_FIELDS = (
     "score", "hypotheses_tried", "runtime_s",
     "t_image_processing_s", "t_hypotheses_s", "t_refinement_s", "t_verification_s", "q_est",
     "t_est_m", "q_true",
-    "t_true_m", "reason",
+    "t_true_m", "reason", "ambiguous", "truth_among",
 )  # fmt: skip
 
 
@@ -509,7 +528,8 @@ def write_csv(path, results) -> None:
                     num(r.timings.get("image_processing")), num(r.timings.get("hypotheses")),
                     num(r.timings.get("refinement")), num(r.timings.get("verification")),
                     arr(r.q_est), arr(r.t_est), arr(r.q_true),
-                    arr(r.t_true), r.reason,
+                    arr(r.t_true), r.reason, r.ambiguous,
+                    "" if r.truth_among is None else r.truth_among,
                 ]
             )  # fmt: skip
 

@@ -69,6 +69,42 @@ def _verdict(model, camera, ev, cands, params: InitParams):
     return cands, alts, rival, conf, problems
 
 
+FLIP_DEG = 120.0
+"""An alternative this far from the answer (deg) is a flip (as `alternative_dict`'s flag)."""
+
+
+def _different(a: PoseCandidate, b: PoseCandidate) -> bool:
+    ang, dt = _pose_distance(a.R_c_t, a.t_c, b.R_c_t, b.t_c)
+    return ang > np.deg2rad(15.0) or dt > 0.1
+
+
+def flip_pair(best: PoseCandidate, alts, conf: float, params: InitParams):
+    """When the winner is refused only for its confidence, and its rival is its flip: (the
+    flip, the confidence of the pair) if the flip passes the same floors and the pair is
+    confident against every other answer (`confidence` with the best alternative different
+    from both as the runner-up), else None. The image then says "one of these two"."""
+    if not (
+        best.silhouette_ok
+        and best.score >= params.min_score_final
+        and best.verification >= params.min_verification
+        and conf < params.min_confidence
+    ):
+        return None
+    flip = _rival(best, alts)
+    if flip is None or not (
+        flip.silhouette_ok
+        and flip.score >= params.min_score_final
+        and flip.verification >= params.min_verification
+    ):
+        return None
+    ang, _ = _pose_distance(best.R_c_t, best.t_c, flip.R_c_t, flip.t_c)
+    if np.rad2deg(ang) <= FLIP_DEG:
+        return None
+    other = next((c for c in alts if _different(c, best) and _different(c, flip)), None)
+    pair = confidence(best, other, params)
+    return (flip, pair) if pair >= params.min_confidence else None
+
+
 def _fallback_accepted(model, camera, ev, pool, before, params: InitParams) -> bool:
     """Whether the candidates after the view-sphere fallback (`pool`) may replace those
     before it: always when they still give no answer (they are reported as alternatives) or

@@ -61,7 +61,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..camera import Camera, project_ideal
-from ..errors import InputError, NoPoseFound
+from ..errors import AmbiguousPose, InputError, NoPoseFound
 from ..models import Wireframe
 from .edges import (
     REF_DIAG_PX,
@@ -73,7 +73,13 @@ from .edges import (
 )
 from .groups import image_groups, model_features, symmetric_pose
 from .image_io import stretch_dark
-from .init_decision import BODY_RIVAL_SOURCE, MIRROR_SOURCE, _fallback_accepted, _verdict
+from .init_decision import (
+    BODY_RIVAL_SOURCE,
+    MIRROR_SOURCE,
+    _fallback_accepted,
+    _verdict,
+    flip_pair,
+)
 from .init_features import (
     _cheap_scores,
     _coverage,
@@ -96,7 +102,7 @@ from .init_refine import (
     _solve_hypotheses,
     score_pose,
 )
-from .pose_estimate import PoseCandidate, PoseEstimate, _pose_distance
+from .pose_estimate import PoseCandidate, PoseEstimate, _pose_distance, alternative_dict
 from .silhouette import bright_region, dark_where_lit, unexplained_bright
 from .silhouette_scan import border_dark
 from .verify import (
@@ -522,13 +528,18 @@ def _initialize_with_retry(img, camera, model, params: InitParams, t_start: floa
     except NoPoseFound as exc:
         if not (params.dark_background and params.dark_stretch_dn > 0):
             raise
-        first = str(exc)
+        first = exc
     # space behind the target: again with the shadowed faces stretched up from the sky
     try:
         return _initialize_on(
             stretch_dark(img, params.dark_stretch_dn), camera, model, params, t_start
         )
     except NoPoseFound as exc:
+        if isinstance(first, AmbiguousPose):  # two poses beat none
+            raise first from None
+        if isinstance(exc, AmbiguousPose):
+            msg = f"{first}; with the dark end stretched: {exc}"
+            raise AmbiguousPose(msg, exc.hypotheses) from None
         raise NoPoseFound(f"{first}; with the dark end stretched: {exc}") from None
 
 
@@ -561,11 +572,22 @@ def _initialize_on(img, camera, model, params: InitParams, t_start: float) -> Po
         if best.fit_score < params.min_score:
             problems.append(f"edge fit score {best.fit_score:.2f}")
     if problems:
-        raise NoPoseFound(
+        why = (
             "best hypothesis is not trustworthy: "
             + ", ".join(problems)
             + f" (after {sr.hypotheses_tried} hypotheses)"
         )
+        pair = flip_pair(best, alts, conf, params) if np.isfinite(best.verification) else None
+        if pair is not None:
+            flip, pair_conf = pair
+            hyp = [alternative_dict(best), alternative_dict(flip, best)]
+            raise AmbiguousPose(
+                f"ambiguous: the best pose or its flip {hyp[1]['rotation_from_answer_deg']:.0f}"
+                f" deg away (scores {best.score:.2f} and {flip.score:.2f}); against any other "
+                f"pose confidence {pair_conf:.2f} ({why})",
+                hyp,
+            )
+        raise NoPoseFound(why)
     return PoseEstimate(
         q_c_t=best.q_c_t,
         t_c=best.t_c,
