@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from spacepose.camera import load_camera
-from spacepose.errors import InputError, NoPoseFound
+from spacepose.errors import AmbiguousPose, InputError, NoPoseFound
 from spacepose.models import load_mesh, load_wireframe
 from spacepose.render import render
 from spacepose.rotations import (
@@ -182,6 +182,28 @@ def test_initialize_failures_say_why(scene):
     assert out.hypotheses == () and out.reason.startswith("rejected")
     with pytest.raises(InputError):
         replace(TrackerParams(), max_hypotheses=0)
+
+
+def test_an_ambiguous_initialisation_gives_both_poses(scene):
+    """AmbiguousPose (the best pose and its flip score alike): its two poses become the
+    hypotheses, the best first, the flip flagged; with init_ambiguous off, none."""
+    cam, model, image, det = scene
+    flip = quat_multiply(Q_C_T, quat_from_rotvec([0.0, 0.0, np.pi]))  # Tango's near-symmetry
+    hyp = (
+        {"q_c_t": list(Q_C_T), "t_c_m": list(T_C), "score": 0.52},
+        {"q_c_t": list(flip), "t_c_m": list(T_C), "score": 0.50},
+    )
+
+    def ambiguous(*_):  # STAND-IN for initialize_pose
+        raise AmbiguousPose("ambiguous: the best pose or its flip 180 deg away", hyp)
+
+    out = initialize(image, cam, model, TrackerParams(), det, ambiguous)
+    assert out.reason == "ok" and [h.rank for h in out.hypotheses] == [0, 1]
+    assert [h.flip for h in out.hypotheses] == [False, True]
+    assert np.allclose(out.hypotheses[0].q_c_t, Q_C_T)
+    assert np.allclose(out.hypotheses[0].cov, TrackerParams().init_covariance)
+    off = initialize(image, cam, model, TrackerParams(init_ambiguous=False), det, ambiguous)
+    assert off.hypotheses == () and off.reason == "no_pose: ambiguous"
 
 
 def _flip(q, t, model, axis):

@@ -23,13 +23,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from ..camera import Camera, project_ideal
-from ..errors import InputError, NoPoseFound, SpaceposeError, as_array
+from ..errors import AmbiguousPose, InputError, NoPoseFound, SpaceposeError, as_array
 from ..models import lit_edges
 from ..rotations import dcm_from_quat
 from .edges import REF_DIAG_PX, load_image, rectify_image
@@ -75,6 +75,9 @@ class TrackerParams:
     max_hypotheses: hypotheses returned by `initialize` (the answer and its best distinct
         alternatives, flips included).
     flip_deg: an alternative farther than this from the answer is a flip.
+    init_ambiguous: an ambiguous initialisation (`errors.AmbiguousPose`: the best pose and its
+        flip score alike, every other pose excluded) gives its two poses as hypotheses, the
+        best first, instead of none; the loop's hypothesis test then decides between them.
     ll_gate_nis / detection_probability: the track score of TrackResult.log_likelihood: a
         matched line gains 0.5 (ll_gate_nis - NIS) (0 at the gate), a visible model line
         without a match costs -log(1 - detection_probability) (not one the rival-detection test
@@ -108,6 +111,7 @@ class TrackerParams:
     init_sigma_att_deg: tuple = (2.0, 2.0, 2.0)
     max_hypotheses: int = 3
     flip_deg: float = 120.0
+    init_ambiguous: bool = True
     ll_gate_nis: float = 9.0
     detection_probability: float = 0.5
     detection_probability_unlit: float | None = 0.05
@@ -400,6 +404,28 @@ class PoseHypothesis:
     fit: TrackResult | None = field(default=None, repr=False)
 
 
+@dataclass(frozen=True)
+class _HypothesisPose:
+    """A pose of an ambiguous initialisation in the shape `initialize` reads from an answer."""
+
+    q_c_t: np.ndarray
+    t_c: np.ndarray
+    score: float
+    confidence: float = float("nan")
+    alternatives: tuple = ()
+
+
+def _pair_estimate(hypotheses) -> _HypothesisPose:
+    """The two poses of an `AmbiguousPose` as an answer (the best) and its alternative."""
+    pose = [
+        _HypothesisPose(
+            np.asarray(h["q_c_t"], float), np.asarray(h["t_c_m"], float), float(h["score"])
+        )
+        for h in hypotheses[:2]
+    ]
+    return replace(pose[0], confidence=pose[0].score, alternatives=(pose[1],))
+
+
 def _pose_covariance(cov) -> np.ndarray | None:
     """The initialiser's covariance (already in the left camera-axes convention, see
     `vision.pose_init.COVARIANCE_CONVENTION`), or None when absent or malformed."""
@@ -437,6 +463,10 @@ def initialize(
     det = detections if detections is not None else detect(image, camera, params)
     try:
         est = (initializer or initialize_pose)(image, camera, model, params.init)
+    except AmbiguousPose as exc:
+        if not (params.init_ambiguous and len(exc.hypotheses) >= 2):
+            return InitOutcome((), "no_pose: ambiguous", time.perf_counter() - t0)
+        est = _pair_estimate(exc.hypotheses)
     except NoPoseFound as exc:
         return InitOutcome((), "no_pose: " + str(exc).split(":")[0][:40], time.perf_counter() - t0)
     except (SpaceposeError, ValueError, np.linalg.LinAlgError, cv2.error) as exc:
