@@ -207,3 +207,20 @@ def test_cli_writes_the_two_hypotheses_of_an_ambiguous_image(bus_flip_image, tmp
     doc = json.loads(out.read_text())
     assert doc["status"] == "ambiguous" and len(doc["hypotheses"]) == 2
     assert all(len(h["q_c_t"]) == 4 and len(h["t_c_m"]) == 3 for h in doc["hypotheses"])
+
+
+def test_cli_prints_the_hypotheses_without_out(bus_flip_image, tmp_path):
+    import json
+
+    import cv2
+    from typer.testing import CliRunner
+
+    from spacepose.cli import app
+
+    img, _, _, _ = bus_flip_image
+    path = tmp_path / "flip.png"
+    cv2.imwrite(str(path), img)
+    res = CliRunner().invoke(app, ["init", str(path), "--model", "tango-speed"])
+    assert res.exit_code == 1
+    doc = json.loads(res.stdout)
+    assert doc["status"] == "ambiguous" and len(doc["hypotheses"]) == 2

@@ -482,11 +482,13 @@ def init_cmd(
         est = initialize_pose(str(image), cam, mdl, InitParams(dark_background=dark_background))
     except AmbiguousPose as exc:  # no pose, but two: written for a filter to start from both
         typer.echo(f"no single pose: {' '.join(str(exc).split())}", err=True)
+        doc = {"status": "ambiguous", "reason": str(exc), "hypotheses": list(exc.hypotheses)}
         if out is not None:
-            doc = {"status": "ambiguous", "reason": str(exc), "hypotheses": list(exc.hypotheses)}
             out.parent.mkdir(parents=True, exist_ok=True)
             write_text_atomic(out, json.dumps(doc, indent=2))
             typer.echo(f"hypotheses: {out}", err=True)
+        else:  # like an answer: the file's text on stdout
+            typer.echo(json.dumps(doc, indent=2))
         if debug is not None:
             write_debug(None)
         raise typer.Exit(1) from exc

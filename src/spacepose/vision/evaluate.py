@@ -309,12 +309,12 @@ def evaluate_image(image_path, camera, model, label=None, params=InitParams()):
     t0 = time.perf_counter()
     est = None
     reason = ""
-    kw_amb = {}
+    kw_amb: dict = {}
     try:
         est = initialize_pose(img, camera, model, params)
     except AmbiguousPose as exc:
         reason = str(exc)
-        kw_amb: dict = {"ambiguous": True}
+        kw_amb = {"ambiguous": True}
         if q_true is not None:
             kw_amb["truth_among"] = any(
                 _errors(np.asarray(h["q_c_t"]), np.asarray(h["t_c_m"]), q_true, t_true)[5]

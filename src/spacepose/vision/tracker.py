@@ -423,6 +423,7 @@ def _pair_estimate(hypotheses) -> _HypothesisPose:
         )
         for h in hypotheses[:2]
     ]
+    # a pair has no single-pose confidence: the best one's whole-image score is recorded
     return replace(pose[0], confidence=pose[0].score, alternatives=(pose[1],))
 
 
