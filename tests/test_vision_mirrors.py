@@ -188,9 +188,9 @@ def test_a_flip_that_ties_is_an_ambiguous_pair_with_the_truth_in_it(bus_flip_ima
     assert "ambiguous" in str(info.value) and "against any other pose" in str(info.value)
 
 
-def test_cli_writes_the_two_hypotheses_of_an_ambiguous_image(bus_flip_image, tmp_path):
-    """`spacepose init --out` on that image: exit 1 (no single pose), the pose file says
-    "ambiguous" and holds the two hypotheses."""
+def test_cli_gives_the_two_hypotheses_of_an_ambiguous_image(bus_flip_image, tmp_path):
+    """`spacepose init` on that image: exit 1 (no single pose); the pose file (`--out`), or
+    stdout without it, says "ambiguous" and holds the two hypotheses."""
     import json
 
     import cv2
@@ -202,25 +202,11 @@ def test_cli_writes_the_two_hypotheses_of_an_ambiguous_image(bus_flip_image, tmp
     path = tmp_path / "flip.png"
     cv2.imwrite(str(path), img)
     out = tmp_path / "pose.json"
-    res = CliRunner().invoke(app, ["init", str(path), "--model", "tango-speed", "--out", str(out)])
-    assert res.exit_code == 1
-    doc = json.loads(out.read_text())
-    assert doc["status"] == "ambiguous" and len(doc["hypotheses"]) == 2
-    assert all(len(h["q_c_t"]) == 4 and len(h["t_c_m"]) == 3 for h in doc["hypotheses"])
-
-
-def test_cli_prints_the_hypotheses_without_out(bus_flip_image, tmp_path):
-    import json
-
-    import cv2
-    from typer.testing import CliRunner
-
-    from spacepose.cli import app
-
-    img, _, _, _ = bus_flip_image
-    path = tmp_path / "flip.png"
-    cv2.imwrite(str(path), img)
-    res = CliRunner().invoke(app, ["init", str(path), "--model", "tango-speed"])
-    assert res.exit_code == 1
-    doc = json.loads(res.stdout)
-    assert doc["status"] == "ambiguous" and len(doc["hypotheses"]) == 2
+    args = ["init", str(path), "--model", "tango-speed"]
+    to_file = CliRunner().invoke(app, [*args, "--out", str(out)])
+    to_stdout = CliRunner().invoke(app, args)
+    for res, text in ((to_file, out.read_text()), (to_stdout, to_stdout.stdout)):
+        assert res.exit_code == 1
+        doc = json.loads(text)
+        assert doc["status"] == "ambiguous" and len(doc["hypotheses"]) == 2
+        assert all(len(h["q_c_t"]) == 4 and len(h["t_c_m"]) == 3 for h in doc["hypotheses"])

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .init_params import InitParams
-from .pose_estimate import PoseCandidate, _pose_distance, alternative_dict
+from .pose_estimate import FLIP_DEG, PoseCandidate, _pose_distance, alternative_dict
 from .verify import discriminative_scores
 
 MIRROR_SOURCE = "mirror"
@@ -69,13 +69,21 @@ def _verdict(model, camera, ev, cands, params: InitParams):
     return cands, alts, rival, conf, problems
 
 
-FLIP_DEG = 120.0
-"""An alternative this far from the answer (deg) is a flip (as `alternative_dict`'s flag)."""
-
-
 def _different(a: PoseCandidate, b: PoseCandidate) -> bool:
+    """Whether two poses are different answers (> 15 deg or > 10 % of the range apart; closer
+    ones are the same answer within the success tolerance)."""
     ang, dt = _pose_distance(a.R_c_t, a.t_c, b.R_c_t, b.t_c)
     return ang > np.deg2rad(15.0) or dt > 0.1
+
+
+def _passes_floors(c: PoseCandidate, params: InitParams) -> bool:
+    """Whether a candidate could be an answer but for its confidence: silhouette consistent,
+    whole-image score and verification at their floors."""
+    return bool(
+        c.silhouette_ok
+        and c.score >= params.min_score_final
+        and c.verification >= params.min_verification
+    )
 
 
 def flip_pair(best: PoseCandidate, alts, conf: float, params: InitParams):
@@ -83,19 +91,10 @@ def flip_pair(best: PoseCandidate, alts, conf: float, params: InitParams):
     flip, the confidence of the pair) if the flip passes the same floors and the pair is
     confident against every other answer (`confidence` with the best alternative different
     from both as the runner-up), else None. The image then says "one of these two"."""
-    if not (
-        best.silhouette_ok
-        and best.score >= params.min_score_final
-        and best.verification >= params.min_verification
-        and conf < params.min_confidence
-    ):
+    if not (_passes_floors(best, params) and conf < params.min_confidence):
         return None
     flip = _rival(best, alts)
-    if flip is None or not (
-        flip.silhouette_ok
-        and flip.score >= params.min_score_final
-        and flip.verification >= params.min_verification
-    ):
+    if flip is None or not _passes_floors(flip, params):
         return None
     ang, _ = _pose_distance(best.R_c_t, best.t_c, flip.R_c_t, flip.t_c)
     if np.rad2deg(ang) <= FLIP_DEG:
@@ -118,8 +117,7 @@ def _fallback_accepted(model, camera, ev, pool, before, params: InitParams) -> b
         return True
     win = ranked[0]
     for c in ranked[1:]:
-        a, dt = _pose_distance(win.R_c_t, win.t_c, c.R_c_t, c.t_c)
-        if a <= np.deg2rad(15.0) and dt <= 0.1:
+        if not _different(win, c):
             continue
         m = _discriminative_margin(model, camera, ev, win, c, params)
         if m is not None and m < params.view_min_margin:
@@ -148,11 +146,7 @@ def _distinct_alternatives(cands, n: int) -> list:
 def _rival(best: PoseCandidate, alts) -> PoseCandidate | None:
     """The best alternative that is a different answer (> 15 deg or > 10 % of the range away;
     closer ones are the same answer within the success tolerance)."""
-    for c in alts:
-        a, dt = _pose_distance(best.R_c_t, best.t_c, c.R_c_t, c.t_c)
-        if a > np.deg2rad(15.0) or dt > 0.1:
-            return c
-    return None
+    return next((c for c in alts if _different(best, c)), None)
 
 
 def _discriminative_margin(model, camera, ev, a: PoseCandidate, b: PoseCandidate, params):

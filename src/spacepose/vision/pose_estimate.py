@@ -58,6 +58,9 @@ class PoseCandidate:
         return R
 
 
+FLIP_DEG = 120.0
+"""An alternative farther than this from the answer (deg) is a flip."""
+
 COVARIANCE_CONVENTION = (
     "6x6, state [dt_c (m), dw (rad)], both in camera axes: t_true = t_c + dt_c and "
     "R_true = exp([dw]x) R_c_t (left perturbation about the camera axes, the order and axes of "
@@ -83,7 +86,7 @@ def alternative_dict(c: PoseCandidate, est=None) -> dict:
         a, dt = _pose_distance(est.R_c_t, est.t_c, c.R_c_t, c.t_c)
         d["rotation_from_answer_deg"] = float(np.rad2deg(a))
         d["translation_from_answer_fraction"] = float(dt)
-        d["flip"] = bool(np.rad2deg(a) > 120.0)
+        d["flip"] = bool(np.rad2deg(a) > FLIP_DEG)
     return d
 
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..models import Wireframe
+from ..rotations import rot_exp
 
 __all__ = ["SilhouetteMask", "border_dark", "silhouette_poses", "target_mask"]
 
@@ -121,10 +122,11 @@ class _Templates:
 
 
 def _templates(model: Wireframe, rotations: np.ndarray, centroid: np.ndarray) -> _Templates:
-    key = (id(model), rotations.shape, float(rotations.sum()), tuple(np.round(centroid, 9)))
+    # the view sphere's rotations are a cached array (`view_sphere_rotations`): keyed by identity
+    key = (id(model), id(rotations), tuple(np.round(centroid, 9)))
     hit = _TEMPLATES.get(key)
-    if hit is not None and hit[0] is model:
-        return hit[1]
+    if hit is not None and hit[0] is model and hit[1] is rotations:
+        return hit[2]
     V = np.asarray(model.vertices, float) - centroid
     faces = [np.asarray(f) for f in model.faces]
     size = 256
@@ -147,7 +149,7 @@ def _templates(model: Wireframe, rotations: np.ndarray, centroid: np.ndarray) ->
         offset[i] = (cx - size / 2, cy - size / 2)
         canvas[i] = _normalised(can, area[i], cx, cy)
     out = _Templates(canvas, canvas.sum(axis=1), area, offset)
-    _TEMPLATES[key] = (model, out)
+    _TEMPLATES[key] = (model, rotations, out)
     while len(_TEMPLATES) > 4:
         _TEMPLATES.popitem(last=False)
     return out
@@ -155,14 +157,11 @@ def _templates(model: Wireframe, rotations: np.ndarray, centroid: np.ndarray) ->
 
 def _towards(ray: np.ndarray) -> np.ndarray:
     """The rotation (3, 3) taking the boresight z to the unit vector `ray` (shortest arc)."""
-    z = np.array([0.0, 0.0, 1.0])
-    v = np.cross(z, ray)
-    s, c = float(np.linalg.norm(v)), float(z @ ray)
+    v = np.cross([0.0, 0.0, 1.0], ray)  # axis * sin(angle)
+    s = float(np.linalg.norm(v))
     if s < 1e-12:
         return np.eye(3)
-    k = v / s
-    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + s * Kx + (1.0 - c) * (Kx @ Kx)
+    return rot_exp(v / s * np.arctan2(s, float(ray[2])))
 
 
 def silhouette_poses(
