@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from types import SimpleNamespace
 
 import numpy as np
@@ -16,11 +17,13 @@ from spacepose.render import EARTH_RADIUS_M
 from spacepose.simulation.camera_feed import (
     Frame,
     FrameChecks,
+    PrefetchedFeed,
     TruthRenderer,
     earth_in_view,
     frame_check,
     frame_condition,
     half_fov_diagonal_deg,
+    prefetch_possible,
 )
 
 Q_C_T = np.array([0.14182, -0.2032, -0.60846, -0.75391])
@@ -149,3 +152,55 @@ def test_frames_say_whether_the_earth_is_in_view():
     )
     bg = TruthRenderer(truth, load_mesh("tango"), cam, earth="background")
     assert bg.frame(0).earth_in_view is True and bg.frame(2).earth_in_view is True  # eclipse too
+
+
+class _FailingRenderer(TruthRenderer):
+    """A renderer whose frame of step `bad` raises InputError, or ends its process (exit code
+    3) when `die` (module level: the feed's spawned child unpickles it)."""
+
+    def __init__(self, *args, bad: int, die: bool = False, **kw):
+        super().__init__(*args, **kw)
+        self.bad, self.die = bad, die
+
+    def frame(self, k: int) -> Frame:
+        if k == self.bad:
+            if self.die:
+                os._exit(3)
+            raise InputError(f"bad frame {k}")
+        return super().frame(k)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_prefetched_feed_gives_the_renderers_frames(workers):
+    """Frames rendered ahead in the child equal renderer.frame's; skipped planned steps are
+    dropped; unplanned or repeated steps render here; the child stops with the feed."""
+    assert prefetch_possible()
+    truth = _fake_truth(6, (1.0, 0.5, 0.0, 1.0, 1.0, 0.8))
+    r = TruthRenderer(truth, load_mesh("tango"), load_camera("prisma"), seed=5)
+    with PrefetchedFeed(r, [0, 1, 2, 4, 5], depth=2, workers=workers, gl_threads=1) as feed:
+        for k in (1, 2, 4, 3, 4, 5):  # 0 is dropped; 3 is not planned; 4 is asked twice
+            a, b = feed(k), r.frame(k)
+            assert (a.image is None) == (b.image is None), k
+            assert a.image is None or np.array_equal(a.image, b.image), k
+            assert a.illumination == b.illumination and a.sun_angle_deg == b.sun_angle_deg
+        assert feed.camera is r.camera and feed.wait_s >= 0.0
+    assert not any(p.is_alive() for p in feed._procs)
+    with pytest.raises(InputError, match="increasing"):
+        PrefetchedFeed(r, [2, 1])
+    with pytest.raises(InputError, match="depth and workers"):
+        PrefetchedFeed(r, [1, 2], depth=0)
+
+
+def test_prefetched_feed_raises_the_childs_failure_at_its_step():
+    truth = _fake_truth(6, (1.0,) * 6)
+    args = (truth, load_mesh("tango"), load_camera("prisma"))
+    with PrefetchedFeed(_FailingRenderer(*args, bad=2), [1, 2, 3, 4], workers=2) as feed:
+        assert feed(1).image is not None
+        with pytest.raises(InputError, match="bad frame 2"):
+            feed(2)
+        assert feed(3).image is not None  # the child has stopped: rendered here
+    with PrefetchedFeed(_FailingRenderer(*args, bad=1), [1, 3]) as feed:
+        assert feed(3).image is not None  # step 1 failed but was not asked for
+    with PrefetchedFeed(_FailingRenderer(*args, bad=1, die=True), [1, 2]) as feed:
+        with pytest.raises(RuntimeError, match="render process stopped .exit code 3"):
+            feed(2)

@@ -5,7 +5,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from spacepose.analysis.run import run_filter, run_scenario, settings_from_scenario
+from spacepose.analysis.run import (
+    OUTAGE,
+    UPDATE,
+    run_filter,
+    run_scenario,
+    settings_from_scenario,
+    update_schedule,
+)
 from spacepose.models import load_wireframe
 from spacepose.simulation.scenario import TWO_BODY_TRUTH, load_scenario, with_overrides
 from spacepose.simulation.truth import simulate_truth
@@ -104,3 +111,15 @@ def test_acquisition_from_table3_errors_in_hard_cases(overrides, seed):
     assert np.linalg.norm(run.e_t[-20:], axis=1).max() < 0.05
     assert np.rad2deg(np.abs(run.e_r[-20:])).max() < 3.0
     assert run.rejected_by_reason["gated"] < 20
+
+
+def test_update_schedule_one_update_per_interval_and_outages_marked():
+    t = np.arange(0.0, 11.0)
+    s = update_schedule(t, 2.0, [(3.5, 6.0)])
+    assert np.flatnonzero(s).tolist() == [2, 4, 6, 8, 10]
+    assert s[4] == s[6] == OUTAGE and s[2] == s[8] == s[10] == UPDATE
+    # an interval shorter than the step: at most one update per step
+    assert np.flatnonzero(update_schedule(t, 0.5)).tolist() == list(range(1, 11))
+    # steps that are not multiples of the interval: the first step at or after each due time
+    assert np.flatnonzero(update_schedule(np.arange(0.0, 10.0, 0.7), 2.0)).tolist() == [3, 6, 9, 12]
+    assert len(update_schedule([], 1.0)) == 0

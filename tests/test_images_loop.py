@@ -520,9 +520,9 @@ def test_acquisition_skips_unusable_frames_and_counts_failures(roe3_window, mode
     assert np.linalg.norm(run.e_t[-1]) < 0.05
 
 
-def test_run_images_writes_outputs(roe3_window, tmp_path):
-    """run_images end to end on 40 s with a STAND-IN initializer (truth pose of the frame)."""
-    sc, truth = roe3_window
+def _window_40(truth):
+    """40 steps of the roe3 window from its step 20, and a STAND-IN initializer for them (the
+    truth sample that best explains the image)."""
     tr = slice_truth(truth, 20)
     tr = Truth(
         **{k: v[:40] for k, v in vars(tr).items() if isinstance(v, np.ndarray)},
@@ -543,6 +543,13 @@ def test_run_images_writes_outputs(roe3_window, tmp_path):
         k = max(range(len(score)), key=score.__getitem__)
         return type("P", (), {"q_c_t": tr.q_c_t[k], "t_c": tr.t_c[k]})()
 
+    return tr, stand_in_initializer
+
+
+def test_run_images_writes_outputs(roe3_window, tmp_path):
+    """run_images end to end on 40 s with a STAND-IN initializer (truth pose of the frame)."""
+    sc, truth = roe3_window
+    tr, stand_in_initializer = _window_40(truth)
     res = run_images(
         sc, tmp_path, earth=False, truth=tr, initializer=stand_in_initializer, every=10,
         initiator=stand_in_initiator,
@@ -585,6 +592,27 @@ def test_run_images_writes_outputs(roe3_window, tmp_path):
     assert est[0].split(",")[-2:] == ["tracking", "mode"]
     assert len(est) == 40 - res.k0 + 1 and est[1].endswith(",0,confirm")
     assert est[-1].endswith(",1,coast")  # in the glint
+
+
+def test_frames_rendered_ahead_give_the_same_run(roe3_window):
+    """Rendering ahead (PrefetchedFeed) with the simulated comparison beside the loop changes
+    the run's timing only: the same frames, decisions, estimates and comparison as in turn."""
+    sc, truth = roe3_window
+    tr, init = _window_40(truth)
+    kw = dict(earth=False, truth=tr, initializer=init, initiator=stand_in_initiator)
+    runs = [run_images(sc, None, contact_sheet=False, prefetch=p, **kw) for p in (True, False)]
+    assert {"render_wait", "simulated_run_wait"} <= set(runs[0].summary["runtime_s"])
+    assert "render_wait" not in runs[1].summary["runtime_s"]
+    assert runs[0].summary["simulated"] == runs[1].summary["simulated"]
+    assert np.array_equal(runs[0].simulated.run.t_c, runs[1].simulated.run.t_c)
+    for name in ("t_c", "q_c_t", "sigma_pos_c", "sigma_att_c", "roe", "used", "mode"):
+        a, b = (getattr(r.run, name) for r in runs)
+        assert np.array_equal(a, b, equal_nan=np.issubdtype(a.dtype, np.floating)), name
+
+    def rows(res):
+        return [{k: v for k, v in r.items() if not k.endswith("_ms")} for r in res.record.rows]
+
+    assert rows(runs[0]) == rows(runs[1]) and len(rows(runs[0])) == 39
 
 
 def test_run_images_without_any_initialisation_fails_clearly(roe3_window, tmp_path):

@@ -27,7 +27,7 @@ from ..io_atomic import staged_dir
 from ..navigation.image_nav import ImageLoopParams, ImageNavigator
 from ..navigation.track_manager import Mode
 from ..render import RenderSettings
-from ..simulation.camera_feed import TruthRenderer
+from ..simulation.camera_feed import PrefetchedFeed, TruthRenderer, prefetch_possible
 from ..validation import check_output_dir, check_run
 from . import report
 from .evidence import evidence_status, steady_state_window
@@ -35,6 +35,7 @@ from .frame_record import FrameRecorder
 from .image_plots import plot_comparison, plot_frame_stats, write_contact_sheet
 from .image_summary import image_summary, report_sections
 from .run import (
+    UPDATE,
     FilterRun,
     RunSettings,
     ScenarioResult,
@@ -42,6 +43,7 @@ from .run import (
     run_filter,
     run_scenario,
     settings_from_scenario,
+    update_schedule,
 )
 
 __all__ = [
@@ -165,6 +167,24 @@ def image_source_factory(
     return factory
 
 
+PREFETCH = {"workers": 2, "gl_threads": 1}
+"""How `run_images` renders ahead (PrefetchedFeed's options): two children of one llvmpipe
+thread each. Measured on roe3, one orbit, 2 cores: filter loop 357 s rendering in the loop,
+299 s with one child of llvmpipe's default threads, 265 s with these (docs/images_loop.md)."""
+PREFETCH_MIN_FRAMES = 200
+"""Fewer update frames than this render in the loop by default (starting the spawned
+processes costs ~2 s of CPU each)."""
+
+
+def _start_simulated_run(scenario, seed, truth):
+    """(pool, pending result) of the simulated-correspondence comparison run in a spawned
+    process, so that it runs beside the image loop (`pool.terminate()` stops it)."""
+    import multiprocessing
+
+    pool = multiprocessing.get_context("spawn").Pool(1)
+    return pool, pool.apply_async(run_scenario, (scenario, None), {"seed": seed, "truth": truth})
+
+
 def run_images(scenario, out_dir=None, *args, seed: int | None = None, **kwargs):
     """Image-in-the-loop run of `scenario` (arguments as `_run_images`), checked before it
     starts (spacepose.validation.check_run) and written transactionally (io_atomic): an
@@ -205,6 +225,7 @@ def _run_images(
     initiator: Callable | None = None,
     observer: FrameRecorder | None = None,
     window_s: float | None = None,
+    prefetch: bool | None = None,
 ) -> ImageRunResult:
     """Image-in-the-loop run of `scenario` (see the module docstring).
 
@@ -216,6 +237,11 @@ def _run_images(
     observer: the frame recorder (default: a FrameRecorder keeping 12 lit frames).
     window_s: the steady-state window of the statistics and of the status (default: the
     scenario's, RunSettings.steady_state_window_s).
+    prefetch: render the update steps' frames ahead in child processes (PrefetchedFeed with
+    PREFETCH: the same frames, while the loop works on the previous ones) and run the
+    simulated comparison beside the loop (the same result); None: when the run has at least
+    PREFETCH_MIN_FRAMES update frames and `prefetch_possible` (more than one CPU, not inside a
+    daemonic process such as a campaign's Dask worker).
     Raises NoPoseFound when the filter never started tracking.
     """
     from ..models import load_mesh, load_wireframe
@@ -253,25 +279,46 @@ def _run_images(
             if lit:
                 keep = sorted({lit[int(i)] for i in np.linspace(0, len(lit) - 1, 12).round()})
         record = FrameRecorder(keep, every, None if out is None else out / "frames")
+    feed = pending_sim = None
+    steps = np.flatnonzero(
+        update_schedule(truth.t_s, settings.interval_s, settings.outages_s) == UPDATE
+    )
+    if prefetch is None:
+        prefetch = len(steps) >= PREFETCH_MIN_FRAMES and prefetch_possible()
+    if prefetch:
+        feed = PrefetchedFeed(renderer, steps, **PREFETCH)
+        if compare_simulated and simulated_result is None:  # beside the loop, not after it
+            pending_sim = _start_simulated_run(scenario, seed, truth)
     nav = ImageNavigator(
-        renderer.frame, model, camera, truth.t_s, settings.filter, params, record,
+        feed or renderer.frame, model, camera, truth.t_s, settings.filter, params, record,
         initializer, initiator, settings.inertia_prior,
     )  # fmt: skip
     t0 = time.perf_counter()
-    full = run_filter(  # the navigator has its own monitor and track manager
-        truth,
-        model,
-        camera,
-        settings,
-        source=nav,
-        progress=prog("filter"),
-        monitor=False,
-        start_by_source=True,
-    )
+    try:
+        full = run_filter(  # the navigator has its own monitor and track manager
+            truth,
+            model,
+            camera,
+            settings,
+            source=nav,
+            progress=prog("filter"),
+            monitor=False,
+            start_by_source=True,
+        )
+    except BaseException:
+        if pending_sim is not None:
+            pending_sim[0].terminate()
+        raise
+    finally:
+        if feed is not None:
+            feed.close()
+            timings["render_wait"] = feed.wait_s
     timings["filter_loop"] = time.perf_counter() - t0
     timings.update({f"loop_{k}": v for k, v in full.timings_s.items()})
     started = np.flatnonzero(np.isfinite(full.t_c[:, 0]))
     if len(started) == 0:
+        if pending_sim is not None:
+            pending_sim[0].terminate()
         where = ""
         if out is not None:
             record.write_csv(out / "frames.csv")
@@ -289,7 +336,12 @@ def _run_images(
 
     # ---- simulated-correspondence run of the same scenario (comparison)
     sim = simulated_result
-    if sim is None and compare_simulated:
+    if pending_sim is not None:
+        t0 = time.perf_counter()
+        sim = pending_sim[1].get()
+        pending_sim[0].close()
+        timings["simulated_run_wait"] = time.perf_counter() - t0
+    elif sim is None and compare_simulated:
         t0 = time.perf_counter()
         sim = run_scenario(scenario, None, seed=seed, truth=truth, progress=progress)
         timings["simulated_run"] = time.perf_counter() - t0

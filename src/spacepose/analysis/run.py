@@ -371,6 +371,27 @@ def in_outage(t: float, outages) -> bool:
     return any(a <= t <= b for a, b in outages)
 
 
+UPDATE, OUTAGE = 1, 2
+"""`update_schedule` codes: the source is called; an update time inside an outage."""
+
+
+def update_schedule(t_s, interval_s: float, outages_s=()) -> np.ndarray:
+    """Per step of `t_s`: 0 (no update), UPDATE (the measurement source is called) or OUTAGE
+    (an update time inside an outage): the first update at t_s[0] + interval_s, then one each
+    interval_s (at most one per step). The filter run follows it; a camera feed that renders
+    ahead (`simulation.camera_feed.PrefetchedFeed`) renders the UPDATE steps."""
+    t_s = np.asarray(t_s, float)
+    out = np.zeros(len(t_s), np.int8)
+    if len(t_s) == 0:
+        return out
+    next_update = t_s[0] + interval_s
+    for k in range(1, len(t_s)):
+        if t_s[k] >= next_update - 1e-9:
+            next_update += interval_s
+            out[k] = OUTAGE if in_outage(t_s[k], outages_s) else UPDATE
+    return out
+
+
 def run_filter(*args, **kwargs) -> FilterRun:
     """Run the MEKF along `truth` with measurements every `interval_s` (outages skipped).
 
@@ -428,8 +449,7 @@ def _run_filter(
     monitor = TrackMonitor()
     mode = np.empty(n, dtype=object)
     t_meas = t_filter = 0.0
-    next_update = truth.t_s[0] + settings.interval_s
-    eps = 1e-9
+    schedule = update_schedule(truth.t_s, settings.interval_s, settings.outages_s)
     geom_prev = None
     watch_covariance = False
 
@@ -449,9 +469,8 @@ def _run_filter(
             state = carry_inertia(acquire(k), state)  # a new pose initialization
             track.restart(state, truth.t_s[k], geom)
             monitor = TrackMonitor()
-        if k > 0 and truth.t_s[k] >= next_update - eps:
-            next_update += settings.interval_s
-            if in_outage(truth.t_s[k], settings.outages_s):
+        if schedule[k]:
+            if schedule[k] == OUTAGE:
                 skipped["outage"] = skipped.get("outage", 0) + 1
             else:
                 t0 = time.perf_counter()

@@ -7,6 +7,10 @@ Earth (`EarthView` from truth.r_s_i and R_c_i). A `Frame` also carries the Sun's
 boresight and the illumination, which an onboard scheduler predicts from the servicer's own
 orbit, attitude and the Sun ephemeris.
 
+`PrefetchedFeed(renderer, steps)` renders the frames of the given steps ahead, in a child
+process, as a camera delivers frames independently of the computer that processes them: the
+same frames (same seeds, same backend), while the loop works on the previous ones.
+
 Onboard side (no truth): `frame_condition(frame, checks)` says why a frame cannot be used
 (Sun in the field of view, eclipse, blank or saturated image) or None.
 """
@@ -14,6 +18,9 @@ Onboard side (no truth): `frame_condition(frame, checks)` says why a frame canno
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
+import queue
 import time
 from dataclasses import dataclass, field, replace
 
@@ -29,6 +36,7 @@ __all__ = [
     "FRAME_REASONS",
     "Frame",
     "FrameChecks",
+    "PrefetchedFeed",
     "TruthRenderer",
     "earth_in_view",
     "frame_check",
@@ -213,3 +221,128 @@ class TruthRenderer:
         )
         timings = {"render": time.perf_counter() - t0}
         return Frame(res.image, ang, ill, timings, sun_c, self.earth_in_view(k))
+
+
+def prefetch_possible() -> bool:
+    """Whether a feed can render ahead here: more than one CPU, and this process may start
+    children (a daemonic process, e.g. a Dask worker, may not)."""
+    return (os.cpu_count() or 1) > 1 and not multiprocessing.current_process().daemon
+
+
+def _render_ahead(renderer: TruthRenderer, steps: list[int], out, gl_threads) -> None:
+    """Child process of `PrefetchedFeed`: (k, Frame) for each step, in order; (k, exception)
+    and stop when a frame fails. gl_threads: llvmpipe's threads (LP_NUM_THREADS), None: its
+    default (one per CPU)."""
+    if gl_threads is not None:
+        os.environ["LP_NUM_THREADS"] = str(int(gl_threads))  # before the child's GL context
+    for k in steps:
+        try:
+            item = (k, renderer.frame(k))
+        except Exception as exc:  # handed to the loop, which raises it
+            out.put((k, exc))
+            return
+        out.put(item)
+
+
+class PrefetchedFeed:
+    """`renderer.frame` for the steps `steps` (increasing), rendered ahead in `workers`
+    spawned child processes (step i of the list by child i % workers), each at most `depth`
+    frames ahead (bounded memory: a 752 x 580 frame is 0.44 MB). gl_threads: each child's
+    llvmpipe threads (None: llvmpipe's default, one per CPU; GPUs ignore it).
+
+    Calling it with a step of `steps` returns that step's Frame, identical to
+    `renderer.frame(k)`; the steps skipped on the way are dropped. Any other step (or one
+    asked again) is rendered here. An exception of a child's render is raised here, at its
+    step, and the children stop (the later frames render here); a child that dies raises
+    RuntimeError. `wait_s`: time spent waiting for frames. Use as a context manager (or call
+    `close`) so that the children stop with the loop."""
+
+    def __init__(
+        self,
+        renderer: TruthRenderer,
+        steps,
+        depth: int = 16,
+        workers: int = 1,
+        gl_threads: int | None = None,
+    ):
+        self._renderer = renderer
+        self._steps = [int(k) for k in steps]
+        if any(b <= a for a, b in zip(self._steps, self._steps[1:], strict=False)):
+            raise InputError("PrefetchedFeed: steps must be increasing")
+        if depth < 1 or workers < 1:
+            raise InputError(
+                f"PrefetchedFeed: depth and workers must be >= 1, got {depth} and {workers}"
+            )
+        self._index = {k: i for i, k in enumerate(self._steps)}
+        self._pos = 0  # the next position of `steps` to take from the children
+        self._stopped = False  # a child stopped at a failed frame
+        self.wait_s = 0.0
+        ctx = multiprocessing.get_context("spawn")  # no GL context or threads inherited
+        self._queues = [ctx.Queue(maxsize=int(depth)) for _ in range(workers)]
+        self._procs = [
+            ctx.Process(
+                target=_render_ahead,
+                args=(renderer, self._steps[i::workers], q, gl_threads),
+                daemon=True,
+            )
+            for i, q in enumerate(self._queues)
+        ]
+        for p in self._procs:
+            p.start()
+
+    @property
+    def camera(self) -> Camera:
+        return self._renderer.camera
+
+    def _take(self):
+        """(k, Frame or exception) of the next position."""
+        i = self._pos % len(self._queues)
+        q, proc = self._queues[i], self._procs[i]
+        t0 = time.perf_counter()
+        try:
+            while True:
+                try:
+                    item = q.get(timeout=1.0)
+                    self._pos += 1
+                    return item
+                except queue.Empty:
+                    if not proc.is_alive():
+                        raise RuntimeError(
+                            f"the render process stopped (exit code {proc.exitcode}) before "
+                            f"step {self._steps[self._pos]}'s frame"
+                        ) from None
+        finally:
+            self.wait_s += time.perf_counter() - t0
+
+    def __call__(self, k: int) -> Frame:
+        k = int(k)
+        at = self._index.get(k)
+        if self._stopped or at is None or at < self._pos:
+            return self._renderer.frame(k)
+        while True:
+            j, item = self._take()
+            if isinstance(item, BaseException):
+                self.close()  # the later frames render here
+                self._stopped = True
+                if j == k:
+                    raise item
+                return self._renderer.frame(k)
+            if j == k:
+                return item
+
+    def close(self) -> None:
+        """Stop the children (they may be blocked on a full queue)."""
+        for p in self._procs:
+            if p.is_alive():
+                p.terminate()
+        for p, q in zip(self._procs, self._queues, strict=True):
+            p.join(timeout=5.0)
+            q.close()
+            q.cancel_join_thread()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
