@@ -104,8 +104,9 @@ def test_inconsistent_candidates_may_not_win(scene):
 
 def test_initialize_pose_refuses_or_replaces_an_inconsistent_winner(scene, monkeypatch):
     """End to end: a wrong candidate (shifted by the target's size) forced to the top of the
-    verified pool loses to the true pose when the background is known to be dark, and wins
-    when it is not; alone in the pool, it is refused with the reason."""
+    verified pool loses to the true pose when the background is known to be dark; when it is
+    not, the dark border band vetoes it (first still, but refused: a veto, not a ranking), and
+    without that veto it wins; alone in the pool, it is refused with the reason."""
     cam, model, img = scene
     orig = pose_init._verify_candidates
     mode = {"alone": False}
@@ -122,8 +123,19 @@ def test_initialize_pose_refuses_or_replaces_an_inconsistent_winner(scene, monke
     sr = pose_init._search(img, cam, model, dark)
     assert np.linalg.norm(sr.candidates[0].t_c - T) < 0.3
     assert not sr.candidates[-1].silhouette_ok
-    off = pose_init._search(img, cam, model, InitParams(n_view_refine=0))
-    assert np.linalg.norm(off.candidates[0].t_c - T) > 1.0
+    veto = pose_init._search(img, cam, model, InitParams(n_view_refine=0))
+    assert np.linalg.norm(veto.candidates[0].t_c - T) > 1.0
+    assert not veto.candidates[0].silhouette_ok and veto.candidates[1].silhouette_ok
+    assert np.isfinite(veto.candidates[0].unexplained_bright)
+    with pytest.raises(NoPoseFound, match="silhouette agrees"):
+        pose_init.initialize_pose(img, cam, model, InitParams(n_view_refine=0))
+    off = InitParams(n_view_refine=0, border_dark_veto=False)
+    assert np.linalg.norm(pose_init._search(img, cam, model, off).candidates[0].t_c - T) > 1.0
+    assert np.linalg.norm(pose_init.initialize_pose(img, cam, model, off).t_c - T) > 1.0
+    earth = img.copy()  # a bright border band (the Earth's): no veto is made
+    earth[:, :60] = 150
+    first = pose_init._search(earth, cam, model, InitParams(n_view_refine=0)).candidates[0]
+    assert np.isnan(first.unexplained_bright) and first.silhouette_ok
     mode["alone"] = True
     with pytest.raises(NoPoseFound, match="silhouette"):
         pose_init.initialize_pose(img, cam, model, dark)

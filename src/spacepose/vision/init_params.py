@@ -123,6 +123,11 @@ class InitParams:
         (`vision.silhouette`); with none left the answer is "no pose". Off by default: with
         the Earth in view every pose leaves the Earth unexplained, and a comparison between
         poses favours the larger silhouettes (tried: it turned a refusal into a wrong answer).
+    border_dark_veto: without dark_background, when the image's border band is dark anyway
+        (`silhouette_scan.border_dark`: space all around the target), a verified candidate
+        leaving more than max_unexplained_bright of the bright pixels outside its silhouette
+        may not be the answer (nor one pose of an ambiguous pair). A veto only, the order is
+        kept: it refuses a pose fitted to a part of the target (measured in docs/pose_init.md).
     sun_c / max_dark_where_lit: the Sun direction in camera axes when known (the image loop:
         the servicer's attitude and the ephemeris); a verified candidate that shows sunlit
         faces (not of a dark material) where the image is dark, over more than
@@ -202,6 +207,7 @@ class InitParams:
     pairwise_min_px: float = 60.0
     dark_background: bool = False
     max_unexplained_bright: float = 0.25
+    border_dark_veto: bool = True
     silhouette_grow_px: float = 8.0
     sun_c: tuple | None = None
     max_dark_where_lit: float = 0.6

@@ -103,7 +103,7 @@ from .init_refine import (
     score_pose,
 )
 from .pose_estimate import PoseCandidate, PoseEstimate, _pose_distance, alternative_dict
-from .silhouette import bright_region, dark_where_lit, unexplained_bright
+from .silhouette import bright_region, dark_where_lit, major_components, unexplained_bright
 from .silhouette_scan import border_dark
 from .verify import (
     EdgeEvidence,
@@ -363,6 +363,9 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
                     )
                 cands[0] = _polish(model, camera, imd, ev, ev_full, cands[0], params)
             t_view = time.perf_counter() - t_v
+        if cands and params.border_dark_veto and not params.dark_background and border_dark(img):
+            major = major_components(bright_region(smooth, scale, params.verify.dark_fraction))
+            cands = _unexplained_veto(model, camera, major, cands, params, scale)
     t_ver = time.perf_counter()
     timings = {
         "image_processing": t_img - t_start,
@@ -419,6 +422,24 @@ def _silhouette_consistent(model, camera, bright, cands, params: InitParams, sca
             ok = ok and m <= params.max_dark_where_lit
         out.append(replace(c, unexplained_bright=u, dark_where_lit=m, silhouette_ok=ok))
     return [c for c in out if c.silhouette_ok] + [c for c in out if not c.silhouette_ok]
+
+
+def _unexplained_veto(model, camera, bright, cands, params: InitParams, scale: float):
+    """`border_dark_veto`: space is behind the target (the image's border band is dark), so a
+    pose that leaves more than `max_unexplained_bright` of the bright pixels (of the region's
+    major components, `bright`) outside its dilated silhouette cannot be the answer
+    (`silhouette_ok` False). A veto only: the order
+    is kept (ranking by it favours the larger silhouettes, docs/pose_init.md)."""
+    grow = params.silhouette_grow_px * scale
+    out = []
+    for c in cands:
+        if np.isfinite(c.unexplained_bright) or not np.isfinite(c.verification):
+            out.append(c)
+            continue
+        u = unexplained_bright(bright, model, camera, c.R_c_t, c.t_c, grow)
+        ok = c.silhouette_ok and u <= params.max_unexplained_bright
+        out.append(replace(c, unexplained_bright=u, silhouette_ok=ok))
+    return out
 
 
 def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams, done=()):

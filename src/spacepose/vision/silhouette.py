@@ -72,6 +72,19 @@ def bright_region(
     return BrightRegion(mask, f, int(mask.sum()))
 
 
+def major_components(region: BrightRegion, fraction: float = 0.05) -> BrightRegion:
+    """`region` without its small parts: the connected components (8-connected) of at least
+    `fraction` of the largest one's area. Faint clouds of a night-side Earth or stars beside a
+    target are small separate blobs; the target's lit parts are the large ones."""
+    if region.count == 0:
+        return region
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(region.mask.astype(np.uint8), 8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = np.flatnonzero(areas >= fraction * areas.max()) + 1
+    mask = np.isin(lab, keep)
+    return BrightRegion(mask, region.factor, int(mask.sum()))
+
+
 def _grid_vertices(model: Wireframe, camera: Camera, R, t, factor: int):
     """(camera-frame vertices (V, 3), their pixels on the grid of `factor` px with 3
     fractional bits for cv2's `shift=3`); None if a vertex is behind the camera."""
