@@ -174,7 +174,7 @@ class _FailingRenderer(TruthRenderer):
 def test_prefetched_feed_gives_the_renderers_frames(workers):
     """Frames rendered ahead in the child equal renderer.frame's; skipped planned steps are
     dropped; unplanned or repeated steps render here; the child stops with the feed."""
-    assert prefetch_possible()
+    assert prefetch_possible() == ((os.cpu_count() or 1) > 1)  # pytest: not a daemon
     truth = _fake_truth(6, (1.0, 0.5, 0.0, 1.0, 1.0, 0.8))
     r = TruthRenderer(truth, load_mesh("tango"), load_camera("prisma"), seed=5)
     with PrefetchedFeed(r, [0, 1, 2, 4, 5], depth=2, workers=workers, gl_threads=1) as feed:

@@ -615,6 +615,28 @@ def test_frames_rendered_ahead_give_the_same_run(roe3_window):
     assert rows(runs[0]) == rows(runs[1]) and len(rows(runs[0])) == 39
 
 
+def test_rendering_ahead_that_cannot_start_renders_in_the_loop(roe3_window, monkeypatch):
+    """No child process (e.g. a renderer that cannot be pickled): by default a warning and the
+    frames rendered in the loop; asked for explicitly (prefetch=True), the error."""
+    from spacepose.analysis import image_run
+
+    def no_children(*args, **kwargs):
+        raise OSError("no processes here")
+
+    monkeypatch.setattr(image_run, "PrefetchedFeed", no_children)
+    monkeypatch.setattr(image_run, "PREFETCH_MIN_FRAMES", 1)
+    monkeypatch.setattr(image_run, "prefetch_possible", lambda: True)
+    sc, truth = roe3_window
+    tr, init = _window_40(truth)
+    kw = dict(earth=False, truth=tr, initializer=init, initiator=stand_in_initiator)
+    kw |= dict(contact_sheet=False, compare_simulated=False)
+    with pytest.warns(UserWarning, match="rendering in the loop: no child process"):
+        res = run_images(sc, None, **kw)
+    assert "render_wait" not in res.summary["runtime_s"] and res.k0 > 0
+    with pytest.raises(OSError, match="no processes here"):
+        run_images(sc, None, prefetch=True, **kw)
+
+
 def test_run_images_without_any_initialisation_fails_clearly(roe3_window, tmp_path):
     """No image initialises the filter: NoPoseFound naming frames.csv, which says why."""
     sc, truth = roe3_window

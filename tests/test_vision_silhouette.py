@@ -16,7 +16,13 @@ from spacepose.render import render
 from spacepose.rotations import dcm_from_quat, quat_from_dcm
 from spacepose.vision import initialize_pose, pose_init
 from spacepose.vision.pose_init import InitParams, PoseCandidate, _silhouette_consistent
-from spacepose.vision.silhouette import bright_region, silhouette_mask, unexplained_bright
+from spacepose.vision.silhouette import (
+    BrightRegion,
+    bright_region,
+    major_components,
+    silhouette_mask,
+    unexplained_bright,
+)
 from spacepose.vision.tracker import TrackerParams
 
 Q, T = TANGO_Q, TANGO_T
@@ -72,6 +78,21 @@ def test_edge_cases():
     # a pose with the target behind the camera explains nothing
     assert unexplained_bright(lit, model, cam, np.eye(3), np.array([0, 0, -8.0])) == 1.0
     assert silhouette_mask(model, cam, np.eye(3), np.array([0, 0, -8.0]), (10, 10), 4) is None
+
+
+def test_major_components_drop_small_separate_blobs():
+    """A target-sized blob and its 8-connected appendix stay; blobs under 5 % of the largest
+    (faint clouds, stars) go; an empty region is returned as it is."""
+    m = np.zeros((60, 80), bool)
+    m[10:40, 10:40] = True  # the target: 900 px
+    m[40, 40] = True  # touches it diagonally: the same component
+    m[5:8, 60:63] = True  # 9 px, 1 % of the target
+    m[45:55, 60:70] = True  # 100 px, 11 %
+    out = major_components(BrightRegion(m, 4, int(m.sum())))
+    assert out.factor == 4 and out.count == 900 + 1 + 100
+    assert out.mask[40, 40] and not out.mask[6, 61] and out.mask[50, 65]
+    empty = BrightRegion(np.zeros((5, 5), bool), 4, 0)
+    assert major_components(empty) is empty
 
 
 def _cand(R, t, score):

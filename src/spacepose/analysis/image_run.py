@@ -15,7 +15,9 @@ same scenario runs for the comparison in the report.
 
 from __future__ import annotations
 
+import pickle
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -283,12 +285,21 @@ def _run_images(
     steps = np.flatnonzero(
         update_schedule(truth.t_s, settings.interval_s, settings.outages_s) == UPDATE
     )
-    if prefetch is None:
+    auto = prefetch is None
+    if auto:
         prefetch = len(steps) >= PREFETCH_MIN_FRAMES and prefetch_possible()
     if prefetch:
-        feed = PrefetchedFeed(renderer, steps, **PREFETCH)
-        if compare_simulated and simulated_result is None:  # beside the loop, not after it
-            pending_sim = _start_simulated_run(scenario, seed, truth)
+        try:
+            feed = PrefetchedFeed(renderer, steps, **PREFETCH)
+            if compare_simulated and simulated_result is None:  # beside the loop, not after
+                pending_sim = _start_simulated_run(scenario, seed, truth)
+        except (OSError, TypeError, AttributeError, pickle.PicklingError) as exc:
+            if feed is not None:
+                feed.close()
+            if not auto:
+                raise
+            warnings.warn(f"rendering in the loop: no child process ({exc})", stacklevel=2)
+            feed = pending_sim = None
     nav = ImageNavigator(
         feed or renderer.frame, model, camera, truth.t_s, settings.filter, params, record,
         initializer, initiator, settings.inertia_prior,
@@ -340,6 +351,7 @@ def _run_images(
         t0 = time.perf_counter()
         sim = pending_sim[1].get()
         pending_sim[0].close()
+        pending_sim[0].join()
         timings["simulated_run_wait"] = time.perf_counter() - t0
     elif sim is None and compare_simulated:
         t0 = time.perf_counter()

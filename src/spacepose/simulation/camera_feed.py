@@ -7,8 +7,8 @@ Earth (`EarthView` from truth.r_s_i and R_c_i). A `Frame` also carries the Sun's
 boresight and the illumination, which an onboard scheduler predicts from the servicer's own
 orbit, attitude and the Sun ephemeris.
 
-`PrefetchedFeed(renderer, steps)` renders the frames of the given steps ahead, in a child
-process, as a camera delivers frames independently of the computer that processes them: the
+`PrefetchedFeed(renderer, steps)` renders the frames of the given steps ahead, in child
+processes, as a camera delivers frames independently of the computer that processes them: the
 same frames (same seeds, same backend), while the loop works on the previous ones.
 
 Onboard side (no truth): `frame_condition(frame, checks)` says why a frame cannot be used
