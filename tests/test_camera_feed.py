@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
+import pickle
 from types import SimpleNamespace
 
 import numpy as np
@@ -189,6 +191,30 @@ def test_prefetched_feed_gives_the_renderers_frames(workers):
         PrefetchedFeed(r, [2, 1])
     with pytest.raises(InputError, match="depth and workers"):
         PrefetchedFeed(r, [1, 2], depth=0)
+
+
+def test_prefetched_feed_that_cannot_start_leaves_no_child(monkeypatch):
+    """A renderer that cannot be pickled: the error at once. A second child that fails to
+    start: the error, and the first child stopped."""
+    r = TruthRenderer(_fake_truth(), load_mesh("tango"), load_camera("prisma"))
+    bad = TruthRenderer(_fake_truth(), load_mesh("tango"), load_camera("prisma"))
+    bad.hook = lambda k: k  # a lambda does not pickle
+    with pytest.raises((AttributeError, TypeError, pickle.PicklingError)):
+        PrefetchedFeed(bad, [1, 2])
+    start = multiprocessing.context.SpawnProcess.start
+    calls = []
+
+    def second_fails(self):
+        calls.append(self)
+        if len(calls) == 2:
+            raise OSError("cannot start")
+        start(self)
+
+    monkeypatch.setattr(multiprocessing.context.SpawnProcess, "start", second_fails)
+    with pytest.raises(OSError, match="cannot start"):
+        PrefetchedFeed(r, [1, 2, 3], workers=2)
+    assert calls[0].pid is not None and not calls[0].is_alive()
+    assert calls[0] not in multiprocessing.active_children()
 
 
 def test_prefetched_feed_raises_the_childs_failure_at_its_step():

@@ -287,8 +287,12 @@ class PrefetchedFeed:
             )
             for i, q in enumerate(self._queues)
         ]
-        for p in self._procs:
-            p.start()
+        try:
+            for p in self._procs:
+                p.start()
+        except BaseException:  # e.g. a renderer that cannot be pickled: no child left behind
+            self.close()
+            raise
 
     @property
     def camera(self) -> Camera:
@@ -332,11 +336,13 @@ class PrefetchedFeed:
 
     def close(self) -> None:
         """Stop the children (they may be blocked on a full queue)."""
-        for p in self._procs:
+        started = [p for p in self._procs if p.pid is not None]
+        for p in started:
             if p.is_alive():
                 p.terminate()
-        for p, q in zip(self._procs, self._queues, strict=True):
+        for p in started:
             p.join(timeout=5.0)
+        for q in self._queues:
             q.close()
             q.cancel_join_thread()
 
