@@ -397,3 +397,41 @@ def test_two_rivals_on_one_pose_are_merged_and_the_better_scored_stays(monkeypat
         )
         assert nav.counts["merged"] == 1
         assert nav.bank.chains == [lead, (a, b)[kept], other]
+
+
+@pytest.mark.parametrize("gap_s, resolved_at", [(10.0, 34.0), (0.0, 30.0)])
+def test_a_coast_restarts_the_count_of_frames_before_a_resolution(monkeypatch, gap_s, resolved_at):
+    """hypothesis_gap_s: 4 frames, a 26 s coast, then frames again: the set is resolved only
+    after min_hypothesis_frames frames since the coast (at 34 s), not on the 5th frame overall
+    (30 s, the rule off); the count for the ambiguity limit goes on."""
+    from spacepose.navigation import parallel_filters as pf
+
+    def fake_track(det, q, tc, P, *a, **k):
+        return SimpleNamespace(q_c_t=q, t_c=tc, log_likelihood=0.0, association=[])
+
+    monkeypatch.setattr(pf, "predicted_pose", lambda s, g: s.pose)
+    monkeypatch.setattr(pf, "pose_covariance_camera", lambda s, g: np.eye(6))
+    monkeypatch.setattr(pf, "track", fake_track)
+    zero = SimpleNamespace(net_a=0.0, net_b=0.0, weight=0.0)
+    monkeypatch.setattr(pf, "discriminate", lambda *a, **k: zero)
+    flip = np.array([0.0, 0, 0, 1.0])
+    rival = Chain([], state=SimpleNamespace(t=1.0, pose=(flip, np.array([0.0, 0, 5.0]))))
+    lead = Chain([])
+    params = ImageLoopParams(hypothesis_gap_s=gap_s)
+    resolved = []
+    nav = SimpleNamespace(
+        bank=HypothesisSet([lead, rival], 0.0), p=params, mp=params.manager,
+        counts={"merged": 0}, camera=None, model=None, tp_update=None,
+    )  # fmt: skip
+    nav._advance = lambda c, t, g: None
+    nav._agree = lambda x, y: False
+    nav._agreed_winner = lambda chains: (chains[0], "lines")
+    nav._resolved = lambda k, t, b, win, by: resolved.append(t)
+    lead_res = SimpleNamespace(log_likelihood=1.0, q_c_t=np.array([1.0, 0, 0, 0]), t_c=np.zeros(3))
+    frame = SimpleNamespace(image=None, sun_c=None)
+    for t in (1.0, 2.0, 3.0, 4.0, 30.0, 31.0, 32.0, 33.0, 34.0):
+        pf.ParallelFilters._hypothesis_test(nav, int(t), t, None, None, lead_res, frame)
+        if resolved:
+            break
+    assert resolved == [resolved_at]
+    assert nav.bank.frames == (9 if gap_s else 5) and nav.bank.recent == 5

@@ -70,6 +70,8 @@ class HypothesisSet:
     t0: float = 0.0
     frames: int = 0
     had_flip: bool = False
+    last_t: float | None = None  # the time of the last frame tested
+    recent: int = 0  # frames tested since the last gap (ImageLoopParams.hypothesis_gap_s)
 
 
 def agreed_winner(chains, llr_threshold, edge_margin, edge_veto, edge_min_px) -> tuple:

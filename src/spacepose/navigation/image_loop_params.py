@@ -66,7 +66,14 @@ class ImageLoopParams:
         the first track 22 frames after the first lit one instead of 4).
     llr_threshold / min_hypothesis_frames / max_hypothesis_frames: parallel filters are resolved
         after at least min frames by the two tests below (or when the others lost their
-        track); after max frames the set is ambiguous.
+        track); after max frames the set is ambiguous. hypothesis_gap_s: when more than this
+        passes between two frames of the test (a coast: clutter, Sun in view), the count of
+        frames for the minimum starts again (the sums and the count for the maximum are
+        kept), so that the set is not resolved on the first
+        frames after a coast, whose wide gates may have caught clutter (0 = off). On roe3
+        with the Earth behind the target (seed 1307) a set open across a 34 s glint was
+        resolved 2 frames after it, on an update that had moved the range 0.4 m off: 2 silent
+        wrong samples before the NIS monitor said lost (docs/images_loop.md).
     edge_margin / edge_veto / edge_min_px: the parallel filters are also weighed on the image
         edges where each rival's pose differs from the lead's (`vision.tracker.discriminate`,
         Sun-aware, summed over the frames; a margin counts once the discriminative length
@@ -203,6 +210,7 @@ class ImageLoopParams:
     llr_threshold: float = math.log(100.0)
     min_hypothesis_frames: int = 5
     max_hypothesis_frames: int = 60
+    hypothesis_gap_s: float = 10.0
     edge_margin: float = 0.2
     edge_veto: float = 0.1
     edge_min_px: float = 200.0

@@ -58,7 +58,12 @@ class ParallelFilters:
         b = self.bank
         if b is None:
             return None, False
+        gap = self.p.hypothesis_gap_s
+        if gap > 0 and b.last_t is not None and t - b.last_t > gap:
+            b.recent = 0  # after a coast the resolution needs min_hypothesis_frames again
+        b.last_t = t
         b.frames += 1
+        b.recent += 1
         lead = b.chains[0]
         lead.ll += lead_res.log_likelihood
         lead_pose = (lead_res.q_c_t, lead_res.t_c)
@@ -97,7 +102,7 @@ class ParallelFilters:
                 except InputError:
                     c.few = self.mp.lost_after
         b.chains = [lead] + [c for c in b.chains[1:] if c.few < self.mp.lost_after]
-        if b.frames < self.p.min_hypothesis_frames and len(b.chains) > 1:
+        if b.recent < self.p.min_hypothesis_frames and len(b.chains) > 1:
             return None, False
         win, by = self._agreed_winner(b.chains)
         if win is None:
