@@ -350,22 +350,29 @@ def test_a_symmetric_rival_carries_the_asymmetry_once_for_all_its_fixes():
     np.testing.assert_allclose(rival.state.P, want.P)
 
 
-def test_two_rivals_on_one_pose_are_merged_and_the_better_scored_stays(monkeypatch):
-    """A symmetric rival and a pose-initialization alternative can hold the same flip: when
-    their tracked poses agree (agree_deg, agree_m) the one with the higher score so far stays,
-    the other is dropped (count `merged`); a rival that agrees with neither is kept."""
+def _stand_in_tracking(monkeypatch, log_likelihood):
+    """parallel_filters with STAND-INs for the tracker: a chain's state is its pose
+    (`state.pose`), `track` returns that pose with log_likelihood(t_c) and no lines, and the
+    edges discriminate nothing."""
     from spacepose.navigation import parallel_filters as pf
 
-    lls = {}
-
     def fake_track(det, q, tc, P, *a, **k):
-        return SimpleNamespace(q_c_t=q, t_c=tc, log_likelihood=lls[float(tc[0])], association=[])
+        return SimpleNamespace(q_c_t=q, t_c=tc, log_likelihood=log_likelihood(tc), association=[])
 
     monkeypatch.setattr(pf, "predicted_pose", lambda s, g: s.pose)
     monkeypatch.setattr(pf, "pose_covariance_camera", lambda s, g: np.eye(6))
     monkeypatch.setattr(pf, "track", fake_track)
     zero = SimpleNamespace(net_a=0.0, net_b=0.0, weight=0.0)
     monkeypatch.setattr(pf, "discriminate", lambda *a, **k: zero)
+    return pf
+
+
+def test_two_rivals_on_one_pose_are_merged_and_the_better_scored_stays(monkeypatch):
+    """A symmetric rival and a pose-initialization alternative can hold the same flip: when
+    their tracked poses agree (agree_deg, agree_m) the one with the higher score so far stays,
+    the other is dropped (count `merged`); a rival that agrees with neither is kept."""
+    lls = {}
+    pf = _stand_in_tracking(monkeypatch, lambda tc: lls[float(tc[0])])
     q0 = np.array([1.0, 0, 0, 0])
     flip = np.array([0.0, 0, 0, 1.0])
     near = quat_from_dcm(dcm_from_quat(flip) @ dcm_from_quat([np.cos(0.01), np.sin(0.01), 0, 0]))
@@ -404,16 +411,7 @@ def test_a_coast_restarts_the_count_of_frames_before_a_resolution(monkeypatch, g
     """hypothesis_gap_s: 4 frames, a 26 s coast, then frames again: the set is resolved only
     after min_hypothesis_frames frames since the coast (at 34 s), not on the 5th frame overall
     (30 s, the rule off); the count for the ambiguity limit goes on."""
-    from spacepose.navigation import parallel_filters as pf
-
-    def fake_track(det, q, tc, P, *a, **k):
-        return SimpleNamespace(q_c_t=q, t_c=tc, log_likelihood=0.0, association=[])
-
-    monkeypatch.setattr(pf, "predicted_pose", lambda s, g: s.pose)
-    monkeypatch.setattr(pf, "pose_covariance_camera", lambda s, g: np.eye(6))
-    monkeypatch.setattr(pf, "track", fake_track)
-    zero = SimpleNamespace(net_a=0.0, net_b=0.0, weight=0.0)
-    monkeypatch.setattr(pf, "discriminate", lambda *a, **k: zero)
+    pf = _stand_in_tracking(monkeypatch, lambda tc: 0.0)
     flip = np.array([0.0, 0, 0, 1.0])
     rival = Chain([], state=SimpleNamespace(t=1.0, pose=(flip, np.array([0.0, 0, 5.0]))))
     lead = Chain([])
