@@ -365,7 +365,7 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
             t_view = time.perf_counter() - t_v
         if cands and params.border_dark_veto and not params.dark_background and border_dark(img):
             major = major_components(bright_region(smooth, scale, params.verify.dark_fraction))
-            cands = _unexplained_veto(model, camera, major, cands, params, scale)
+            cands = _silhouette_consistent(model, camera, major, cands, params, scale, True)
     t_ver = time.perf_counter()
     timings = {
         "image_processing": t_img - t_start,
@@ -397,49 +397,40 @@ def _polish(model, camera, imd, ev_coarse, ev_full, c: PoseCandidate, params: In
     )  # fmt: skip
 
 
-def _silhouette_consistent(model, camera, bright, cands, params: InitParams, scale: float):
+def _silhouette_consistent(
+    model, camera, bright, cands, params: InitParams, scale: float, veto: bool = False
+):
     """The verified candidates, each with its `unexplained_bright` (with `dark_background`) and
     `dark_where_lit` (with `sun_c`) (`vision.silhouette`) and `silhouette_ok`: False beyond
     `max_unexplained_bright` or `max_dark_where_lit`. Those are put last (order kept
     otherwise) but stay in the list: they may not win, and as rivals they still lower the
     winner's confidence (an image that wrong poses fit nearly as well is no clearer for their
-    being wrong)."""
+    being wrong). A quantity measured already is kept (a verified candidate merged into the
+    fallback's pool).
+
+    veto (`border_dark_veto`: the image's border band is dark, so space is behind the target):
+    the unexplained test on the verified candidates without one yet, `bright` the region's
+    major components, and the order kept: a veto, not a ranking (ranking by it favours the
+    larger silhouettes, docs/pose_init.md)."""
     grow = params.silhouette_grow_px * scale
+    unexplained = veto or params.dark_background
+    sun = None if veto else params.sun_c
     out = []
     for c in cands:
-        if (not params.dark_background or np.isfinite(c.unexplained_bright)) and (
-            params.sun_c is None or np.isfinite(c.dark_where_lit)
-        ):
-            out.append(c)  # tested already (a verified candidate merged into the fallback's pool)
-            continue
-        u = m = float("nan")
-        ok = True
-        if params.dark_background:
-            u = unexplained_bright(bright, model, camera, c.R_c_t, c.t_c, grow)
-            ok = u <= params.max_unexplained_bright
-        if params.sun_c is not None:
-            m = dark_where_lit(bright, model, camera, c.R_c_t, c.t_c, params.sun_c, grow)
-            ok = ok and m <= params.max_dark_where_lit
-        out.append(replace(c, unexplained_bright=u, dark_where_lit=m, silhouette_ok=ok))
-    return [c for c in out if c.silhouette_ok] + [c for c in out if not c.silhouette_ok]
-
-
-def _unexplained_veto(model, camera, bright, cands, params: InitParams, scale: float):
-    """`border_dark_veto`: space is behind the target (the image's border band is dark), so a
-    pose that leaves more than `max_unexplained_bright` of the bright pixels (of the region's
-    major components, `bright`) outside its dilated silhouette cannot be the answer
-    (`silhouette_ok` False). A veto only: the order
-    is kept (ranking by it favours the larger silhouettes, docs/pose_init.md)."""
-    grow = params.silhouette_grow_px * scale
-    out = []
-    for c in cands:
-        if np.isfinite(c.unexplained_bright) or not np.isfinite(c.verification):
+        u, m, ok = c.unexplained_bright, c.dark_where_lit, c.silhouette_ok
+        if veto and not np.isfinite(c.verification):
             out.append(c)
             continue
-        u = unexplained_bright(bright, model, camera, c.R_c_t, c.t_c, grow)
-        ok = c.silhouette_ok and u <= params.max_unexplained_bright
-        out.append(replace(c, unexplained_bright=u, silhouette_ok=ok))
-    return out
+        if unexplained and np.isnan(u):
+            u = unexplained_bright(bright, model, camera, c.R_c_t, c.t_c, grow)
+            ok = ok and u <= params.max_unexplained_bright
+        if sun is not None and np.isnan(m):
+            m = dark_where_lit(bright, model, camera, c.R_c_t, c.t_c, sun, grow)
+            ok = ok and m <= params.max_dark_where_lit
+        out.append(replace(c, unexplained_bright=u, dark_where_lit=m, silhouette_ok=ok))
+    if veto:
+        return out
+    return [c for c in out if c.silhouette_ok] + [c for c in out if not c.silhouette_ok]
 
 
 def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams, done=()):
