@@ -202,21 +202,34 @@ def test_view_scan_finds_the_pose_without_group_candidates():
     assert len(fewer) < len(view)
 
 
-def test_view_fallback_runs_only_without_an_answer():
-    """The fallback is skipped when the groups give an answer (same answer, no time spent) and
-    runs when forced (`view_fallback_below`)."""
+def test_view_fallback_runs_without_an_answer_or_with_space_behind():
+    """Over a bright background the fallback is skipped when the groups give an answer (same
+    answer, no time spent) and runs when forced (`view_fallback_below`); with space behind the
+    target (`view_check_dark`, the default) it runs whatever the groups found, and the right
+    answer stays the answer."""
     from spacepose.render import render
 
     cam = load_camera("prisma")
     img = render(load_mesh("tango"), cam, Q, T, np.array([0.3, -0.4, -0.85]), rng=4).image
     model = load_wireframe("tango")
+    R_true = dcm_from_quat(Q)
     off = initialize_pose(img, cam, model, InitParams(n_view_refine=0))
-    on = initialize_pose(img, cam, model, InitParams(n_view_refine=4))
-    assert on.timings["view_sphere"] == 0.0
-    assert np.allclose(on.q_c_t, off.q_c_t) and np.allclose(on.t_c, off.t_c)
-    forced = initialize_pose(img, cam, model, InitParams(n_view_refine=4, view_fallback_below=2.0))
+    unchecked = initialize_pose(img, cam, model, InitParams(n_view_refine=4, view_check_dark=False))
+    assert unchecked.timings["view_sphere"] == 0.0
+    assert np.allclose(unchecked.q_c_t, off.q_c_t) and np.allclose(unchecked.t_c, off.t_c)
+    checked = initialize_pose(img, cam, model, InitParams(n_view_refine=4))
+    assert checked.timings["view_sphere"] > 0.0  # the black sky: the scan checks the answer
+    a, d = _pose_distance(checked.R_c_t, checked.t_c, R_true, T)
+    assert np.rad2deg(a) < 3.0 and d < 0.02
+    bright = img.copy()
+    bright[:, :60] = 180  # a bright band on the left border: not space behind the target
+    over = initialize_pose(bright, cam, model, InitParams(n_view_refine=4))
+    assert over.timings["view_sphere"] == 0.0
+    forced = initialize_pose(
+        bright, cam, model, InitParams(n_view_refine=4, view_fallback_below=2.0)
+    )
     assert forced.timings["view_sphere"] > 0.0
-    a, d = _pose_distance(forced.R_c_t, forced.t_c, dcm_from_quat(Q), T)
+    a, d = _pose_distance(forced.R_c_t, forced.t_c, R_true, T)
     assert np.rad2deg(a) < 3.0 and d < 0.02
 
 

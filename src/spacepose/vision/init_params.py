@@ -85,7 +85,14 @@ class InitParams:
         level); polish_search_px: search ranges of the winner's full-resolution polish.
     View-sphere fallback (`_view_scan_candidates`; n_view_refine = 0: off), run when the
     verified candidates give no answer (it would be refused) or the best scores below
-    view_fallback_below:
+    view_fallback_below, and with `view_check_dark` on every image with space behind the
+    target (`dark_background`, or the image's border band dark: `silhouette_scan.border_dark`)
+    whatever the feature groups found: the scan's poses, refined and verified, are then the
+    answer's rivals (a confident flip of the groups meets the truth the scan finds, and loses
+    to it or is refused). Measured on fresh black-sky renders (docs/pose_init.md, "The view
+    sphere as the answer's check"): wrong answers 17 -> 11 of 400, right 158 -> 159, for
+    ~0.5 s more per image; over the Earth (off there: the border band is not dark) it fixed
+    none of 5 wrong answers and refused one right one of 200 images:
     view_sphere: (boresights, rolls) of the rotation grid.
     view_scan_samples / view_scan_tau_px: model samples and chamfer truncation of the coarse
         scan over target centres and depths.
@@ -195,6 +202,7 @@ class InitParams:
     view_min_margin: float = 0.0
     n_view_refine: int = 6
     view_fallback_below: float = 0.0
+    view_check_dark: bool = True
     n_alternatives_out: int = 8
     dim_sigma: float = 8.0
     dim_min_pixels: float = 40.0

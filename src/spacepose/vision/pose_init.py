@@ -336,17 +336,18 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
                 smooth, camera.K, imd.crop, scale, params.verify, with_dt=False
             )
             cands[0] = _polish(model, camera, imd, ev, ev_full, cands[0], params)
+        space_behind = params.dark_background or border_dark(img)
         if params.n_view_refine > 0 and (
             not cands
             or cands[0].score < params.view_fallback_below
+            or (params.view_check_dark and space_behind)
             or _verdict(model, camera, ev, cands, params)[4]
         ):
-            # the feature groups gave no answer (it would be refused): search the view sphere
+            # the feature groups gave no answer (it would be refused), or space is behind the
+            # target and the scan's poses are the answer's rivals: search the view sphere
             t_v = time.perf_counter()
             first = cands[0] if cands else None
-            dark_sky = params.n_silhouette_refine > 0 and (
-                params.dark_background or border_dark(img)
-            )
+            dark_sky = params.n_silhouette_refine > 0 and space_behind
             view = _view_scan_candidates(
                 model, camera, segments, imd, ev, feats, cands, params, dark_sky
             )
@@ -363,7 +364,7 @@ def _search(img: np.ndarray, camera: Camera, model: Wireframe, params: InitParam
                     )
                 cands[0] = _polish(model, camera, imd, ev, ev_full, cands[0], params)
             t_view = time.perf_counter() - t_v
-        if cands and params.border_dark_veto and not params.dark_background and border_dark(img):
+        if cands and params.border_dark_veto and not params.dark_background and space_behind:
             major = major_components(bright_region(smooth, scale, params.verify.dark_fraction))
             cands = _silhouette_consistent(model, camera, major, cands, params, scale, True)
     t_ver = time.perf_counter()
