@@ -129,6 +129,16 @@ def test_init_rejects_a_blank_image_with_a_reason(tmp_path):
     assert res.exit_code in (1, 2) and res.output.strip()
 
 
+def test_init_rejects_a_pair_confidence_outside_0_1(tmp_path):
+    import cv2
+
+    img = tmp_path / "img.png"
+    cv2.imwrite(str(img), np.zeros((580, 752), np.uint8))
+    res = runner.invoke(app, ["init", str(img), "--pair-confidence", "1.5"])
+    assert res.exit_code != 0
+    assert "pair_min_confidence" in res.output and "Traceback" not in res.output
+
+
 def test_init_finds_a_rendered_pose(tmp_path):
     from spacepose.camera import load_camera
     from spacepose.models import load_mesh

@@ -1,6 +1,7 @@
-"""The ambiguous answer (`init_decision.flip_pair`, `errors.AmbiguousPose`): a winner refused
-only because its flip scores alike becomes "one of these two" when every other pose is
-excluded, and stays "no pose" otherwise; `init-eval` counts it apart."""
+"""The ambiguous answer (`init_decision.pair_candidate`, `errors.AmbiguousPose`): a winner
+refused only because its flip scores alike becomes "one of these two" when every other pose is
+excluded (at `InitParams.pair_min_confidence`), and stays "no pose" otherwise; `init-eval`
+counts it apart."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 
 from spacepose.errors import AmbiguousPose, NoPoseFound
 from spacepose.rotations import quat_from_dcm, rot_exp
-from spacepose.vision.init_decision import confidence, flip_pair
+from spacepose.vision.init_decision import confidence, pair_candidate
 from spacepose.vision.init_params import InitParams
 from spacepose.vision.pose_estimate import PoseCandidate
 
@@ -32,12 +33,30 @@ def _conf(best, alts):
     return confidence(best, alts[0] if alts else None, P)
 
 
+def flip_pair(best, alts, conf, params):
+    """The pair as `initialize_pose` takes it: `pair_candidate` at pair_min_confidence."""
+    pair = pair_candidate(best, alts, conf, params)
+    return pair if pair is not None and pair[1] >= params.pair_min_confidence else None
+
+
 def test_a_tie_with_the_flip_alone_is_a_pair():
     alts = [FLIP, _cand([0.9, -0.6, 0.4], 0.20)]  # the next different pose scores far lower
     conf = _conf(BEST, alts)
     assert conf < P.min_confidence  # refused as one pose
     flip, pair = flip_pair(BEST, alts, conf, P)
-    assert flip is FLIP and pair >= P.min_confidence
+    assert flip is FLIP and pair >= P.pair_min_confidence
+
+
+def test_a_pair_needs_near_certainty_against_the_other_poses():
+    """A third pose that scores well below the two but not far below (pair confidence between
+    min_confidence and pair_min_confidence) leaves a candidate pair that is no answer: on fresh
+    renders such pairs held the truth 5 times in 18 (docs/pose_init.md)."""
+    alts = [FLIP, _cand([0.9, -0.6, 0.4], 0.42)]
+    conf = _conf(BEST, alts)
+    flip, pair = pair_candidate(BEST, alts, conf, P)
+    assert flip is FLIP and P.min_confidence <= pair < P.pair_min_confidence
+    assert flip_pair(BEST, alts, conf, P) is None
+    assert flip_pair(BEST, alts, conf, InitParams(pair_min_confidence=P.min_confidence))[0] is FLIP
 
 
 def test_no_pair_when_a_third_pose_competes_or_the_rival_is_no_flip():

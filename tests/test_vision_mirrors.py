@@ -173,12 +173,18 @@ def test_bus_flip_rivals_refuse_a_confident_flip(bus_flip_image):
 
 
 def test_a_flip_that_ties_is_an_ambiguous_pair_with_the_truth_in_it(bus_flip_image):
-    """The refusal of that image is an AmbiguousPose: the best pose and the bus flip 176 deg
-    away score alike, every other pose is excluded, and the truth is one of the two."""
+    """The refusal of that image: the best pose and the bus flip 176 deg away score alike and
+    the truth is one of the two, but the pair's confidence against every other pose (0.75) is
+    below the default pair_min_confidence, so "no pose" naming the pair; at 0.7 (the image
+    loop's) an AmbiguousPose with both."""
     img, cam, R_true, t_true = bus_flip_image
     model = load_wireframe("tango-speed")
-    with pytest.raises(AmbiguousPose) as info:
+    with pytest.raises(NoPoseFound) as plain:  # the pair's confidence 0.75 is below 0.99
         initialize_pose(img, cam, model, InitParams())
+    assert not isinstance(plain.value, AmbiguousPose)
+    assert "no pair either" in str(plain.value) and "below 0.99" in str(plain.value)
+    with pytest.raises(AmbiguousPose) as info:
+        initialize_pose(img, cam, model, InitParams(pair_min_confidence=0.7))
     hyp = info.value.hypotheses
     assert len(hyp) == 2 and hyp[1]["flip"] and hyp[1]["rotation_from_answer_deg"] > 120
     errs = [_angle_deg(dcm_from_quat(np.array(h["q_c_t"])), R_true) for h in hyp]
@@ -202,7 +208,7 @@ def test_cli_gives_the_two_hypotheses_of_an_ambiguous_image(bus_flip_image, tmp_
     path = tmp_path / "flip.png"
     cv2.imwrite(str(path), img)
     out = tmp_path / "pose.json"
-    args = ["init", str(path), "--model", "tango-speed"]
+    args = ["init", str(path), "--model", "tango-speed", "--pair-confidence", "0.7"]
     to_file = CliRunner().invoke(app, [*args, "--out", str(out)])
     to_stdout = CliRunner().invoke(app, args)
     for res, text in ((to_file, out.read_text()), (to_stdout, to_stdout.stdout)):

@@ -458,6 +458,12 @@ def init_cmd(
         help="space behind the target (no Earth or Moon in view): a pose whose silhouette "
         "leaves the lit target unexplained cannot win (InitParams.dark_background)",
     ),
+    pair_confidence: float = typer.Option(
+        0.99,
+        help="an ambiguous pair (the best pose or its flip) needs this confidence against "
+        "every other pose (InitParams.pair_min_confidence; 0.7 as the image loop, which tests "
+        "both poses)",
+    ),
 ):
     """Pose initialization from one image and a wireframe model, with no prior."""
     from .analysis.report import write_text_atomic
@@ -479,7 +485,8 @@ def init_cmd(
         if debug is not None:
             check_output_dir(debug, "--debug")
         cam, mdl = load_camera(camera), load_wireframe(model)
-        est = initialize_pose(str(image), cam, mdl, InitParams(dark_background=dark_background))
+        params = InitParams(dark_background=dark_background, pair_min_confidence=pair_confidence)
+        est = initialize_pose(str(image), cam, mdl, params)
     except AmbiguousPose as exc:  # no pose, but two: written for a filter to start from both
         typer.echo(f"no single pose: {' '.join(str(exc).split())}", err=True)
         doc = {"status": "ambiguous", "reason": str(exc), "hypotheses": list(exc.hypotheses)}

@@ -86,11 +86,12 @@ def _passes_floors(c: PoseCandidate, params: InitParams) -> bool:
     )
 
 
-def flip_pair(best: PoseCandidate, alts, conf: float, params: InitParams):
-    """When the winner is refused only for its confidence, and its rival is its flip: (the
-    flip, the confidence of the pair) if the flip passes the same floors and the pair is
-    confident against every other answer (`confidence` with the best alternative different
-    from both as the runner-up), else None. The image then says "one of these two"."""
+def pair_candidate(best: PoseCandidate, alts, conf: float, params: InitParams):
+    """(the flip, the confidence of the pair against every other answer: `confidence` with the
+    best alternative different from both as the runner-up) when the winner is refused only
+    for its confidence, its rival is its flip (> FLIP_DEG away) and the flip passes the same
+    floors; else None. The pair is the answer (`AmbiguousPose`) at `pair_min_confidence` or
+    more."""
     if not (_passes_floors(best, params) and conf < params.min_confidence):
         return None
     flip = _rival(best, alts)
@@ -100,8 +101,7 @@ def flip_pair(best: PoseCandidate, alts, conf: float, params: InitParams):
     if np.rad2deg(ang) <= FLIP_DEG:
         return None
     other = next((c for c in alts if _different(c, best) and _different(c, flip)), None)
-    pair = confidence(best, other, params)
-    return (flip, pair) if pair >= params.min_confidence else None
+    return flip, confidence(best, other, params)
 
 
 def _fallback_accepted(model, camera, ev, pool, before, params: InitParams) -> bool:

@@ -117,6 +117,12 @@ class InitParams:
         median, compactly) makes a low-contrast frame not "blank".
     min_score_final / min_verification / min_confidence: the answer is refused below any of
         them; confidence_coefficients: (b0, b1, b2[, b3]) of `confidence`.
+    pair_min_confidence: an ambiguous pair ("the best pose or its flip", `AmbiguousPose`) needs
+        this confidence against every other pose (`init_decision.pair_candidate`). The pair's
+        confidence is over-optimistic where it claims less than near-certainty: on 34 fresh
+        pairs (docs/pose_init.md, "Ambiguous pairs that hold the truth") 13 of the 16 at
+        >= 0.99 held the truth, 5 of the 18 at 0.7-0.99. The image loop keeps 0.7
+        (`TrackerParams.init`): its parallel filters test every pose it starts.
     n_pairwise / pairwise_within / pairwise_margin / pairwise_min_px: the winner is compared
         with up to n_pairwise distinct alternatives scoring >= pairwise_within of its score on
         the edges where the two differ (`_discriminative_margin`, >= pairwise_min_px of such
@@ -208,6 +214,7 @@ class InitParams:
     dim_min_pixels: float = 40.0
     min_score_final: float = 0.3
     min_confidence: float = 0.7
+    pair_min_confidence: float = 0.99
     confidence_coefficients: tuple[float, ...] = (-7.25, 7.88, 27.22, 4.54)
     n_pairwise: int = 3
     pairwise_within: float = 0.8
@@ -241,6 +248,10 @@ class InitParams:
             raise InputError(
                 "InitParams.body_flips must be 'off', 'rival' or 'candidate', "
                 f"got {self.body_flips!r}"
+            )
+        if not 0 <= self.pair_min_confidence <= 1:
+            raise InputError(
+                f"InitParams.pair_min_confidence must be in [0, 1], got {self.pair_min_confidence}"
             )
         if self.n_refine < 1 or self.max_hypotheses < 1 or self.dt_bins < 4:
             raise InputError("InitParams: n_refine, max_hypotheses >= 1 and dt_bins >= 4")

@@ -78,7 +78,7 @@ from .init_decision import (
     MIRROR_SOURCE,
     _fallback_accepted,
     _verdict,
-    flip_pair,
+    pair_candidate,
 )
 from .init_features import (
     _cheap_scores,
@@ -590,8 +590,8 @@ def _initialize_on(img, camera, model, params: InitParams, t_start: float) -> Po
             + ", ".join(problems)
             + f" (after {sr.hypotheses_tried} hypotheses)"
         )
-        pair = flip_pair(best, alts, conf, params) if np.isfinite(best.verification) else None
-        if pair is not None:
+        pair = pair_candidate(best, alts, conf, params) if np.isfinite(best.verification) else None
+        if pair is not None and pair[1] >= params.pair_min_confidence:
             flip, pair_conf = pair
             hyp = [alternative_dict(best), alternative_dict(flip, best)]
             raise AmbiguousPose(
@@ -599,6 +599,12 @@ def _initialize_on(img, camera, model, params: InitParams, t_start: float) -> Po
                 f" deg away (scores {best.score:.2f} and {flip.score:.2f}); against any other "
                 f"pose confidence {pair_conf:.2f} ({why})",
                 hyp,
+            )
+        if pair is not None:
+            ang, _ = _pose_distance(best.R_c_t, best.t_c, pair[0].R_c_t, pair[0].t_c)
+            why += (
+                f"; with its flip {np.rad2deg(ang):.0f} deg away no pair either: confidence "
+                f"{pair[1]:.2f} against any other pose, below {params.pair_min_confidence:g}"
             )
         raise NoPoseFound(why)
     return PoseEstimate(

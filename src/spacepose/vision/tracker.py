@@ -102,7 +102,7 @@ class TrackerParams:
     # back-lit target, went from 0 of 8 answered to 8 of 8 right (docs/pose_init.md)
     init: InitParams = InitParams(
         range_m=(1.5, 30.0), range_slack=0.1, max_outside_fraction=0.8, max_border_contact=1.0,
-        n_view_refine=0, dark_stretch_dn=8.0,
+        n_view_refine=0, dark_stretch_dn=8.0, pair_min_confidence=0.7,
     )  # fmt: skip
     min_lines: int = 2
     init_min_lines: int = 5
