@@ -458,14 +458,16 @@ def init_cmd(
         help="space behind the target (no Earth or Moon in view): a pose whose silhouette "
         "leaves the lit target unexplained cannot win (InitParams.dark_background)",
     ),
-    pair_confidence: float = typer.Option(
-        0.99,
+    pair_confidence: float | None = typer.Option(
+        None,
         help="an ambiguous pair (the best pose or its flip) needs this confidence against "
-        "every other pose (InitParams.pair_min_confidence; 0.7 as the image loop, which tests "
-        "both poses)",
+        "every other pose (default: InitParams.pair_min_confidence, 0.99; 0.7 as the image "
+        "loop, which tests both poses)",
     ),
 ):
     """Pose initialization from one image and a wireframe model, with no prior."""
+    from dataclasses import replace
+
     from .analysis.report import write_text_atomic
     from .camera import load_camera
     from .io_atomic import staged_dir
@@ -485,7 +487,9 @@ def init_cmd(
         if debug is not None:
             check_output_dir(debug, "--debug")
         cam, mdl = load_camera(camera), load_wireframe(model)
-        params = InitParams(dark_background=dark_background, pair_min_confidence=pair_confidence)
+        params = InitParams(dark_background=dark_background)
+        if pair_confidence is not None:
+            params = replace(params, pair_min_confidence=pair_confidence)
         est = initialize_pose(str(image), cam, mdl, params)
     except AmbiguousPose as exc:  # no pose, but two: written for a filter to start from both
         typer.echo(f"no single pose: {' '.join(str(exc).split())}", err=True)

@@ -91,7 +91,7 @@ class InitParams:
     answer's rivals (a confident flip of the groups meets the truth the scan finds, and loses
     to it or is refused). Measured on fresh black-sky renders (docs/pose_init.md, "The view
     sphere as the answer's check"): wrong answers 17 -> 11 of 400, right 158 -> 159, for
-    ~0.5 s more per image; over the Earth (off there: the border band is not dark) it fixed
+    ~0.4 s more per image (median); over the Earth (off there: the border band is not dark) it fixed
     none of 5 wrong answers and refused one right one of 200 images:
     view_sphere: (boresights, rolls) of the rotation grid.
     view_scan_samples / view_scan_tau_px: model samples and chamfer truncation of the coarse

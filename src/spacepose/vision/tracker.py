@@ -100,6 +100,9 @@ class TrackerParams:
     # With space behind the target, a frame without an answer is tried again with its dark end
     # stretched (the shadowed faces' outline): nutating_spin's first frames, one lit face of a
     # back-lit target, went from 0 of 8 answered to 8 of 8 right (docs/pose_init.md)
+    # An ambiguous pair starts at the confidence 0.7 of one answer: each of its poses becomes a
+    # parallel filter that the hypothesis test confirms or drops (InitParams' 0.99 is for a
+    # caller that takes the pair as the answer: docs/pose_init.md, "Ambiguous pairs")
     init: InitParams = InitParams(
         range_m=(1.5, 30.0), range_slack=0.1, max_outside_fraction=0.8, max_border_contact=1.0,
         n_view_refine=0, dark_stretch_dn=8.0, pair_min_confidence=0.7,
