@@ -379,3 +379,44 @@ def test_fallback_answer_must_not_trail_another_pose_on_their_differing_edges(sc
     assert _fallback_accepted(model, cam, ev, [replace(true, score=0.95), flip], [], params)
     refused = replace(params, min_confidence=1.01)
     assert _fallback_accepted(model, cam, ev, [flip, true], [], refused)
+
+
+def _candidate_with(cov):
+    from spacepose.vision.pose_estimate import PoseCandidate
+
+    return PoseCandidate(Q, np.array([0.0, 0.0, 20.0]), 0.5, 0.8, 0.8, 0.7, "k", covariance=cov)
+
+
+def test_an_answer_its_fit_leaves_loose_is_named_undetermined():
+    """`pose_init._undetermined`: the range 1-sigma along the line of sight (here z) beyond
+    2.5 % of the range, or the worst attitude 1-sigma beyond 3.33 deg, is a reason to refuse;
+    a tight fit, a loose lateral position or no covariance is none."""
+    from spacepose.vision.pose_init import _undetermined
+
+    P = InitParams()
+
+    def cov(sx, sz, s_att_deg):
+        return np.diag(np.r_[sx, sx, sz, [np.deg2rad(s_att_deg)] * 3] ** 2)
+
+    assert _undetermined(_candidate_with(cov(0.01, 0.2, 0.5)), P) == []  # 1 % of 20 m
+    assert _undetermined(_candidate_with(cov(0.9, 0.2, 0.5)), P) == []  # lateral only
+    assert _undetermined(_candidate_with(None), P) == []
+    (why,) = _undetermined(_candidate_with(cov(0.01, 0.6, 0.5)), P)  # 3 % of the range
+    assert "range free" in why and "3.0 %" in why
+    (why,) = _undetermined(_candidate_with(cov(0.01, 0.2, 4.0)), P)
+    assert "attitude free" in why and "4.0 deg" in why
+    off = InitParams(max_sigma_range_fraction=0.0, max_sigma_att_deg=0.0)
+    assert _undetermined(_candidate_with(cov(0.01, 5.0, 40.0)), off) == []
+    with pytest.raises(Exception, match="max_sigma_range_fraction"):
+        InitParams(max_sigma_range_fraction=-1.0)
+
+
+def test_the_covariance_test_refuses_in_initialize_pose(tango_frame):
+    """Wired into the decision: with a range tolerance no fit meets, a right answer becomes
+    "no pose" naming the range; with the defaults it is answered, within them."""
+    cam, model, img = tango_frame
+    est = initialize_pose(img, cam, model, InitParams())
+    s_los = np.sqrt(est.covariance[2, 2]) / np.linalg.norm(est.t_c)
+    assert s_los < InitParams().max_sigma_range_fraction
+    with pytest.raises(NoPoseFound, match="leaves the range free"):
+        initialize_pose(img, cam, model, InitParams(max_sigma_range_fraction=1e-6))

@@ -123,6 +123,14 @@ class InitParams:
         pairs (docs/pose_init.md, "Ambiguous pairs that hold the truth") 13 of the 16 at
         >= 0.99 held the truth, 5 of the 18 at 0.7-0.99. The image loop keeps 0.7
         (`TrackerParams.init`): its parallel filters test every pose it starts.
+    max_sigma_range_fraction / max_sigma_att_deg: the answer is refused when its own dense
+        fit does not fix it within the success tolerance (`pose_init._undetermined`): the
+        1-sigma of its covariance along the line of sight above this fraction of the range
+        (2 sigma beyond 5 %), or about its worst axis above this (3 sigma beyond 10 deg): a lit
+        sliver or a single face leaves the range or a rotation free (0 = off). Measured on
+        fresh renders (docs/pose_init.md, "An answer its own fit does not fix"): 7 of 16 wrong
+        answers refused for 5 of 216 right ones; held out 4 of 12 for 3 of 233. Off in the
+        image loop (`TrackerParams.init`; not measured there).
     n_pairwise / pairwise_within / pairwise_margin / pairwise_min_px: the winner is compared
         with up to n_pairwise distinct alternatives scoring >= pairwise_within of its score on
         the edges where the two differ (`_discriminative_margin`, >= pairwise_min_px of such
@@ -215,6 +223,8 @@ class InitParams:
     min_score_final: float = 0.3
     min_confidence: float = 0.7
     pair_min_confidence: float = 0.99
+    max_sigma_range_fraction: float = 0.025
+    max_sigma_att_deg: float = 3.33
     confidence_coefficients: tuple[float, ...] = (-7.25, 7.88, 27.22, 4.54)
     n_pairwise: int = 3
     pairwise_within: float = 0.8
@@ -248,6 +258,10 @@ class InitParams:
             raise InputError(
                 "InitParams.body_flips must be 'off', 'rival' or 'candidate', "
                 f"got {self.body_flips!r}"
+            )
+        if not (self.max_sigma_range_fraction >= 0 and self.max_sigma_att_deg >= 0):
+            raise InputError(
+                "InitParams.max_sigma_range_fraction and max_sigma_att_deg must be >= 0 (0 = off)"
             )
         if not 0 <= self.pair_min_confidence <= 1:
             raise InputError(

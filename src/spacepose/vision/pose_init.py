@@ -497,6 +497,34 @@ def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams,
     return out
 
 
+def _undetermined(best: PoseCandidate, params: InitParams) -> list[str]:
+    """Why the winner's own fit does not fix it within the success tolerance: the 1-sigma of
+    its dense fit's covariance (`PoseCandidate.covariance`, [dt, dw] in camera axes) along the
+    line of sight above `max_sigma_range_fraction` of the range, or about its worst axis above
+    `max_sigma_att_deg` (a lit sliver or one face: the image leaves the range or a rotation
+    free); [] when it does, or without a covariance."""
+    C = best.covariance
+    if C is None or not np.all(np.isfinite(C)):
+        return []
+    t = np.asarray(best.t_c, float)
+    rng = float(np.linalg.norm(t))
+    los = t / max(rng, 1e-12)
+    s_los = float(np.sqrt(max(los @ C[:3, :3] @ los, 0.0))) / max(rng, 1e-12)
+    s_att = float(np.rad2deg(np.sqrt(max(np.linalg.eigvalsh(C[3:, 3:]).max(), 0.0))))
+    out = []
+    if params.max_sigma_range_fraction > 0 and s_los > params.max_sigma_range_fraction:
+        out.append(
+            f"the fit leaves the range free: 1-sigma {100 * s_los:.1f} % of it along the line of "
+            f"sight (> {100 * params.max_sigma_range_fraction:.1f} %)"
+        )
+    if params.max_sigma_att_deg > 0 and s_att > params.max_sigma_att_deg:
+        out.append(
+            f"the fit leaves the attitude free: 1-sigma {s_att:.1f} deg about its worst axis "
+            f"(> {params.max_sigma_att_deg:.1f} deg)"
+        )
+    return out
+
+
 def _lit_centre(model, camera, ev: EdgeEvidence, R, t, params: InitParams):
     """Centre (target frame) of the model edge samples of pose (R, t) that match lit image
     edges (observable, evidence > 0.5): the part of the target the image shows; None when
@@ -584,6 +612,8 @@ def _initialize_on(img, camera, model, params: InitParams, t_start: float) -> Po
             problems.append(f"image edge coverage {best.coverage:.2f}")
         if best.fit_score < params.min_score:
             problems.append(f"edge fit score {best.fit_score:.2f}")
+    elif not problems:
+        problems = _undetermined(best, params)
     if problems:
         why = (
             "best hypothesis is not trustworthy: "

@@ -102,10 +102,13 @@ class TrackerParams:
     # back-lit target, went from 0 of 8 answered to 8 of 8 right (docs/pose_init.md)
     # An ambiguous pair starts at the confidence 0.7 of one answer: each of its poses becomes a
     # parallel filter that the hypothesis test confirms or drops (InitParams' 0.99 is for a
-    # caller that takes the pair as the answer: docs/pose_init.md, "Ambiguous pairs")
+    # caller that takes the pair as the answer: docs/pose_init.md, "Ambiguous pairs"), and
+    # an answer its fit leaves loose (max_sigma_*) is taken with that covariance, not refused:
+    # the initiation's batch fit over several frames weighs it (not measured in the loop)
     init: InitParams = InitParams(
         range_m=(1.5, 30.0), range_slack=0.1, max_outside_fraction=0.8, max_border_contact=1.0,
         n_view_refine=0, dark_stretch_dn=8.0, pair_min_confidence=0.7,
+        max_sigma_range_fraction=0.0, max_sigma_att_deg=0.0,
     )  # fmt: skip
     min_lines: int = 2
     init_min_lines: int = 5
