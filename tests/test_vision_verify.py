@@ -401,6 +401,9 @@ def test_an_answer_its_fit_leaves_loose_is_named_undetermined():
     assert _undetermined(_candidate_with(cov(0.01, 0.2, 0.5)), P) == []  # 1 % of 20 m
     assert _undetermined(_candidate_with(cov(0.9, 0.2, 0.5)), P) == []  # lateral only
     assert _undetermined(_candidate_with(None), P) == []
+    assert _undetermined(_candidate_with(np.full((6, 6), np.nan)), P) == [
+        "the fit's covariance is not finite"
+    ]
     (why,) = _undetermined(_candidate_with(cov(0.01, 0.6, 0.5)), P)  # 3 % of the range
     assert "range free" in why and "3.0 %" in why
     (why,) = _undetermined(_candidate_with(cov(0.01, 0.2, 4.0)), P)

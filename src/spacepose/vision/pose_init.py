@@ -502,14 +502,17 @@ def _undetermined(best: PoseCandidate, params: InitParams) -> list[str]:
     its dense fit's covariance (`PoseCandidate.covariance`, [dt, dw] in camera axes) along the
     line of sight above `max_sigma_range_fraction` of the range, or about its worst axis above
     `max_sigma_att_deg` (a lit sliver or one face: the image leaves the range or a rotation
-    free); [] when it does, or without a covariance."""
-    C = best.covariance
-    if C is None or not np.all(np.isfinite(C)):
+    free), or a covariance that is not finite; [] when it does, or without a covariance."""
+    if best.covariance is None:
         return []
+    C = np.asarray(best.covariance, float)
+    if not np.all(np.isfinite(C)):
+        on = params.max_sigma_range_fraction > 0 or params.max_sigma_att_deg > 0
+        return ["the fit's covariance is not finite"] if on else []
     t = np.asarray(best.t_c, float)
-    rng = float(np.linalg.norm(t))
-    los = t / max(rng, 1e-12)
-    s_los = float(np.sqrt(max(los @ C[:3, :3] @ los, 0.0))) / max(rng, 1e-12)
+    range_m = max(float(np.linalg.norm(t)), 1e-12)
+    los = t / range_m
+    s_los = float(np.sqrt(max(los @ C[:3, :3] @ los, 0.0))) / range_m
     s_att = float(np.rad2deg(np.sqrt(max(np.linalg.eigvalsh(C[3:, 3:]).max(), 0.0))))
     out = []
     if params.max_sigma_range_fraction > 0 and s_los > params.max_sigma_range_fraction:
