@@ -35,15 +35,19 @@ distortion):
    fitted by a robust (Tukey) LM to all Canny edge pixels near the projected model and scored
    on the whole image (oriented dense-edge evidence minus clutter probes) times the segment
    coverage; multi-starts and symmetric alternatives are verified too. When that gives no
-   answer (it would be refused), the view-sphere fallback (`view_scan`: 2880
-   rotations scanned over a few target centres and depths on a coarse level) adds
-   candidates to the verified pool. The winner carries a
+   answer (it would be refused), or always with space behind the target
+   (`InitParams.view_check_dark`: the scan's poses are the answer's rivals), the view-sphere
+   scan (`view_scan`: 2880 rotations scanned over a few target centres and depths on a coarse
+   level) adds candidates to the verified pool. The winner carries a
    confidence (score and margin over the best different answer), the 6x6 covariance of the
    dense fit and the ranked alternatives (flips flagged).
 7. NoPoseFound when the image is blank, saturated or noise, the target runs out of the frame,
    there are too few segments/groups, no candidate survives, or the winner is not credible
-   (score, verification or confidence below the thresholds; with `n_verify = 0` the paper's
-   thresholds on reprojection error, inlier fraction, coverage, F1).
+   (score, verification or confidence below the thresholds; its own fit's covariance looser
+   than the success tolerance, `_undetermined`; with `n_verify = 0` the paper's thresholds on
+   reprojection error, inlier fraction, coverage, F1). `AmbiguousPose` (a NoPoseFound) when
+   the winner and its flip score alike and the pair is confident against every other pose
+   (`InitParams.pair_min_confidence`).
 
 This module holds the search and the verification (steps 1-6 put together); the parts are
 `init_params` (InitParams), `init_features` (model samples, distance transforms, chamfer and
