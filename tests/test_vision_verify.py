@@ -419,7 +419,7 @@ def test_the_covariance_test_refuses_in_initialize_pose(tango_frame):
     "no pose" naming the range; with the defaults it is answered, within them."""
     cam, model, img = tango_frame
     est = initialize_pose(img, cam, model, InitParams())
-    s_los = np.sqrt(est.covariance[2, 2]) / np.linalg.norm(est.t_c)
-    assert s_los < InitParams().max_sigma_range_fraction
+    a, d = _pose_distance(est.R_c_t, est.t_c, dcm_from_quat(Q), T)
+    assert np.rad2deg(a) < 3.0 and d < 0.02
     with pytest.raises(NoPoseFound, match="leaves the range free"):
         initialize_pose(img, cam, model, InitParams(max_sigma_range_fraction=1e-6))

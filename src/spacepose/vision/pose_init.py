@@ -628,20 +628,20 @@ def _initialize_on(img, camera, model, params: InitParams, t_start: float) -> Po
             + f" (after {sr.hypotheses_tried} hypotheses)"
         )
         pair = pair_candidate(best, alts, conf, params) if np.isfinite(best.verification) else None
-        if pair is not None and pair[1] >= params.pair_min_confidence:
+        if pair is not None:
             flip, pair_conf = pair
             hyp = [alternative_dict(best), alternative_dict(flip, best)]
-            raise AmbiguousPose(
-                f"ambiguous: the best pose or its flip {hyp[1]['rotation_from_answer_deg']:.0f}"
-                f" deg away (scores {best.score:.2f} and {flip.score:.2f}); against any other "
-                f"pose confidence {pair_conf:.2f} ({why})",
-                hyp,
-            )
-        if pair is not None:
-            ang, _ = _pose_distance(best.R_c_t, best.t_c, pair[0].R_c_t, pair[0].t_c)
+            away = hyp[1]["rotation_from_answer_deg"]
+            if pair_conf >= params.pair_min_confidence:
+                raise AmbiguousPose(
+                    f"ambiguous: the best pose or its flip {away:.0f} deg away (scores "
+                    f"{best.score:.2f} and {flip.score:.2f}); against any other pose confidence "
+                    f"{pair_conf:.2f} ({why})",
+                    hyp,
+                )
             why += (
-                f"; with its flip {np.rad2deg(ang):.0f} deg away no pair either: confidence "
-                f"{pair[1]:.2f} against any other pose, below {params.pair_min_confidence:g}"
+                f"; with its flip {away:.0f} deg away no pair either: confidence "
+                f"{pair_conf:.2f} against any other pose, below {params.pair_min_confidence:g}"
             )
         raise NoPoseFound(why)
     return PoseEstimate(
