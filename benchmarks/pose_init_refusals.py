@@ -12,8 +12,8 @@ one class:
   itself is fitted densely and verified like a candidate (`truth_outscores`: whether it scores
   higher than the best candidate, i.e. the whole-image score would have picked it had the
   search offered it);
-- `no_candidate`: the image checks or the search end before a verified pool (too few segments,
-  no groups, blank, cluttered frame, nothing left after refinement).
+- `no_candidate`: the image checks or the search end before a verified pool (an unreadable
+  image, too few segments, no groups, blank, cluttered frame, nothing left after refinement).
 
 Run: .venv/bin/python benchmarks/pose_init_refusals.py FOLDER [--camera prisma]
 [--model tango-speed] [--set '{"n_view_refine": 6}'] [--limit N] [--out out.json]
@@ -32,27 +32,30 @@ from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from spacepose.camera import load_camera
-from spacepose.errors import NoPoseFound
+from spacepose.errors import InputError, NoPoseFound
 from spacepose.models import load_wireframe
 from spacepose.rotations import dcm_from_quat
 from spacepose.vision import pose_init
 from spacepose.vision.evaluate import _errors, read_labels
+from spacepose.vision.image_io import check_image_size, load_image
 from spacepose.vision.init_decision import _verdict
 from spacepose.vision.init_params import InitParams
 from spacepose.vision.init_refine import _dense_candidate
 
 
-def classify(img, camera, model, q_true, t_true, params: InitParams) -> dict:
-    """The class of one image (module docstring) and the figures behind it."""
+def classify(img, camera, model, q_true, t_true, params: InitParams = InitParams()) -> dict:
+    """The class of one image (uint8 array or file; module docstring) and the figures behind
+    it, for the labelled pose (q_true, t_true)."""
     R_true = dcm_from_quat(q_true)
     try:
+        img = load_image(img)
+        check_image_size(img, camera)
         sr = pose_init._search(img, camera, model, params)
-    except NoPoseFound as exc:
+    except (NoPoseFound, InputError) as exc:  # the image's checks, or an unreadable image
         return {"class": "no_candidate", "reason": str(exc)[:160]}
     if not sr.candidates:
         return {"class": "no_candidate", "reason": "no candidate left after refinement"}
@@ -106,8 +109,7 @@ def main(argv=None) -> dict:
     with threadpool_limits(1):
         for name in sorted(labels)[: a.limit]:
             q_true, t_true, _ = labels[name]
-            img = cv2.imread(str(folder / name), cv2.IMREAD_GRAYSCALE)
-            rec = {"image": name, **classify(img, camera, model, q_true, t_true, params)}
+            rec = {"image": name, **classify(folder / name, camera, model, q_true, t_true, params)}
             records.append(rec)
     counts = Counter(r["class"] for r in records)
     absent = [r for r in records if r["class"] == "refused_truth_absent"]
