@@ -42,7 +42,7 @@ from spacepose.rotations import dcm_from_quat
 from spacepose.vision import pose_init
 from spacepose.vision.evaluate import _errors, read_labels
 from spacepose.vision.image_io import check_image_size, load_image
-from spacepose.vision.init_decision import _verdict
+from spacepose.vision.init_decision import _verdict, refusal_reasons
 from spacepose.vision.init_params import InitParams
 from spacepose.vision.init_refine import _dense_candidate
 
@@ -63,11 +63,11 @@ def classify(img, camera, model, q_true, t_true, params: InitParams = InitParams
     right = [_errors(c.q_c_t, c.t_c, q_true, t_true)[5] for c in cands]
     best = cands[0]
     if best.outside_fraction > params.max_outside_fraction:  # as `_initialize_on`
-        problems = [*problems, "target mostly outside the frame"]
-    elif not np.isfinite(best.verification):
-        problems = [*problems, "the winner is not verified (segment score only)"]
-    elif not problems:
-        problems = pose_init._undetermined(best, params)
+        problems = ["target mostly outside the frame"]
+    else:
+        problems = refusal_reasons(
+            best, problems, params, np.hypot(*img.shape) / pose_init.REF_DIAG_PX
+        )
     out = {"confidence": float(conf), "best_score": float(best.score), "n_pool": len(cands)}
     if not problems:
         return {**out, "class": "answer_right" if right[0] else "answer_wrong"}

@@ -388,10 +388,10 @@ def _candidate_with(cov):
 
 
 def test_an_answer_its_fit_leaves_loose_is_named_undetermined():
-    """`pose_init._undetermined`: the range 1-sigma along the line of sight (here z) beyond
+    """`init_decision._undetermined`: the range 1-sigma along the line of sight (here z) beyond
     2.5 % of the range, or the worst attitude 1-sigma beyond 3.33 deg, is a reason to refuse;
     a tight fit, a loose lateral position or no covariance is none."""
-    from spacepose.vision.pose_init import _undetermined
+    from spacepose.vision.init_decision import _undetermined
 
     P = InitParams()
 

@@ -104,6 +104,56 @@ def pair_candidate(best: PoseCandidate, alts, conf: float, params: InitParams):
     return flip, confidence(best, other, params)
 
 
+def _undetermined(best: PoseCandidate, params: InitParams) -> list[str]:
+    """Why the winner's own fit does not fix it within the success tolerance: the 1-sigma of
+    its dense fit's covariance (`PoseCandidate.covariance`, [dt, dw] in camera axes) along the
+    line of sight above `max_sigma_range_fraction` of the range, or about its worst axis above
+    `max_sigma_att_deg` (a lit sliver or one face: the image leaves the range or a rotation
+    free), or a covariance that is not finite; [] when it does, or without a covariance."""
+    if best.covariance is None:
+        return []
+    C = np.asarray(best.covariance, float)
+    if not np.all(np.isfinite(C)):
+        on = params.max_sigma_range_fraction > 0 or params.max_sigma_att_deg > 0
+        return ["the fit's covariance is not finite"] if on else []
+    t = np.asarray(best.t_c, float)
+    range_m = max(float(np.linalg.norm(t)), 1e-12)
+    los = t / range_m
+    s_los = float(np.sqrt(max(los @ C[:3, :3] @ los, 0.0))) / range_m
+    s_att = float(np.rad2deg(np.sqrt(max(np.linalg.eigvalsh(C[3:, 3:]).max(), 0.0))))
+    out = []
+    if params.max_sigma_range_fraction > 0 and s_los > params.max_sigma_range_fraction:
+        out.append(
+            f"the fit leaves the range free: 1-sigma {100 * s_los:.1f} % of it along the line of "
+            f"sight (> {100 * params.max_sigma_range_fraction:.1f} %)"
+        )
+    if params.max_sigma_att_deg > 0 and s_att > params.max_sigma_att_deg:
+        out.append(
+            f"the fit leaves the attitude free: 1-sigma {s_att:.1f} deg about its worst axis "
+            f"(> {params.max_sigma_att_deg:.1f} deg)"
+        )
+    return out
+
+
+def refusal_reasons(best: PoseCandidate, problems: list, params: InitParams, scale: float) -> list:
+    """Every reason to refuse the winner `best` (the target in the frame): `_verdict`'s
+    `problems` for a verified winner, or where they are none its own fit's looseness
+    (`_undetermined`); for an unverified one (`n_verify` = 0) the paper's floors on the segment
+    scores (reprojection error at `scale` times the reference, inliers, coverage, fit score)."""
+    if np.isfinite(best.verification):
+        return list(problems) or _undetermined(best, params)
+    out = []
+    if not best.reprojection_error_px <= params.max_reprojection_error_px * scale:
+        out.append(f"reprojection error {best.reprojection_error_px:.2f} px")
+    if best.inlier_fraction < params.min_inlier_fraction:
+        out.append(f"model edge inlier fraction {best.inlier_fraction:.2f}")
+    if best.coverage < params.min_coverage:
+        out.append(f"image edge coverage {best.coverage:.2f}")
+    if best.fit_score < params.min_score:
+        out.append(f"edge fit score {best.fit_score:.2f}")
+    return out
+
+
 def _fallback_accepted(model, camera, ev, pool, before, params: InitParams) -> bool:
     """Whether the candidates after the view-sphere fallback (`pool`) may replace those
     before it: always when they still give no answer (they are reported as alternatives) or

@@ -124,7 +124,7 @@ class InitParams:
         >= 0.99 held the truth, 5 of the 18 at 0.7-0.99. The image loop keeps 0.7
         (`TrackerParams.init`): its parallel filters test every pose it starts.
     max_sigma_range_fraction / max_sigma_att_deg: the answer is refused when its own dense
-        fit does not fix it within the success tolerance (`pose_init._undetermined`): the
+        fit does not fix it within the success tolerance (`init_decision._undetermined`): the
         1-sigma of its covariance along the line of sight above this fraction of the range
         (2 sigma beyond 5 %), or about its worst axis above this (3 sigma beyond 10 deg): a lit
         sliver or a single face leaves the range or a rotation free (0 = off). Measured on

@@ -44,10 +44,10 @@ distortion):
 7. NoPoseFound when the image is blank, saturated or noise, the target runs out of the frame,
    there are too few segments/groups, no candidate survives, or the winner is not credible
    (score, verification or confidence below the thresholds; its own fit's covariance looser
-   than the success tolerance, `_undetermined`; with `n_verify = 0` the paper's thresholds on
-   reprojection error, inlier fraction, coverage, F1). `AmbiguousPose` (a NoPoseFound) when
-   the winner and its flip score alike and the pair is confident against every other pose
-   (`InitParams.pair_min_confidence`).
+   than the success tolerance; with `n_verify = 0` the paper's thresholds on reprojection
+   error, inlier fraction, coverage, F1: `init_decision.refusal_reasons`). `AmbiguousPose` (a
+   NoPoseFound) when the winner and its flip score alike and the pair is confident against
+   every other pose (`InitParams.pair_min_confidence`).
 
 This module holds the search and the verification (steps 1-6 put together); the parts are
 `init_params` (InitParams), `init_features` (model samples, distance transforms, chamfer and
@@ -83,6 +83,7 @@ from .init_decision import (
     _fallback_accepted,
     _verdict,
     pair_candidate,
+    refusal_reasons,
 )
 from .init_features import (
     _cheap_scores,
@@ -501,37 +502,6 @@ def _verify_candidates(model, camera, imd, ev, cands, feats, params: InitParams,
     return out
 
 
-def _undetermined(best: PoseCandidate, params: InitParams) -> list[str]:
-    """Why the winner's own fit does not fix it within the success tolerance: the 1-sigma of
-    its dense fit's covariance (`PoseCandidate.covariance`, [dt, dw] in camera axes) along the
-    line of sight above `max_sigma_range_fraction` of the range, or about its worst axis above
-    `max_sigma_att_deg` (a lit sliver or one face: the image leaves the range or a rotation
-    free), or a covariance that is not finite; [] when it does, or without a covariance."""
-    if best.covariance is None:
-        return []
-    C = np.asarray(best.covariance, float)
-    if not np.all(np.isfinite(C)):
-        on = params.max_sigma_range_fraction > 0 or params.max_sigma_att_deg > 0
-        return ["the fit's covariance is not finite"] if on else []
-    t = np.asarray(best.t_c, float)
-    range_m = max(float(np.linalg.norm(t)), 1e-12)
-    los = t / range_m
-    s_los = float(np.sqrt(max(los @ C[:3, :3] @ los, 0.0))) / range_m
-    s_att = float(np.rad2deg(np.sqrt(max(np.linalg.eigvalsh(C[3:, 3:]).max(), 0.0))))
-    out = []
-    if params.max_sigma_range_fraction > 0 and s_los > params.max_sigma_range_fraction:
-        out.append(
-            f"the fit leaves the range free: 1-sigma {100 * s_los:.1f} % of it along the line of "
-            f"sight (> {100 * params.max_sigma_range_fraction:.1f} %)"
-        )
-    if params.max_sigma_att_deg > 0 and s_att > params.max_sigma_att_deg:
-        out.append(
-            f"the fit leaves the attitude free: 1-sigma {s_att:.1f} deg about its worst axis "
-            f"(> {params.max_sigma_att_deg:.1f} deg)"
-        )
-    return out
-
-
 def _lit_centre(model, camera, ev: EdgeEvidence, R, t, params: InitParams):
     """Centre (target frame) of the model edge samples of pose (R, t) that match lit image
     edges (observable, evidence > 0.5): the part of the target the image shows; None when
@@ -609,18 +579,7 @@ def _initialize_on(img, camera, model, params: InitParams, t_start: float) -> Po
             f"target mostly outside the frame: {100 * best.outside_fraction:.0f}% of the model "
             "vertices project outside the image"
         )
-    if not np.isfinite(best.verification):
-        problems = []
-        if not best.reprojection_error_px <= params.max_reprojection_error_px * scale:
-            problems.append(f"reprojection error {best.reprojection_error_px:.2f} px")
-        if best.inlier_fraction < params.min_inlier_fraction:
-            problems.append(f"model edge inlier fraction {best.inlier_fraction:.2f}")
-        if best.coverage < params.min_coverage:
-            problems.append(f"image edge coverage {best.coverage:.2f}")
-        if best.fit_score < params.min_score:
-            problems.append(f"edge fit score {best.fit_score:.2f}")
-    elif not problems:
-        problems = _undetermined(best, params)
+    problems = refusal_reasons(best, problems, params, scale)
     if problems:
         why = (
             "best hypothesis is not trustworthy: "
