@@ -5,11 +5,15 @@ chosen, docs/images_loop.md).
 For N frames spread over the sunlit part of roe3's orbit: render the truth (timed), detect lines
 (timed), associate them with a prediction perturbed by steady-state-like filter errors
 (`--pos-err` m, `--att-err` deg per axis, the same as its covariance; timed) and run the filter's
-measurement update on them (timed). The first frame (GL context, caches) is not timed.
+measurement update on them (timed). The first frame (GL context, caches) is not timed. As in the
+loop while it tracks, the lines are searched in the box around the prediction
+(`vision.tracker.detection_roi`, ImageLoopParams' pad; `--whole-frame`: the whole frame).
 
 Run: .venv/bin/python benchmarks/images_loop.py [--frames 60] [--earth none|physical|background]
+[--whole-frame]
 Prints JSON: medians and p90 in ms of render, detect, associate, update and vision
-(detect + associate), lines per frame, and the residual statistics.
+(detect + associate), lines per frame, the searched fraction of the frame, and the residual
+statistics.
 """
 
 from __future__ import annotations
@@ -23,9 +27,11 @@ import numpy as np
 from spacepose.analysis.run import geometry_at, settings_from_scenario
 from spacepose.models import load_mesh, load_wireframe
 from spacepose.navigation import initialize_state, update_lines
+from spacepose.navigation.image_loop_params import ImageLoopParams
 from spacepose.rotations import dcm_from_quat, quat_from_rotvec, quat_multiply
 from spacepose.simulation import load_scenario, simulate_truth
 from spacepose.simulation.camera_feed import TruthRenderer
+from spacepose.vision.tracker import detection_roi
 from spacepose.vision.tracking import (
     TrackParams,
     _pair_geometry,
@@ -35,7 +41,9 @@ from spacepose.vision.tracking import (
 )
 
 
-def main(n_frames=60, earth="none", pos_err=0.005, att_err_deg=0.3, seed=0) -> dict:
+def main(
+    n_frames=60, earth="none", pos_err=0.005, att_err_deg=0.3, seed=0, whole_frame=False
+) -> dict:
     sc = load_scenario("roe3")
     truth = simulate_truth(sc)
     cam = sc.camera.load()
@@ -43,6 +51,7 @@ def main(n_frames=60, earth="none", pos_err=0.005, att_err_deg=0.3, seed=0) -> d
     mesh = load_mesh("tango")
     cfg = settings_from_scenario(sc).filter
     tp = TrackParams()
+    tp_detect = ImageLoopParams().tracker.detect
     ev = {"none": False, "physical": True, "background": "background"}[earth]
     renderer = TruthRenderer(truth, mesh, cam, ev)
     lit = np.flatnonzero(truth.illumination_t >= 1.0)
@@ -50,15 +59,20 @@ def main(n_frames=60, earth="none", pos_err=0.005, att_err_deg=0.3, seed=0) -> d
     rng = np.random.default_rng(seed)
     P = np.diag([pos_err**2] * 3 + [np.deg2rad(att_err_deg) ** 2] * 3)
     t = {k: [] for k in ("render", "detect", "associate", "update", "vision")}
-    lines, res, per_tag, gross = [], [], {}, 0
+    lines, res, per_tag, gross, searched = [], [], {}, 0, []
+    lp = ImageLoopParams()
     for i, k in enumerate(ks):
         frame = renderer.frame(int(k))
-        t1 = time.perf_counter()
-        seg, c = detect_lines(frame.image, cam)
-        t2 = time.perf_counter()
         dq = quat_from_rotvec(np.deg2rad(att_err_deg) * rng.normal(size=3))
         q_pred = quat_multiply(dq, truth.q_c_t[k])
         t_pred = truth.t_c[k] + pos_err * rng.normal(size=3)
+        t1 = time.perf_counter()
+        roi = None
+        if not whole_frame:
+            roi = detection_roi(model, cam, q_pred, t_pred, P, lp.detect_roi_pad_px,
+                                lp.detect_roi_max_area)  # fmt: skip
+        seg, c = detect_lines(frame.image, cam, tp_detect, roi)
+        t2 = time.perf_counter()
         A = associate(seg, model, c, q_pred, t_pred, P, tp)
         t3 = time.perf_counter()
         geom = geometry_at(truth, int(k))
@@ -87,6 +101,9 @@ def main(n_frames=60, earth="none", pos_err=0.005, att_err_deg=0.3, seed=0) -> d
         t["update"].append(t5 - t4)
         t["vision"].append(t3 - t1)
         lines.append(len(A))
+        searched.append(
+            1.0 if roi is None else (roi[2] - roi[0]) * (roi[3] - roi[1]) / (cam.width * cam.height)
+        )
         mlt = model_lines(model, c, dcm_from_quat(truth.q_c_t[k]), truth.t_c[k], None, tp)
         pairs = zip(mlt.edge_index.tolist(), mlt.side.tolist(), strict=True)
         key = {kk: j for j, kk in enumerate(pairs)}
@@ -115,6 +132,7 @@ def main(n_frames=60, earth="none", pos_err=0.005, att_err_deg=0.3, seed=0) -> d
         "backend": "auto",
         "ms": {k: stats(v) for k, v in t.items()},
         "lines_per_frame": {"mean": float(np.mean(lines)), "min": int(np.min(lines))},
+        "searched_fraction_median": float(np.median(searched)),
         "endpoint_residual_vs_truth_px": {
             "n": len(r),
             "rms": float(np.sqrt(np.mean(r**2))),
@@ -137,5 +155,6 @@ if __name__ == "__main__":
     ap.add_argument("--earth", choices=("none", "physical", "background"), default="none")
     ap.add_argument("--pos-err", type=float, default=0.005)
     ap.add_argument("--att-err", type=float, default=0.3)
+    ap.add_argument("--whole-frame", action="store_true", help="search the whole frame")
     a = ap.parse_args()
-    print(json.dumps(main(a.frames, a.earth, a.pos_err, a.att_err), indent=2))
+    print(json.dumps(main(a.frames, a.earth, a.pos_err, a.att_err, 0, a.whole_frame), indent=2))

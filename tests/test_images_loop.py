@@ -375,6 +375,10 @@ def test_closed_loop_with_images_converges_and_coasts_an_outage(roe3_window, mod
     assert len(rows) + len(cluttered) > 40 and len(rows) > 30
     # timings are recorded per frame (their medians: benchmarks/images_loop.py, not asserted)
     assert all(np.isfinite(r["associate_ms"]) and r["associate_ms"] >= 0 for r in rows)
+    # the lines are searched around the prediction while tracking (ImageLoopParams.detect_roi_*)
+    part = [r["searched_fraction"] for r in rows]
+    print("searched fraction of the updates:", np.percentile(part, [0, 50, 100]))
+    assert min(part) < 0.6 and max(part) <= 1.0
 
 
 def test_lost_track_is_reinitialized_with_a_stand_in_initializer(roe3_window, model, cam, mesh):

@@ -1,7 +1,7 @@
 """The pose search's fast paths give what their plain forms give: the batched pose transform,
-the padded distance-transform lookup, the per-component coverage, the remembered visibility
-and the cached rotation of a candidate (each checked against the plain formula, written out
-here as the reference)."""
+the padded distance-transform lookup, the per-component coverage, the remembered visibility,
+the cached rotation of a candidate and the dark level's histogram percentiles (each checked
+against the plain formula, written out here as the reference)."""
 
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ from spacepose.vision.init_features import (
     truncated_table,
 )
 from spacepose.vision.pose_estimate import PoseCandidate
+from spacepose.vision.verify import dark_level, uint8_percentiles
 
 
 def _poses(rng, n, depth=8.0):
@@ -146,3 +147,29 @@ def test_candidate_rotation_is_cached_and_read_only():
     assert c.R_c_t is c.R_c_t
     with pytest.raises(ValueError):
         c.R_c_t[0, 0] = 1.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(1, 5000),
+    st.integers(0, 2**31 - 1),
+    st.lists(st.floats(0.0, 100.0), min_size=1, max_size=4),
+)
+def test_uint8_percentiles_are_numpys(n, seed, q):
+    rng = np.random.default_rng(seed)
+    # dark frames (most pixels near 0), flat ones and full-range noise
+    kind = seed % 3
+    a = (
+        np.clip(rng.normal(6, 9, n), 0, 255)
+        if kind == 0
+        else np.full(n, seed % 256)
+        if kind == 1
+        else rng.integers(0, 256, n)
+    ).astype(np.uint8)
+    assert uint8_percentiles(a, q) == tuple(float(x) for x in np.percentile(a, q))
+
+
+def test_dark_level_of_a_uint8_frame_is_that_of_its_float_copy():
+    rng = np.random.default_rng(5)
+    img = np.clip(rng.normal(10, 25, (580, 752)), 0, 255).astype(np.uint8)
+    assert dark_level(img, 0.08, 8.0) == dark_level(img.astype(np.float32), 0.08, 8.0)

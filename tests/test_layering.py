@@ -83,7 +83,8 @@ def test_image_loop_parts_import_only_their_inputs():
     allowed = {
         "navigation/track_manager.py": {"errors"},
         "vision/tracker.py": {"camera", "errors", "models", "rotations"}
-        | {"vision.edges", "vision.outline", "vision.pose_init", "vision.tracking"}
+        | {"vision.edges", "vision.line_detection", "vision.outline", "vision.pose_init"}
+        | {"vision.tracking"}
         | {"vision.verify"},
         "simulation/camera_feed.py": {"camera", "errors", "orbits", "render", "rotations"},
     }

@@ -18,10 +18,13 @@ from spacepose.rotations import (
     quat_from_rotvec,
     quat_multiply,
 )
+from spacepose.vision.line_detection import DetectParams
 from spacepose.vision.tracker import (
     Detections,
     TrackerParams,
+    _line_information,
     detect,
+    detection_roi,
     detections_in_box,
     discriminate,
     initialize,
@@ -64,6 +67,16 @@ def test_track_refines_a_perturbed_prediction(scene):
     assert len(meas) == res.n_associated
     # an image given directly is detected the same way
     assert track(image, q, t, P_PRIOR, cam, model).n_associated == res.n_associated
+
+
+def test_the_lines_information_at_the_refined_pose_reuses_the_associations_lines(scene):
+    cam, model, _, det = scene
+    q, t = _perturbed()
+    a = track(det, q, t, P_PRIOR, cam, model).association
+    assert a.refined is not None and len(a) >= 5
+    H = _line_information(a, model, cam, TrackerParams().track)
+    H_plain = _line_information(replace(a, refined=None), model, cam, TrackerParams().track)
+    np.testing.assert_allclose(H, H_plain, rtol=1e-9, atol=1e-9 * np.abs(H_plain).max())
 
 
 def test_track_covariance_is_left_camera_axes(scene):
@@ -285,6 +298,75 @@ def test_detections_in_box_counts_midpoints_inside_the_projected_model():
     assert detections_in_box(det, model, Q_C_T, T_C) == 2
     assert detections_in_box(Detections(np.zeros((0, 4)), cam), model, Q_C_T, T_C) == 0
     assert detections_in_box(det, model, Q_C_T, -T_C) == 0  # behind the camera
+
+
+def _projected_vertices(model, cam, q, t):
+    Xc = np.asarray(model.vertices) @ dcm_from_quat(q).T + t
+    return Xc[:, :2] / Xc[:, 2:] * [cam.fx, cam.fy] + cam.K[:2, 2]
+
+
+def test_detection_roi_holds_the_projected_model_and_grows_with_the_covariance(scene):
+    cam, model, _, _ = scene
+    t_far = T_C * 4.0  # the target a quarter of its size: the box is inside the frame
+    roi = detection_roi(model, cam, Q_C_T, t_far, P_PRIOR, 30.0, 1.0)
+    uv = _projected_vertices(model, cam, Q_C_T, t_far)
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    assert roi is not None
+    assert roi[0] <= lo[0] - 30 and roi[1] <= lo[1] - 30
+    assert roi[2] >= hi[0] + 30 and roi[3] >= hi[1] + 30
+    wide = detection_roi(model, cam, Q_C_T, t_far, 4.0 * P_PRIOR, 30.0, 1.0)
+    motion = lo[0] - 30 - roi[0]  # the prediction's 3-sigma image motion
+    assert motion > 5 and wide[0] == pytest.approx(roi[0] - motion)  # twice the sigma
+    assert wide[3] == pytest.approx(roi[3] + motion)
+    assert detection_roi(model, cam, Q_C_T, t_far, np.zeros((6, 6)), 0.0, 1.0)[0] == pytest.approx(
+        lo[0]
+    )
+    # the whole frame: a box over most of it, a target behind the camera, a NaN covariance
+    assert detection_roi(model, cam, Q_C_T, t_far, P_PRIOR, 30.0, 0.01) is None
+    assert detection_roi(model, cam, Q_C_T, -t_far, P_PRIOR, 30.0, 1.0) is None
+    assert detection_roi(model, cam, Q_C_T, t_far, np.full((6, 6), np.nan), 30.0, 1.0) is None
+
+
+@pytest.mark.parametrize("stretch", [8.0, 1.0])
+def test_lines_detected_in_a_region_are_the_whole_frames_lines_there(scene, stretch):
+    cam, model, _, _ = scene
+    t_far = T_C * 3.0  # 8.7 m: the whole target inside the frame
+    image = render(load_mesh("tango"), cam, Q_C_T, t_far, SUN_C, rng=3).image
+    roi = detection_roi(model, cam, Q_C_T, t_far, P_PRIOR, 30.0, 1.0)
+    # with the contrast stretch and without it (EDLines then sees a view of the frame)
+    tp = TrackerParams(detect=DetectParams(stretch_max_gain=stretch))
+    part, whole = detect(image, cam, tp, roi=roi), detect(image, cam, tp)
+    assert part.roi == (*np.floor(roi[:2]).astype(int), *np.ceil(roi[2:]).astype(int))
+    assert whole.roi is None and len(part) >= 10
+
+    def matched(a, pool):  # both end-points within ~1 px of one segment of the pool
+        d1 = np.hypot(*(pool[:, :2] - a[:2]).T) + np.hypot(*(pool[:, 2:] - a[2:]).T)
+        d2 = np.hypot(*(pool[:, 2:] - a[:2]).T) + np.hypot(*(pool[:, :2] - a[2:]).T)
+        return min(d1.min(), d2.min()) < 2.0
+
+    def within(seg, box, m=3.0):
+        u, v = seg[:, [0, 2]], seg[:, [1, 3]]
+        return (
+            (u.min(axis=1) > box[0] + m)
+            & (u.max(axis=1) < box[2] - m)
+            & (v.min(axis=1) > box[1] + m)
+            & (v.max(axis=1) < box[3] - m)
+        )
+
+    # in the whole frame's pixels, the same lines as the whole frame's inside the region
+    assert np.mean([matched(a, whole.segments) for a in part.segments]) > 0.95
+    inside = whole.segments[within(whole.segments, roi)]
+    assert len(inside) >= 10 and np.mean([matched(a, part.segments) for a in inside]) > 0.95
+    # the lines the association finds at the pose are the same
+    q, t = _perturbed(0.2, 0.003)
+    P = P_PRIOR / 100.0
+    a = track(whole, q, t_far + (t - T_C), P, cam, model).association
+    b = track(part, q, t_far + (t - T_C), P, cam, model).association
+    assert len(a) >= 5 and set(a.edge_index.tolist()) == set(b.edge_index.tolist())
+    image = scene[2]
+    for bad in ((0, 0, 1, 1), (10, 10, 5, 50), (np.nan, 0, 10, 10), "box"):
+        with pytest.raises(InputError, match="roi"):
+            detect(image, cam, roi=bad)
 
 
 @pytest.mark.parametrize(

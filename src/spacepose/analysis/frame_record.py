@@ -19,7 +19,7 @@ __all__ = ["FRAME_COLUMNS", "FrameRecorder"]
 
 FRAME_COLUMNS = (
     ["k", "t_s", "mode", "status", "illumination", "sun_angle_deg"]
-    + ["n_detected", "n_detected_in_box", "n_model", "n_associated"]
+    + ["n_detected", "n_detected_in_box", "searched_fraction", "n_model", "n_associated"]
     + [f"rejected_{r}" for r in REJECT_REASONS]
     + ["rms_px", "mean_nis", "track_score", "sigma_pos_m", "sigma_att_deg"]
     + ["render_ms", "detect_ms", "associate_ms", "filter_ms", "init_ms", "init_result"]

@@ -39,6 +39,13 @@ class ImageLoopParams:
         over-confident; sigma 0 = off (with 0.001 the range 3-sigma of development seed 203
         grew 1.3x and its samples beyond 3 sigma went from 45 to 44; seed 101 then kept a
         wrong track 53 samples that the NIS test had ended: not kept).
+    detect_roi_pad_px / detect_roi_max_area: while tracking one hypothesis, lines are detected
+        only in the box of the model projected at the prediction, padded by this plus the
+        prediction's 3-sigma image motion (`vision.tracker.detection_roi`, clipped to the
+        frame); the whole frame when that box would cover more than this fraction of it (1:
+        never), to acquire, to initiate and with parallel hypotheses open (pad 0: always the
+        whole frame). The lines outside it are outside every gate, and those inside are found
+        as on the whole frame (`tests/test_tracker.py`).
     max_sigma_pos_m / max_sigma_att_deg: predicted 1-sigma (largest axis) above either -> lost
         (the linearised update is not trusted that far from its prediction).
     reacquire_sigma_pos_m / reacquire_sigma_att_deg: in ACQUIRE with a coasted state, the
@@ -194,6 +201,8 @@ class ImageLoopParams:
     line_bias_sigma: float = 0.0
     line_bias_tau_s: float = 10.0
     frames: FrameChecks = FrameChecks(half_fov_deg=None)
+    detect_roi_pad_px: float = 30.0
+    detect_roi_max_area: float = 1.0
     max_sigma_pos_m: float = 0.3
     max_sigma_att_deg: float = 15.0
     reacquire_sigma_pos_m: float = 0.1
@@ -270,6 +279,10 @@ class ImageLoopParams:
         if not (self.clutter_jump_factor >= 0 and int(self.clutter_baseline_frames) >= 5):
             raise InputError(
                 "ImageLoopParams.clutter_jump_factor must be >= 0 and clutter_baseline_frames >= 5"
+            )
+        if not (self.detect_roi_pad_px >= 0 and 0 < self.detect_roi_max_area <= 1):
+            raise InputError(
+                "ImageLoopParams.detect_roi_pad_px must be >= 0 and detect_roi_max_area in (0, 1]"
             )
         if not (self.clutter_factor >= 0 and self.clutter_release_factor >= 0):
             raise InputError(

@@ -54,6 +54,7 @@ from ..vision.tracker import (
     Detections,
     PoseHypothesis,
     detect,
+    detection_roi,
     detections_in_box,
     initialize,
     pose_distance,
@@ -105,6 +106,14 @@ __all__ = [
 ]
 
 CONFIRM = "confirm"  # reported mode: TRACK with unresolved parallel filters (not tracking)
+
+
+def _searched_fraction(roi, camera: Camera) -> float:
+    """The fraction of the frame that the line detection searched (1.0: all of it)."""
+    if roi is None:
+        return 1.0
+    u0, v0, u1, v1 = roi
+    return (u1 - u0) * (v1 - v0) / float(camera.width * camera.height)
 
 
 class ImageNavigator(ParallelFilters):
@@ -204,9 +213,11 @@ class ImageNavigator(ParallelFilters):
         if why is None:
             try:
                 det = detect(
-                    frame.image, self.camera, self.tp, frame.sun_c, frame.earth_in_view is False
-                )
-                row.update(detect_ms=1e3 * det.seconds, n_detected=len(det))
+                    frame.image, self.camera, self.tp, frame.sun_c, frame.earth_in_view is False,
+                    self._detection_roi(geom, state),
+                )  # fmt: skip
+                row.update(detect_ms=1e3 * det.seconds, n_detected=len(det),
+                           searched_fraction=_searched_fraction(det.roi, self.camera))  # fmt: skip
             except (SpaceposeError, ValueError) as exc:
                 why = "vision_error"
                 row["init_result"] = type(exc).__name__
@@ -231,6 +242,23 @@ class ImageNavigator(ParallelFilters):
         )
         self._t_return = time.perf_counter()
         return action
+
+    def _detection_roi(self, geom, state):
+        """Where to search the frame for lines (`vision.tracker.detection_roi`): around the
+        prediction while tracking one hypothesis; the whole frame to acquire, initiate, or
+        while parallel hypotheses (a flip's lines elsewhere) are open, or when off."""
+        p = self.p
+        if (
+            p.detect_roi_pad_px <= 0
+            or state is None
+            or self.bank is not None
+            or self.mode.mode not in (Mode.TRACK, Mode.COAST)
+        ):
+            return None
+        q, tc = predicted_pose(state, geom)
+        P = pose_covariance_camera(state, geom)
+        return detection_roi(self.model, self.camera, q, tc, P, p.detect_roi_pad_px,
+                             p.detect_roi_max_area)  # fmt: skip
 
     def _new_monitor(self) -> TrackMonitor:
         """The divergence monitor of a new track. With nis_innovations "tracker" its

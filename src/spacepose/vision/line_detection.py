@@ -11,7 +11,14 @@ import numpy as np
 from ..camera import Camera
 from ..errors import InputError, check_fields
 
-__all__ = ["DETECTORS", "DetectParams", "detect_lines", "ideal_camera", "stretch_contrast"]
+__all__ = [
+    "DETECTORS",
+    "DetectParams",
+    "check_roi",
+    "detect_lines",
+    "ideal_camera",
+    "stretch_contrast",
+]
 
 DETECTORS = ("edlines", "spacepose")
 
@@ -76,22 +83,45 @@ class DetectParams:
             raise InputError("DetectParams.stretch_percentile must be in (0, 100]")
 
 
+def _stretch_gain(img: np.ndarray, params: DetectParams) -> float:
+    """The gain of `stretch_contrast` for this image (1.0: left alone)."""
+    if params.stretch_max_gain <= 1.0:
+        return 1.0
+    p = float(np.percentile(img[::4, ::4], params.stretch_percentile))
+    gain = min(params.stretch_max_gain, params.stretch_target_dn / max(p, 1.0))
+    return 1.0 if gain <= 1.05 else gain
+
+
 def stretch_contrast(img: np.ndarray, params: DetectParams = DetectParams()) -> np.ndarray:
     """Scale a dim uint8 image up (DetectParams.stretch_*); bright images are returned as is."""
-    if params.stretch_max_gain <= 1.0:
-        return img
-    sub = img[::4, ::4]
-    p = float(np.percentile(sub, params.stretch_percentile))
-    gain = min(params.stretch_max_gain, params.stretch_target_dn / max(p, 1.0))
-    if gain <= 1.05:
-        return img
-    return cv2.convertScaleAbs(img, alpha=gain)
+    gain = _stretch_gain(img, params)
+    return img if gain == 1.0 else cv2.convertScaleAbs(img, alpha=gain)
 
 
-def detect_lines(image: np.ndarray, camera: Camera, params: DetectParams = DetectParams()):
+def check_roi(roi, width: int, height: int) -> tuple[int, int, int, int]:
+    """A region of interest (u0, v0, u1, v1) in pixels as integers clipped to the image (u1, v1
+    exclusive); InputError when it is malformed or empty."""
+    try:
+        u0, v0, u1, v1 = (float(x) for x in roi)
+    except (TypeError, ValueError):
+        raise InputError(f"roi must be (u0, v0, u1, v1) pixels, got {roi!r}") from None
+    if not all(np.isfinite([u0, v0, u1, v1])):
+        raise InputError(f"roi must be finite, got {roi!r}")
+    a = (max(0, int(np.floor(u0))), max(0, int(np.floor(v0))))
+    b = (min(width, int(np.ceil(u1))), min(height, int(np.ceil(v1))))
+    if b[0] - a[0] < 2 or b[1] - a[1] < 2:
+        raise InputError(f"roi {roi!r} leaves nothing of the {width}x{height} image")
+    return a[0], a[1], b[0], b[1]
+
+
+def detect_lines(
+    image: np.ndarray, camera: Camera, params: DetectParams = DetectParams(), roi=None
+):
     """Line segments (N,4) [u1, v1, u2, v2] of a uint8 image and the camera their pixels belong
     to: with lens distortion the image is rectified first and the segments are in ideal pixels
-    of `ideal_camera(camera)`."""
+    of `ideal_camera(camera)`. With `roi` (u0, v0, u1, v1) pixels of that image, EDLines runs
+    on that part only (the contrast stretch's gain still from the whole image); the segments
+    are in the whole image's pixels. The pose initialisation's detector ignores `roi`."""
     from .edges import EdgeParams, check_image_size, detect_segments, load_image, rectify_image
 
     img = load_image(image)
@@ -104,7 +134,15 @@ def detect_lines(image: np.ndarray, camera: Camera, params: DetectParams = Detec
     if camera.has_distortion:
         img, _ = rectify_image(img, camera)
         cam = ideal_camera(camera)
-    img = stretch_contrast(img, params)
+    gain = _stretch_gain(img, params)
+    off = np.zeros(4)
+    if roi is not None:
+        u0, v0, u1, v1 = check_roi(roi, img.shape[1], img.shape[0])
+        # a copy: EdgeDrawing misreads a strided view (half the lines lost on a bright frame)
+        img = np.ascontiguousarray(img[v0:v1, u0:u1])
+        off = np.array([u0, v0, u0, v0], float)
+    if gain != 1.0:
+        img = cv2.convertScaleAbs(img, alpha=gain)
     ed = cv2.ximgproc.createEdgeDrawing()
     ep = cv2.ximgproc.EdgeDrawing.Params()
     ep.GradientThresholdValue = int(round(params.gradient_threshold))
@@ -116,4 +154,4 @@ def detect_lines(image: np.ndarray, camera: Camera, params: DetectParams = Detec
     lines = ed.detectLines()
     if lines is None:
         return np.zeros((0, 4)), cam
-    return np.asarray(lines, float).reshape(-1, 4), cam
+    return np.asarray(lines, float).reshape(-1, 4) + off, cam

@@ -73,6 +73,7 @@ def segment_sides(
     g = np.asarray(gray)
     if g.ndim == 3:
         g = g.mean(axis=2)
+    g8 = g if g.dtype == np.uint8 else None  # the dark level's histogram (same numbers)
     g = g.astype(np.float32)
     seg = np.asarray(segments, float).reshape(-1, 4)
     a, b = seg[:, :2], seg[:, 2:]
@@ -86,7 +87,7 @@ def segment_sides(
         ok = np.isfinite(vals).sum(axis=1) >= 3
         if ok.any():
             dn[ok, col] = np.nanmedian(vals[ok], axis=1)
-    level = dark_level(g, dark_fraction, float(min_dn))
+    level = dark_level(g if g8 is None else g8, dark_fraction, float(min_dn))
     return SegmentSides(dn, level, float(probe_px))
 
 

@@ -33,6 +33,7 @@ from ..errors import AmbiguousPose, InputError, NoPoseFound, SpaceposeError, as_
 from ..models import lit_edges
 from ..rotations import dcm_from_quat
 from .edges import REF_DIAG_PX, load_image, rectify_image
+from .line_detection import check_roi
 from .outline import SegmentSides, segment_sides
 from .pose_init import InitParams, initialize_pose
 from .tracking import (
@@ -54,6 +55,7 @@ __all__ = [
     "TrackerParams",
     "Discrimination",
     "detect",
+    "detection_roi",
     "detections_in_box",
     "discriminate",
     "initialize",
@@ -153,7 +155,8 @@ class Detections:
     servicer knows it: `sun_c` the unit Sun direction (camera axes; its attitude and the
     ephemeris) and `dark_background` (space, not the Earth, behind the target), or None;
     `sides` the intensities beside the segments for the association's outline test
-    (`vision.outline`; with dark_background and TrackParams.outline_probe_px > 0)."""
+    (`vision.outline`; with dark_background and TrackParams.outline_probe_px > 0); `roi` the
+    part of the frame searched (u0, v0, u1, v1) pixels, or None (the whole frame)."""
 
     segments: np.ndarray
     camera: Camera
@@ -161,6 +164,7 @@ class Detections:
     sun_c: np.ndarray | None = None
     dark_background: bool = False
     sides: SegmentSides | None = None
+    roi: tuple | None = None
 
     def __len__(self) -> int:
         return len(self.segments)
@@ -172,12 +176,16 @@ def detect(
     params: TrackerParams = TrackerParams(),
     sun_c=None,
     dark_background: bool = False,
+    roi=None,
 ):
     """Detections of a uint8 image (`vision.tracking.detect_lines`), with the frame's lighting
     (`Detections.sun_c`, `dark_background`) when known, and with a dark background the
-    intensities beside the segments (`Detections.sides`) when the outline test is on."""
+    intensities beside the segments (`Detections.sides`) when the outline test is on. With
+    `roi` (u0, v0, u1, v1) pixels only that part of the frame is searched (`detection_roi`)."""
     t0 = time.perf_counter()
-    seg, cam = detect_lines(image, camera, params.detect)
+    if roi is not None:
+        roi = check_roi(roi, camera.width, camera.height)
+    seg, cam = detect_lines(image, camera, params.detect, roi)
     sun = None
     if sun_c is not None:
         sun = as_array(sun_c, (3,), "sun_c")
@@ -191,7 +199,43 @@ def detect(
             gray, _ = rectify_image(gray, camera)
         sides = segment_sides(gray, seg, probe)
     dt = time.perf_counter() - t0
-    return Detections(seg, cam, dt, sun, bool(dark_background), sides)
+    return Detections(seg, cam, dt, sun, bool(dark_background), sides, roi)
+
+
+def detection_roi(
+    model, camera: Camera, q_c_t, t_c, P_pose, pad_px: float, max_area_fraction: float = 0.6
+) -> tuple | None:
+    """The part of the frame (u0, v0, u1, v1) pixels where the target's lines can be at the
+    predicted pose (q_c_t, t_c) with its (6, 6) covariance P_pose [t_c, rotation about the
+    camera axes]: the box of the projected model vertices, padded by `pad_px` plus the 3-sigma
+    image motion of the model's farthest vertex (fx (3 sigma_t + 3 sigma_w r) / z, r its distance
+    from the model centre, z the nearest vertex depth). None (search the whole frame) when a
+    vertex is behind the camera, the pose or covariance is not finite, or the box covers more
+    than `max_area_fraction` of the image."""
+    q = np.asarray(q_c_t, float)
+    t = np.asarray(t_c, float)
+    P = np.asarray(P_pose, float)
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(t)) and np.all(np.isfinite(P))):
+        return None
+    V = np.asarray(model.vertices, float)
+    Xc = V @ dcm_from_quat(q / np.linalg.norm(q)).T + t
+    z = float(Xc[:, 2].min())
+    if z <= 1e-3:
+        return None
+    uv = project_ideal(camera.K, Xc)
+    d = np.clip(np.diag(P), 0.0, None)
+    r = float(np.linalg.norm(V - V.mean(axis=0), axis=1).max())
+    motion = camera.fx * (3.0 * math.sqrt(d[:3].max()) + 3.0 * math.sqrt(d[3:].max()) * r) / z
+    pad = float(pad_px) + motion
+    lo, hi = uv.min(axis=0) - pad, uv.max(axis=0) + pad
+    w, h = camera.width, camera.height
+    lo = np.maximum(lo, 0.0)
+    hi = np.minimum(hi, [w, h])
+    if np.any(hi - lo < 2.0):
+        return None
+    if (hi - lo).prod() > max_area_fraction * w * h:
+        return None
+    return (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -302,8 +346,10 @@ def _line_information(assoc: Association, model, camera: Camera, params: TrackPa
     (end-points interpolated along the model line, end-point noise Association.line_sigma_px)."""
     if len(assoc) == 0 or assoc.q_c_t_refined is None:
         return np.zeros((6, 6))
-    R = dcm_from_quat(assoc.q_c_t_refined)
-    ml = model_lines(model, camera, R, assoc.t_c_refined, None, params)
+    ml = assoc.refined  # the lines at the refined pose (their Jacobians need no covariance)
+    if ml is None:
+        R = dcm_from_quat(assoc.q_c_t_refined)
+        ml = model_lines(model, camera, R, assoc.t_c_refined, None, params)
     key = {k: j for j, k in enumerate(zip(ml.edge_index.tolist(), ml.side.tolist(), strict=True))}
     sig = assoc.line_sigma_px()
     H = np.zeros((6, 6))

@@ -88,7 +88,8 @@ class Association:
     pred_sigma2_px (K,) their predicted 1-sigma from the pose covariance (`nis_at`).
     n_detected, n_model (visible model lines), rejected {reason: count} over the detected
     segments (each unassociated segment has exactly one reason), n_model_unmatched;
-    predicted: the visible model lines at the prediction (ModelLines, n_model rows);
+    predicted: the visible model lines at the prediction (ModelLines, n_model rows); refined:
+    those at the refined pose (its gates from the refinement's covariance);
     rival_edge_index: the model edges left unmatched by the rival-detection test
     (`TrackParams.rival_offset_px`): seen, but ambiguously, so neither a match nor a miss.
     """
@@ -119,6 +120,7 @@ class Association:
     pred_sigma2_px: np.ndarray | None = None
     predicted: ModelLines | None = None
     rival_edge_index: np.ndarray | None = None
+    refined: ModelLines | None = None
 
     def __len__(self) -> int:
         return len(self.det_index)
@@ -347,6 +349,7 @@ def associate(
         pred_sigma2_px=np.asarray(sg2, float),
         predicted=ml0,
         rival_edge_index=ml.edge_index[rivals],
+        refined=ml,
     )
 
 

@@ -202,8 +202,28 @@ def dark_level(gray: np.ndarray, fraction: float, floor: float = -1.0) -> float:
     nothing is dark)."""
     if fraction <= 0 or gray.size == 0:
         return float(max(-1.0, floor))
-    lo, hi = np.percentile(gray[::2, ::2], (2.0, 99.5))
+    sub = gray[::2, ::2]
+    if sub.dtype == np.uint8:
+        lo, hi = uint8_percentiles(sub, (2.0, 99.5))
+    else:
+        lo, hi = np.percentile(sub, (2.0, 99.5))
     return float(max(lo + fraction * (hi - lo), floor))
+
+
+def uint8_percentiles(a: np.ndarray, q) -> tuple[float, ...]:
+    """`np.percentile(a, q)` (linear method) of a uint8 array from its histogram: the same
+    numbers (numpy's interpolation, `_lerp`) at a tenth of the time of a sort."""
+    cum = np.cumsum(np.bincount(np.asarray(a, np.uint8).ravel(), minlength=256))
+    n = int(cum[-1])
+    out = []
+    for qq in np.atleast_1d(np.asarray(q, float)):
+        pos = qq / 100.0 * (n - 1)
+        i0 = int(np.floor(pos))
+        t = pos - i0
+        v0, v1 = (float(x) for x in np.searchsorted(cum, [i0, min(i0 + 1, n - 1)], side="right"))
+        d = v1 - v0
+        out.append(v1 - d * (1.0 - t) if t >= 0.5 else v0 + d * t)
+    return tuple(out)
 
 
 def observable(ev: EdgeEvidence, uv: np.ndarray, nrm: np.ndarray, probe_px: float) -> np.ndarray:
