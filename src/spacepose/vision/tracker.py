@@ -203,13 +203,14 @@ def detect(
 
 
 def detection_roi(
-    model, camera: Camera, q_c_t, t_c, P_pose, pad_px: float, max_area_fraction: float = 0.6
+    model, camera: Camera, q_c_t, t_c, P_pose, pad_px: float, max_area_fraction: float = 1.0
 ) -> tuple | None:
     """The part of the frame (u0, v0, u1, v1) pixels where the target's lines can be at the
     predicted pose (q_c_t, t_c) with its (6, 6) covariance P_pose [t_c, rotation about the
     camera axes]: the box of the projected model vertices, padded by `pad_px` plus the 3-sigma
     image motion of the model's farthest vertex (fx (3 sigma_t + 3 sigma_w r) / z, r its distance
-    from the model centre, z the nearest vertex depth). None (search the whole frame) when a
+    from the model's origin, about which the attitude error turns it; z the nearest vertex
+    depth). None (search the whole frame) when a
     vertex is behind the camera, the pose or covariance is not finite, or the box covers more
     than `max_area_fraction` of the image."""
     q = np.asarray(q_c_t, float)
@@ -224,7 +225,7 @@ def detection_roi(
         return None
     uv = project_ideal(camera.K, Xc)
     d = np.clip(np.diag(P), 0.0, None)
-    r = float(np.linalg.norm(V - V.mean(axis=0), axis=1).max())
+    r = float(np.linalg.norm(V, axis=1).max())
     motion = camera.fx * (3.0 * math.sqrt(d[:3].max()) + 3.0 * math.sqrt(d[3:].max()) * r) / z
     pad = float(pad_px) + motion
     lo, hi = uv.min(axis=0) - pad, uv.max(axis=0) + pad
