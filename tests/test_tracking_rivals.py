@@ -27,7 +27,8 @@ from test_tracking_refine import Q_C_T, T_C  # the same 3/4 view of Tango at 2.9
 
 WIDE = np.diag([0.02**2] * 3 + [np.deg2rad(1.0) ** 2] * 3)  # gates of tens of px
 TIGHT = np.diag([0.0005**2] * 3 + [np.deg2rad(0.02) ** 2] * 3)  # gates at their 4 px base
-NO_REFINE = TrackParams(refine_iterations=0, rival_offset_px=2.5)
+# the rival test alone (snooping would remove the rivals first)
+NO_REFINE = TrackParams(refine_iterations=0, rival_offset_px=2.5, snoop_nis=0)
 
 
 @pytest.fixture(scope="module")

@@ -352,8 +352,12 @@ class ImageNavigator(ParallelFilters):
         """A pose fix from a track result: its refined pose with the covariance of its lines
         alone, scaled by the fit (`TrackResult.lines_fix`: the prediction's information taken
         out, so that the batch of the initiation does not count it once per fix), plus the
-        floor fix_floor_sigma_* (model and detection biases the line noise does not describe)."""
+        floor fix_floor_sigma_* (model and detection biases the line noise does not describe)
+        and, with `fix_jackknife`, the jackknife covariance over its lines (how much the pose
+        rests on single lines, `TrackResult.jackknife_covariance`)."""
         q, tc, cov = res.lines_fix(self.p.fix_prior_weight)
+        if self.p.fix_jackknife:
+            cov = cov + res.jackknife_covariance(self.p.fix_prior_weight)
         return pose_fix(t, q, tc, cov + self._floor(), geom)
 
     def _floor(self) -> np.ndarray:

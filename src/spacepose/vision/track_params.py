@@ -63,6 +63,10 @@ class TrackParams:
     refine_keep_fraction: a correction is kept only if the new association keeps this fraction
         of the previous matches.
     huber_k: Huber threshold of the correction (units of sigma_px).
+    snoop_nis: data snooping (`vision.snooping`): a match whose leave-one-out NIS (its
+        two end-points predicted from the prior and the other matches, chi-square with 2 dof)
+        exceeds this is removed, worst first, at most a third of the matches ("inconsistent");
+        0 = off. Default 18.4, the 99.99 % quantile: measured in docs/images_loop.md.
     prior_position_m / prior_attitude_deg: prior 1-sigma of the correction when P_pose is None.
     """
 
@@ -93,6 +97,7 @@ class TrackParams:
     refine_min_lines: int = 4
     refine_keep_fraction: float = 0.8
     huber_k: float = 2.0
+    snoop_nis: float = 18.4
     prior_position_m: float = 0.05
     prior_attitude_deg: float = 3.0
 
@@ -120,6 +125,7 @@ class TrackParams:
                 "sigma_px",
                 "refine_keep_fraction",
                 "huber_k",
+                "snoop_nis",
                 "prior_position_m",
                 "prior_attitude_deg",
             ),

@@ -36,6 +36,7 @@ from .edges import REF_DIAG_PX, load_image, rectify_image
 from .line_detection import check_roi
 from .outline import SegmentSides, segment_sides
 from .pose_init import InitParams, initialize_pose
+from .snooping import jackknife_covariance, line_system
 from .tracking import (
     Association,
     DetectParams,
@@ -288,6 +289,26 @@ class TrackResult:
         except np.linalg.LinAlgError:
             return self.q_c_t, self.t_c, self.fix_covariance()
         return self.q_c_t, self.t_c, 0.5 * (cov + cov.T) * self._variance_factor()
+
+    def jackknife_covariance(self, prior_weight: float = 0.04) -> np.ndarray:
+        """(6, 6) jackknife covariance of the refined pose over its matched lines
+        (`vision.snooping.jackknife_covariance`, the prior as in `lines_fix`): how far the pose
+        moves when one line is left out. Zeros without a refinement or with < 3 lines."""
+        a = self.association
+        if self.prior_cov is None or a.refined is None or len(a) < 3:
+            return np.zeros((6, 6))
+        ml = a.refined
+        keys = zip(ml.edge_index.tolist(), ml.side.tolist(), strict=True)
+        key = {k: j for j, k in enumerate(keys)}
+        pairs = zip(a.edge_index.tolist(), a.side.tolist(), strict=True)
+        cols = [key.get((e, sd), key.get((e, 0))) for e, sd in pairs]  # as _line_information
+        ok = np.array([c is not None for c in cols])
+        if ok.sum() < 3:
+            return np.zeros((6, 6))
+        seg = np.hstack([a.uv1, a.uv2])[ok]
+        J, r, _ = line_system(seg, ml, np.arange(len(seg)), np.array(cols)[ok].astype(int), 1.0)
+        P = self.prior_cov / max(float(prior_weight), 1e-12)
+        return jackknife_covariance(J, r, a.line_sigma_px()[ok], P)
 
     @property
     def n_associated(self) -> int:

@@ -26,7 +26,10 @@ Steps (all vectorised over the N detected x M model lines):
    and, as an option (off by default), a model line with a second detection almost as close
    that is not a fragment of the same edge (an edge the wireframe lacks beside it:
    `TrackParams.rival_offset_px`).
-5. Each detected segment ends up associated or rejected for one reason (`REJECT_REASONS`).
+5. Data snooping (`vision.snooping`, `TrackParams.snoop_nis`): each match is predicted
+   from the prior and the other matches, the worst one beyond the threshold is removed and the
+   test repeated ("inconsistent"): a wrong match among few lines that the fit would absorb.
+6. Each detected segment ends up associated or rejected for one reason (`REJECT_REASONS`).
 
 Pixels: the segments and `camera` must agree; when the detector rectified the image
 (`Segments.rectified`) pass `ideal_camera(camera)` (same K, no distortion). Layering: this module
@@ -52,9 +55,19 @@ from ..rotations import dcm_from_quat, quat_from_dcm, rot_exp, rot_log
 from .line_detection import DETECTORS, DetectParams, detect_lines, ideal_camera, stretch_contrast
 from .model_lines import ModelLines, model_lines
 from .outline import SegmentSides, bright_outer_side, outline_sides
+from .snooping import line_system, snoop
 from .track_params import TrackParams
 
-REJECT_REASONS = ("short", "angle", "distance", "overlap", "outline", "ambiguous", "duplicate")
+REJECT_REASONS = (
+    "short",
+    "angle",
+    "distance",
+    "overlap",
+    "outline",
+    "ambiguous",
+    "duplicate",
+    "inconsistent",
+)
 _BIG = 1e6
 
 __all__ = [
@@ -272,13 +285,14 @@ def associate(
         return sides, outline_sides(model, camera, R_k, t_k, ml_k, p.outline_probe_px)
 
     rows, cols, reason, rivals = _match(seg, ml, p, outline(ml, R, t))
+    P_prior = (
+        P
+        if P is not None
+        else np.diag([p.prior_position_m**2] * 3 + [np.deg2rad(p.prior_attitude_deg) ** 2] * 3)
+    )
+    rows, cols = _snoop(seg, ml, rows, cols, reason, P_prior, None, p)
     R_fin, t_fin = R, t
     if p.refine_iterations > 0:
-        P_prior = (
-            P
-            if P is not None
-            else np.diag([p.prior_position_m**2] * 3 + [np.deg2rad(p.prior_attitude_deg) ** 2] * 3)
-        )
         Rk, tk, Pk = R, t, P_prior
         for _ in range(int(p.refine_iterations)):
             if len(rows) < p.refine_min_lines:
@@ -294,6 +308,8 @@ def associate(
             if len(ml_new) == 0:
                 break
             r2, c2, reason2, rivals2 = _match(seg, ml_new, p, outline(ml_new, Rk, tk))
+            offset = np.r_[tk - t, rot_log(Rk @ R.T)]  # this pose from the prediction
+            r2, c2 = _snoop(seg, ml_new, r2, c2, reason2, P_prior, offset, p)
             if len(r2) < len(rows) * p.refine_keep_fraction:
                 break  # the correction lost the matches: keep the previous association
             ml, rows, cols, reason, rivals = ml_new, r2, c2, reason2, rivals2
@@ -514,19 +530,10 @@ def _pose_correction(seg, ml: ModelLines, rows, cols, P_prior, p: TrackParams):
     """MAP pose correction delta (6,) [dt_c, dw] (camera axes: R <- exp([dw]x) R, t <- t + dt_c)
     from matched lines (Huber IRLS) and its covariance (the same convention): minimise
     sum w (r - J delta)^2 / sigma^2 + delta^T P_prior^-1 delta."""
-    o = ml.uv1[cols]
-    dm = ml.uv2[cols] - o
-    Lm = np.maximum(np.linalg.norm(dm, axis=1), 1e-9)
-    em = dm / Lm[:, None]
-    nm = np.column_stack([-em[:, 1], em[:, 0]])
-    Js, rs = [], []
-    for pts in (seg[rows, :2], seg[rows, 2:]):
-        s = np.sum((pts - o) * em, axis=1) / Lm
-        Js.append((1.0 - s)[:, None] * ml.J1[cols] + s[:, None] * ml.J2[cols])
-        rs.append(np.sum((pts - o) * nm, axis=1))
-    J = np.vstack(Js)
-    r = np.concatenate(rs)
-    sd = np.tile(np.hypot(p.sigma_px, ml.extra_px[cols]), 2)  # per residual
+    J3, r2, sd1 = line_system(seg, ml, rows, cols, p.sigma_px)
+    J = np.concatenate([J3[:, 0], J3[:, 1]])
+    r = np.concatenate([r2[:, 0], r2[:, 1]])
+    sd = np.tile(sd1, 2)  # per residual
     Pinv = np.linalg.inv(P_prior + 1e-12 * np.eye(6))
     delta = np.zeros(6)
     H = Pinv
@@ -537,6 +544,21 @@ def _pose_correction(seg, ml: ModelLines, rows, cols, P_prior, p: TrackParams):
         delta = np.linalg.solve(H, (J.T * w) @ r)
     P_post = np.linalg.inv(H)
     return delta, 0.5 * (P_post + P_post.T)
+
+
+def _snoop(seg, ml: ModelLines, rows, cols, reason, P0, offset, p: TrackParams):
+    """The matches (rows, cols) less those data snooping finds inconsistent with the prior
+    (P0, centred `offset` from this pose) and the other matches (`vision.snooping`); their
+    segments' reason becomes "inconsistent"."""
+    if p.snoop_nis <= 0 or len(rows) <= 3:
+        return rows, cols
+    J, r, sd = line_system(seg, ml, rows, cols, p.sigma_px)
+    bad = snoop(J, r, sd, P0, p.snoop_nis, len(rows) // 3, offset)
+    if not len(bad):
+        return rows, cols
+    reason[rows[bad]] = "inconsistent"
+    keep = np.setdiff1d(np.arange(len(rows)), bad)
+    return rows[keep], cols[keep]
 
 
 def _greedy(cost: np.ndarray):
