@@ -84,7 +84,7 @@ def test_image_loop_parts_import_only_their_inputs():
         "navigation/track_manager.py": {"errors"},
         "vision/tracker.py": {"camera", "errors", "models", "rotations"}
         | {"vision.edges", "vision.line_detection", "vision.outline", "vision.pose_init"}
-        | {"vision.tracking"}
+        | {"vision.snooping", "vision.tracking"}
         | {"vision.verify"},
         "simulation/camera_feed.py": {"camera", "errors", "orbits", "render", "rotations"},
     }

@@ -26,7 +26,8 @@ from spacepose.vision.tracking import TrackParams, associate
 from test_tracking_refine import Q_C_T, T_C
 
 WIDE = np.diag([0.02**2] * 3 + [np.deg2rad(1.0) ** 2] * 3)
-P = TrackParams(refine_iterations=0, outline_probe_px=3.0)
+# the outline test alone (data snooping would remove the inner line before it is tested)
+P = TrackParams(refine_iterations=0, outline_probe_px=3.0, snoop_nis=0)
 INNER_PX = 6.0
 
 

@@ -64,8 +64,10 @@ class ImageLoopParams:
         fix_floor_sigma_pos_m / fix_floor_sigma_att_deg: added to every fix's covariance (biases
         of the model and the detector that the line noise does not describe); fix_jackknife:
         the jackknife covariance over the fix's lines is added too (a fix that rests on one
-        line of six is as uncertain as leaving that line out says; docs/images_loop.md, "A
-        wrong match absorbed by the first update").
+        line of six is as uncertain as leaving that line out says). Off: it ended roe3 seed
+        1702's over-confident initiation but let seed 2504's wider hypothesis set resolve
+        for a wrong flip (57 silent wrong samples; docs/images_loop.md, "A wrong match
+        absorbed by the first update").
     update_rival_offset_px: `TrackParams.rival_offset_px` (the rival-detection test) in the
         association of the filter's updates (the track and its parallel filters); 0 = off,
         the default: tried, it ended a wrong first track held by a cell gap (intermediate_axis_b
@@ -218,7 +220,7 @@ class ImageLoopParams:
     fix_max_rms_px: float = 3.0
     fix_floor_sigma_pos_m: float = 0.01
     fix_floor_sigma_att_deg: float = 1.0
-    fix_jackknife: bool = True
+    fix_jackknife: bool = False
     update_rival_offset_px: float = 0.0
     llr_threshold: float = math.log(100.0)
     min_hypothesis_frames: int = 5

@@ -297,18 +297,9 @@ class TrackResult:
         a = self.association
         if self.prior_cov is None or a.refined is None or len(a) < 3:
             return np.zeros((6, 6))
-        ml = a.refined
-        keys = zip(ml.edge_index.tolist(), ml.side.tolist(), strict=True)
-        key = {k: j for j, k in enumerate(keys)}
-        pairs = zip(a.edge_index.tolist(), a.side.tolist(), strict=True)
-        cols = [key.get((e, sd), key.get((e, 0))) for e, sd in pairs]  # as _line_information
-        ok = np.array([c is not None for c in cols])
-        if ok.sum() < 3:
-            return np.zeros((6, 6))
-        seg = np.hstack([a.uv1, a.uv2])[ok]
-        J, r, _ = line_system(seg, ml, np.arange(len(seg)), np.array(cols)[ok].astype(int), 1.0)
+        J, r, sd = _refined_system(a, a.refined)
         P = self.prior_cov / max(float(prior_weight), 1e-12)
-        return jackknife_covariance(J, r, a.line_sigma_px()[ok], P)
+        return jackknife_covariance(J, r, sd, P)
 
     @property
     def n_associated(self) -> int:
@@ -363,6 +354,20 @@ def _check_pose_cov(P) -> np.ndarray:
     return P
 
 
+def _refined_system(assoc: Association, ml):
+    """The matched lines' linearised system at the refined pose (`vision.snooping.line_system`
+    on the model lines `ml` there; a thin edge moved to a side found by its axis, a match
+    without its model line left out): J (K, 2, 6), r (K, 2) px, sd (K,) the end-point noise
+    Association.line_sigma_px."""
+    key = {k: j for j, k in enumerate(zip(ml.edge_index.tolist(), ml.side.tolist(), strict=True))}
+    pairs = zip(assoc.edge_index.tolist(), assoc.side.tolist(), strict=True)
+    cols = np.array([key.get((e, sd), key.get((e, 0), -1)) for e, sd in pairs], np.int64)
+    ok = cols >= 0
+    seg = np.hstack([assoc.uv1, assoc.uv2])[ok]
+    J, r, _ = line_system(seg, ml, np.arange(len(seg)), cols[ok], 1.0)
+    return J, r, assoc.line_sigma_px()[ok]
+
+
 def _line_information(assoc: Association, model, camera: Camera, params: TrackParams):
     """(6, 6) information of the matched lines' perpendicular distances at the refined pose
     (end-points interpolated along the model line, end-point noise Association.line_sigma_px)."""
@@ -372,21 +377,9 @@ def _line_information(assoc: Association, model, camera: Camera, params: TrackPa
     if ml is None:
         R = dcm_from_quat(assoc.q_c_t_refined)
         ml = model_lines(model, camera, R, assoc.t_c_refined, None, params)
-    key = {k: j for j, k in enumerate(zip(ml.edge_index.tolist(), ml.side.tolist(), strict=True))}
-    sig = assoc.line_sigma_px()
-    H = np.zeros((6, 6))
-    for i in range(len(assoc)):
-        e_i, s_i = int(assoc.edge_index[i]), int(assoc.side[i])
-        j = key.get((e_i, s_i), key.get((e_i, 0)))  # a thin edge moved to a side: its axis
-        if j is None:
-            continue
-        o, d = ml.uv1[j], ml.uv2[j] - ml.uv1[j]
-        L2 = max(float(d @ d), 1e-18)
-        for pt in (assoc.uv1[i], assoc.uv2[i]):
-            s = float((pt - o) @ d) / L2
-            Jrow = (1.0 - s) * ml.J1[j] + s * ml.J2[j]
-            H += np.outer(Jrow, Jrow) / sig[i] ** 2
-    return H
+    J, _, sd = _refined_system(assoc, ml)
+    Jw = J / sd[:, None, None]
+    return np.einsum("kai,kaj->ij", Jw, Jw)
 
 
 def track(
