@@ -31,17 +31,23 @@ def _system(rng, K):
     return J, sd, P
 
 
+def _refit_without(J, r, sd, P, i, offset):
+    """The linearised least-squares fit without match i, by loops: its normal matrix A and
+    its solution (the prior centred `offset` from the linearisation point)."""
+    Pinv = np.linalg.inv(P)
+    A, b = Pinv.copy(), -Pinv @ offset
+    for j in range(len(r)):
+        if j != i:
+            A += J[j].T @ J[j] / sd[j] ** 2
+            b += J[j].T @ r[j] / sd[j] ** 2
+    return A, np.linalg.solve(A, b)
+
+
 def _brute(J, r, sd, P, offset):
     """T_i by refitting without match i (the definition in the module docstring)."""
-    Pinv = np.linalg.inv(P)
     out = []
     for i in range(len(r)):
-        A, b = Pinv.copy(), -Pinv @ offset
-        for j in range(len(r)):
-            if j != i:
-                A += J[j].T @ J[j] / sd[j] ** 2
-                b += J[j].T @ r[j] / sd[j] ** 2
-        d = np.linalg.solve(A, b)
+        A, d = _refit_without(J, r, sd, P, i, offset)
         v = r[i] - J[i] @ d
         S = J[i] @ np.linalg.inv(A) @ J[i].T + sd[i] ** 2 * np.eye(2)
         out.append(v @ np.linalg.solve(S, v))
@@ -152,17 +158,9 @@ def test_clean_noisy_lines_keep_every_match(scene):
 
 
 def _brute_jackknife(J, r, sd, P):
-    """The jackknife by refitting without each match (linearised least squares with the prior
-    centred at the linearisation point)."""
-    Pinv = np.linalg.inv(P)
-    full = []
-    for i in range(len(r)):
-        A, b = Pinv.copy(), np.zeros(6)
-        for j in range(len(r)):
-            if j != i:
-                A += J[j].T @ J[j] / sd[j] ** 2
-                b += J[j].T @ r[j] / sd[j] ** 2
-        full.append(np.linalg.solve(A, b))
+    """The jackknife by refitting without each match (the prior centred at the linearisation
+    point)."""
+    full = [_refit_without(J, r, sd, P, i, np.zeros(6))[1] for i in range(len(r))]
     d = np.array(full) - np.mean(full, axis=0)
     return (len(r) - 1) / len(r) * d.T @ d
 
