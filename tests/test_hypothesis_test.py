@@ -308,6 +308,34 @@ def test_a_pose_offset_covariance_is_exactly_q_in_the_camera_and_leaves_the_rate
     assert np.all(np.linalg.eigvalsh(new.P) > 0)
 
 
+def test_a_pose_rate_covariance_is_exactly_q_on_the_velocity_and_rate():
+    """add_pose_rate_covariance adds a pose-rate offset (the asymmetry's drift over a batch):
+    the relative velocity's covariance in RTN grows by exactly R_rtn_c Q_v R_c_rtn, the
+    target rate's by R_t_c Q_w R_c_t, and the pose at this time does not change."""
+    from dataclasses import replace
+
+    from spacepose.navigation.mekf import add_pose_rate_covariance, pose_covariance_camera
+    from spacepose.rotations import dcm_from_quat
+
+    geom, st = _geometry_and_state()
+    st = replace(st, P=1e-8 * np.eye(12))
+    rng = np.random.default_rng(12)
+    A = rng.normal(size=(6, 6))
+    Q = A @ A.T * 1e-4
+    new = add_pose_rate_covariance(st, geom, Q)
+    np.testing.assert_allclose(
+        pose_covariance_camera(new, geom), pose_covariance_camera(st, geom), atol=1e-12
+    )
+    V = geom.roe_map[3:] / st.a_ref
+    dP = new.P - st.P
+    R_rtn_c = geom.R_c_rtn.T
+    np.testing.assert_allclose(V @ dP[:6, :6] @ V.T, R_rtn_c @ Q[:3, :3] @ R_rtn_c.T, atol=1e-12)
+    R_t_c = (geom.R_c_s @ dcm_from_quat(st.q_s_t)).T
+    np.testing.assert_allclose(dP[9:12, 9:12], R_t_c @ Q[3:, 3:] @ R_t_c.T, atol=1e-15)
+    np.testing.assert_array_equal(dP[6:9, :], 0.0)
+    assert np.all(np.linalg.eigvalsh(new.P) > 0)
+
+
 def test_the_asymmetry_takes_the_scale_along_the_line_of_sight():
     rms, radius = 0.024, 0.4
     t = np.array([0.3, -0.2, 5.0])
@@ -325,7 +353,9 @@ def test_a_symmetric_rival_carries_the_asymmetry_once_for_all_its_fixes():
     """With rival_asymmetry the rival's fixes are the plain mapped poses (the error is common
     to all of them: a batch would average it down), and the asymmetry is added once to the
     initiated state (line of sight at the last fix)."""
-    from spacepose.navigation.mekf import add_pose_offset_covariance
+    from dataclasses import replace
+
+    from spacepose.navigation.mekf import add_pose_offset_covariance, add_pose_rate_covariance
 
     geom, st = _geometry_and_state()
     calls = []
@@ -346,8 +376,14 @@ def test_a_symmetric_rival_carries_the_asymmetry_once_for_all_its_fixes():
     (rival,) = ImageNavigator._symmetric_rivals(nav, Chain(list(fixes)), [], None)
     plain = symmetric_fix(fixes[-1], A, nav.symmetry_centre)
     np.testing.assert_allclose(calls[0][-1].cov, plain.cov)  # no extra on the fixes
-    want = add_pose_offset_covariance(st, geom, asymmetry_cov(*asym, plain.t_c))
+    Q = asymmetry_cov(*asym, plain.t_c)
+    want = add_pose_offset_covariance(st, geom, Q)
+    # ... and its drift over the batch's span (5 fixes, 4 s) on the velocity and rate
+    want = add_pose_rate_covariance(want, geom, Q / 4.0**2)
     np.testing.assert_allclose(rival.state.P, want.P)
+    nav.p = replace(nav.p, rival_asymmetry_rate=False)
+    (rival,) = ImageNavigator._symmetric_rivals(nav, Chain(list(fixes)), [], None)
+    np.testing.assert_allclose(rival.state.P, add_pose_offset_covariance(st, geom, Q).P)
 
 
 def _stand_in_tracking(monkeypatch, log_likelihood):

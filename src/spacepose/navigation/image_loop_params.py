@@ -184,6 +184,12 @@ class ImageLoopParams:
         offset common to all its mapped fixes (`mekf.add_pose_offset_covariance`): the batch
         cannot average it down. (Added to each fix instead, the former option, it was averaged
         down and changed one run of ten for the worse.)
+    rival_asymmetry_rate: with rival_asymmetry, the same covariance over the square of the
+        fixes' span added to the rival's velocity and rate (`mekf.add_pose_rate_covariance`):
+        the asymmetry error of the mapped fixes changes as the view turns, and a batch fits
+        that drift as a rate (roe3 seed 2805 with the Earth behind: the right-attitude rival
+        started 0.63 m off in range with the flip's range rate, ~0.1 m/s off, won its set and
+        drifted 1.1 m in 5 s under a 5 cm sigma before the NIS test ended it).
     fading_probability: the filter's fading-memory test (FilterConfig.fading_probability) in
         the image loop (None: the scenario's filter setting, off by default). Measured with
         0.999 on fresh seeds 201-210 (docs/images_loop.md, "Fading memory"): black sky 9.6 %
@@ -250,6 +256,7 @@ class ImageLoopParams:
     correlated_fixes: bool = False
     correlated_fixes_probability: float = 0.001
     rival_asymmetry: bool = True
+    rival_asymmetry_rate: bool = True
     fading_probability: float | None = None
     inertia_walk_min: float = 3e-3
 

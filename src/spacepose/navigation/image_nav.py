@@ -196,10 +196,12 @@ class ImageNavigator(ParallelFilters):
         self._nis: list[float] = []  # mean NIS of the track's last ordinary frames (`_nis_jump`)
         self._nis_run = 0  # suspect frames in a row (`_nis_jump`)
         self._prev_used = False  # the last frame was an update (or a suspect frame after one)
+        self._pred = None  # (state, geom, q_c_t, t_c, P_pose) of this frame (`_prediction`)
 
     # ---- the source -----------------------------------------------------------------------
     def __call__(self, k: int, geom: ServicerGeometry, state: FilterState | None):
         t_call = time.perf_counter()
+        self._pred = None  # this frame's prediction (`_prediction`)
         if self._row is not None and self._t_return is not None:
             self._row["filter_ms"] = 1e3 * (t_call - self._t_return)
         t = float(self.t_s[k])
@@ -243,6 +245,14 @@ class ImageNavigator(ParallelFilters):
         self._t_return = time.perf_counter()
         return action
 
+    def _prediction(self, geom, state):
+        """(q_c_t, t_c, P_pose) of `state` at this frame (`predicted_pose`,
+        `pose_covariance_camera`), computed once per call of the source."""
+        if self._pred is None or self._pred[0] is not state or self._pred[1] is not geom:
+            q, tc = predicted_pose(state, geom)
+            self._pred = (state, geom, q, tc, pose_covariance_camera(state, geom))
+        return self._pred[2:]
+
     def _detection_roi(self, geom, state):
         """Where to search the frame for lines (`vision.tracker.detection_roi`): around the
         prediction while tracking one hypothesis; the whole frame to acquire, initiate, or
@@ -255,8 +265,7 @@ class ImageNavigator(ParallelFilters):
             or self.mode.mode not in (Mode.TRACK, Mode.COAST)
         ):
             return None
-        q, tc = predicted_pose(state, geom)
-        P = pose_covariance_camera(state, geom)
+        q, tc, P = self._prediction(geom, state)
         return detection_roi(self.model, self.camera, q, tc, P, p.detect_roi_pad_px,
                              p.detect_roi_max_area)  # fmt: skip
 
@@ -335,8 +344,7 @@ class ImageNavigator(ParallelFilters):
         reacquire_sigma_*, valid like a hypothesis."""
         if state is None or det is None:
             return None
-        q, tc = predicted_pose(state, geom)
-        P = pose_covariance_camera(state, geom)
+        q, tc, P = self._prediction(geom, state)
         sig = np.sqrt(np.clip(np.diag(P), 1e-30, None))
         f = min(
             1.0,
@@ -448,8 +456,7 @@ class ImageNavigator(ParallelFilters):
     def _track(self, k, t, geom, state, why, det, row, frame):
         self._ambiguous = False
         self._low_score = None
-        q, tc = predicted_pose(state, geom)
-        P = pose_covariance_camera(state, geom)
+        q, tc, P = self._prediction(geom, state)
         sig = np.sqrt(np.clip(np.diag(P), 0, None))
         sp, sa = float(sig[:3].max()), math.degrees(float(sig[3:].max()))
         row.update(sigma_pos_m=sp, sigma_att_deg=sa)

@@ -373,6 +373,20 @@ def add_pose_offset_covariance(state: FilterState, geom: ServicerGeometry, Q_c) 
     return replace(state, P=state.P + G @ Q_c @ G.T)
 
 
+def add_pose_rate_covariance(state: FilterState, geom: ServicerGeometry, Q_rate_c) -> FilterState:
+    """The state with the covariance Q_rate_c (6, 6) of a pose *rate* offset [dt_c/dt (m/s),
+    rotation rate about camera axes (rad/s)] added: the relative velocity (dROE = a_ref M^-1
+    [0; R_rtn_c dv], the position unchanged at this time) and the target's rate (d_omega =
+    R_t_c dw, the frame's own rotation neglected), the pose untouched: the companion of
+    `add_pose_offset_covariance` for an error common to a batch's fixes that may drift over
+    its span (a symmetric rival's asymmetry changes as the view turns)."""
+    Q = np.asarray(Q_rate_c, float)
+    G = np.zeros((state.n_err, 6))
+    G[:6, :3] = state.a_ref * np.linalg.solve(geom.roe_map, np.eye(6))[:, 3:] @ geom.R_c_rtn.T
+    G[9:12, 3:] = (geom.R_c_s @ dcm_from_quat(state.q_s_t)).T
+    return replace(state, P=state.P + G @ Q @ G.T)
+
+
 # ---------------------------------------------------------------------------------------------
 def initialize_state(
     t: float,
@@ -992,6 +1006,7 @@ __all__ = [
     "measurement_jacobian",
     "pose_covariance_camera",
     "add_pose_offset_covariance",
+    "add_pose_rate_covariance",
     "pose_sigma_camera",
     "predict",
     "predicted_pose",

@@ -25,6 +25,7 @@ from .mekf import (
     ServicerGeometry,
     UpdateStats,
     add_pose_offset_covariance,
+    add_pose_rate_covariance,
     carry_inertia,
     pose_covariance_camera,
     predict,
@@ -143,7 +144,8 @@ class ParallelFilters:
         the parallel filters always weigh it). Also when another chain holds that pose: it may
         be a poor initiation of it (tumble_c seed 3702: 11 deg off, the mapped fixes 1 deg);
         twins are merged in `_hypothesis_test`. With `rival_asymmetry` the model's asymmetry
-        is added once to the initiated state, as an offset common to all the mapped fixes."""
+        is added once to the initiated state, as an offset common to all the mapped fixes, and with
+        `rival_asymmetry_rate` as a rate of that offset over the fixes' span."""
         if not self.p.symmetric_rivals:
             return []
         out = []
@@ -156,7 +158,12 @@ class ParallelFilters:
                 s = r.state
                 if asym is not None:  # one fit's asymmetry error, common to all its fixes
                     last = fixes[-1]
-                    s = add_pose_offset_covariance(s, last.geom, asymmetry_cov(*asym, last.t_c))
+                    Q = asymmetry_cov(*asym, last.t_c)
+                    s = add_pose_offset_covariance(s, last.geom, Q)
+                    span = last.t - fixes[-self.p.initiate_fixes :][0].t
+                    if self.p.rival_asymmetry_rate and span > 0:
+                        # ... which may drift by as much over the fixes' span
+                        s = add_pose_rate_covariance(s, last.geom, Q / span**2)
                 rank = len(chains) + len(out)
                 out.append(Chain(fixes, flip=True, rank=rank, state=carry_inertia(s, state)))
         self.counts["symmetric_rivals"] += len(out)

@@ -3,7 +3,8 @@ with the predicted image uncertainty of each (the gates of `vision.tracking.asso
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -48,6 +49,15 @@ class ModelLines:
 
     def __len__(self) -> int:
         return len(self.edge_index)
+
+    def take(self, rows) -> ModelLines:
+        """These lines' rows `rows` (an index array or a boolean mask)."""
+        return ModelLines(
+            **{
+                f.name: None if getattr(self, f.name) is None else getattr(self, f.name)[rows]
+                for f in fields(self)
+            }
+        )
 
 
 def _perp_sigma(X_c, t_c, n_img, camera: Camera, P_pose):
@@ -157,6 +167,36 @@ def model_lines(
         thin_off_t,
         thin_shift,
     )
+
+
+def border_lines(
+    model: Wireframe,
+    camera: Camera,
+    R_c_t: np.ndarray,
+    t_c: np.ndarray,
+    P_pose: np.ndarray | None,
+    params: TrackParams,
+    inside: ModelLines,
+    margin_px: float,
+) -> ModelLines:
+    """The model lines just outside the frame at the pose (R_c_t, t_c): those visible in the
+    image widened by `margin_px` on every side but not among `inside` (the frame's
+    `model_lines`), in the pixels of `camera` (their end-points then lie off the image). When
+    the pose is a few pixels off, the detector may see such a line inside the frame: a
+    detection near the border can be it, and the association's ambiguity test counts it
+    (`tracking._match`)."""
+    m = int(math.ceil(float(margin_px)))
+    if m <= 0:
+        return inside.take(np.zeros(0, np.int64))
+    K = camera.K.copy()
+    K[0, 2] += m
+    K[1, 2] += m
+    wide = Camera(K, camera.width + 2 * m, camera.height + 2 * m, camera.dist, camera.name)
+    ml = model_lines(model, wide, R_c_t, t_c, P_pose, params)
+    known = set(zip(inside.edge_index.tolist(), inside.side.tolist(), strict=True))
+    pairs = zip(ml.edge_index.tolist(), ml.side.tolist(), strict=True)
+    out = ml.take(np.array([k not in known for k in pairs], bool))
+    return replace(out, uv1=out.uv1 - m, uv2=out.uv2 - m)
 
 
 def _thin_silhouettes(p1c, p2c, uv1, uv2, n_img, radius, R_c_t, camera: Camera):

@@ -23,6 +23,12 @@ class TrackParams:
     min_model_px: shorter visible model segments are not matched.
     ambiguity_ratio: a detected segment whose best model line has cost c1 and second-best c2
         with c2 < ambiguity_ratio * c1 + ambiguity_floor is rejected ("ambiguous"); 0 = off.
+    border_margin_px: the ambiguity test also counts the model lines predicted outside the
+        frame but within this many pixels of it (`model_lines.border_lines`): a pose a few
+        pixels off puts such a line inside the frame, where its detection would otherwise be
+        taken for a parallel neighbour that is inside (they are never matched themselves);
+        skipped when the pose's 3-sigma image motion is below the base gate (a converged
+        track); 0 = off. Measured in docs/images_loop.md ("Lines at the frame's border").
     rival_offset_px: the same test from the model line's side: a model line whose best
         detection has cost c1 and a rival detection, whose mean perpendicular offset from the
         line differs from the best's by more than this (not a fragment of the same edge: an
@@ -81,6 +87,7 @@ class TrackParams:
     min_model_px: float = 15.0
     ambiguity_ratio: float = 1.5
     ambiguity_floor: float = 0.25
+    border_margin_px: float = 60.0
     rival_offset_px: float = 0.0
     outline_probe_px: float = 3.0
     coverage_weight: float = 0.3
@@ -116,6 +123,7 @@ class TrackParams:
                 "min_model_px",
                 "ambiguity_ratio",
                 "ambiguity_floor",
+                "border_margin_px",
                 "rival_offset_px",
                 "outline_probe_px",
                 "coverage_weight",

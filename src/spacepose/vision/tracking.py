@@ -53,7 +53,7 @@ from ..lines import LineMeasurements, line_normals_from_pixels
 from ..models import Wireframe
 from ..rotations import dcm_from_quat, quat_from_dcm, rot_exp, rot_log
 from .line_detection import DETECTORS, DetectParams, detect_lines, ideal_camera, stretch_contrast
-from .model_lines import ModelLines, model_lines
+from .model_lines import ModelLines, border_lines, model_lines
 from .outline import SegmentSides, bright_outer_side, outline_sides
 from .snooping import line_system, snoop
 from .track_params import TrackParams
@@ -284,7 +284,16 @@ def associate(
             return None
         return sides, outline_sides(model, camera, R_k, t_k, ml_k, p.outline_probe_px)
 
-    rows, cols, reason, rivals = _match(seg, ml, p, outline(ml, R, t))
+    def border(ml_k, R_k, t_k, P_k):  # the lines just outside the frame, or None
+        if p.border_margin_px <= 0 or p.ambiguity_ratio <= 0 or P_k is None:
+            return None
+        # a pose known to a fraction of the base gate (a converged track) puts no line off
+        # the frame that is inside it; skipped there (it costs a second visibility pass)
+        if p.gate_sigma * max(ml_k.sigma1.max(), ml_k.sigma2.max()) < p.distance_gate_px:
+            return None
+        return border_lines(model, camera, R_k, t_k, P_k, p, ml_k, p.border_margin_px)
+
+    rows, cols, reason, rivals = _match(seg, ml, p, outline(ml, R, t), border(ml, R, t, P))
     P_prior = (
         P
         if P is not None
@@ -307,7 +316,9 @@ def associate(
             ml_new = model_lines(model, camera, Rk, tk, Pk, p)
             if len(ml_new) == 0:
                 break
-            r2, c2, reason2, rivals2 = _match(seg, ml_new, p, outline(ml_new, Rk, tk))
+            r2, c2, reason2, rivals2 = _match(
+                seg, ml_new, p, outline(ml_new, Rk, tk), border(ml_new, Rk, tk, Pk)
+            )
             offset = np.r_[tk - t, rot_log(Rk @ R.T)]  # this pose from the prediction
             r2, c2 = _snoop(seg, ml_new, r2, c2, reason2, P_prior, offset, p)
             if len(r2) < len(rows) * p.refine_keep_fraction:
@@ -408,21 +419,16 @@ def _pair_geometry(a, b, ml: ModelLines, cols):
     return da, db, np.sqrt(0.5 * (da * da + db * db)), ang
 
 
-def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams, outline=None):
-    """One-to-one matching of detected segments to model lines: (rows, cols, reason (N,),
-    the model lines the rival-detection test left unmatched); `outline` (the segments'
-    `SegmentSides`, the model lines' outer sides) the outline test's inputs, or None."""
-    n = len(seg)
-    a, b = seg[:, :2], seg[:, 2:]
-    dd = b - a
-    Ld = np.hypot(dd[:, 0], dd[:, 1])
-    ud = dd / np.maximum(Ld, 1e-12)[:, None]
+def _geometry(a, b, ud, ml: ModelLines, p: TrackParams):
+    """(N, M) geometry of segments (end-points a, b, unit directions ud) against
+    model lines `ml`: signed end-point distances da, db along the line normals, their RMS, the
+    angle, the fraction of each segment on the (extended) model segment, the fraction of each
+    model segment covered, the distance and angle gates (M,), the line normals (M, 2)."""
     o = ml.uv1
     dm = ml.uv2 - ml.uv1
     Lm = np.hypot(dm[:, 0], dm[:, 1])
     em = dm / Lm[:, None]
     nm = np.column_stack([-em[:, 1], em[:, 0]])
-    # (N, M) geometry
     ax, ay = a[:, 0:1] - o[None, :, 0], a[:, 1:2] - o[None, :, 1]
     bx, by = b[:, 0:1] - o[None, :, 0], b[:, 1:2] - o[None, :, 1]
     da = ax * nm[None, :, 0] + ay * nm[None, :, 1]
@@ -445,6 +451,33 @@ def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams, outline=None):
         np.hypot(np.deg2rad(p.angle_gate_deg), p.gate_sigma * ml.sigma_angle),
         np.deg2rad(p.max_angle_gate_deg),
     )
+    return da, db, dist, ang, frac, cover, dg, ag, nm
+
+
+def _border_cost(a, b, ud, Ld, border: ModelLines | None, p: TrackParams) -> np.ndarray:
+    """(N, B) cost of the segments against the lines just outside the frame (`border_lines`),
+    gated like any line, without the coverage term (most of such a line lies off the image):
+    what the ambiguity test compares a match with; _BIG where not feasible."""
+    if border is None or len(border) == 0:
+        return np.full((len(a), 0), _BIG)
+    _, _, dist, ang, frac, _, dg, ag, _ = _geometry(a, b, ud, border, p)
+    feas = (ang <= ag[None]) & (dist <= dg[None]) & (frac >= p.min_overlap)
+    feas &= (Ld >= p.min_segment_px)[:, None]
+    return np.where(feas, (dist / dg[None]) ** 2 + (ang / ag[None]) ** 2, _BIG)
+
+
+def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams, outline=None, border=None):
+    """One-to-one matching of detected segments to model lines: (rows, cols, reason (N,),
+    the model lines the rival-detection test left unmatched); `outline` (the segments'
+    `SegmentSides`, the model lines' outer sides) the outline test's inputs, or None; `border`
+    the model lines just outside the frame (`border_lines`), or None: they compete in the
+    ambiguity test but are never matched."""
+    n = len(seg)
+    a, b = seg[:, :2], seg[:, 2:]
+    dd = b - a
+    Ld = np.hypot(dd[:, 0], dd[:, 1])
+    ud = dd / np.maximum(Ld, 1e-12)[:, None]
+    da, db, dist, ang, frac, cover, dg, ag, nm = _geometry(a, b, ud, ml, p)
     long_ = Ld >= p.min_segment_px
     ok_ang = (ang <= ag[None]) & long_[:, None]
     ok_dist = ok_ang & (dist <= dg[None])
@@ -466,12 +499,19 @@ def _match(seg: np.ndarray, ml: ModelLines, p: TrackParams, outline=None):
     reason[(reason == "") & outlined] = "outline"
     reason[(reason == "") & ~feas.any(axis=1)] = "overlap"
     # ambiguity: a second model line nearly as good (parallel edges close in the image)
-    if p.ambiguity_ratio > 0 and len(ml) > 1:
+    # or a model line just outside the frame (`border_lines`), which a pose a few pixels off
+    # puts inside it (roe3 seed 2504: a panel's lower edge took its upper edge's line at the
+    # image border, 8 px off, in three initiation fixes in a row: the range 0.07-0.15 m off)
+    cb = _border_cost(a, b, ud, Ld, border, p)
+    if p.ambiguity_ratio > 0 and len(ml) + cb.shape[1] > 1:
         cand = reason == ""
         if cand.any():
             c = cost[cand]
-            part = np.partition(c, 1, axis=1)
-            c1, c2 = part[:, 0], part[:, 1]
+            best = np.argmin(c, axis=1)
+            c1 = c[np.arange(len(c)), best]
+            others = np.hstack([c, cb[cand]])
+            others[np.arange(len(c)), best] = _BIG
+            c2 = others.min(axis=1)
             amb = (c2 < _BIG) & (c2 < p.ambiguity_ratio * c1 + p.ambiguity_floor)
             idx = np.flatnonzero(cand)[amb]
             reason[idx] = "ambiguous"
