@@ -153,14 +153,15 @@ class ParallelFilters:
             fixes = [symmetric_fix(f, A, self.symmetry_centre) for f in c.fixes]
             if any(self._same(fixes[-1], o.fixes[-1]) for o in [c, *out]):
                 continue
-            r = self._batch(fixes[-self.p.initiate_fixes :], None)
+            batch = fixes[-self.p.initiate_fixes :]
+            r = self._batch(batch, None)
             if r.ok:
                 s = r.state
                 if asym is not None:  # one fit's asymmetry error, common to all its fixes
-                    last = fixes[-1]
+                    last = batch[-1]
                     Q = asymmetry_cov(*asym, last.t_c)
                     s = add_pose_offset_covariance(s, last.geom, Q)
-                    span = last.t - fixes[-self.p.initiate_fixes :][0].t
+                    span = last.t - batch[0].t
                     if self.p.rival_asymmetry_rate and span > 0:
                         # ... which may drift by as much over the fixes' span
                         s = add_pose_rate_covariance(s, last.geom, Q / span**2)

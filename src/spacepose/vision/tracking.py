@@ -247,6 +247,10 @@ def associate(
     The returned distances and NIS are those of the final matches w.r.t. the original
     prediction (the innovations the filter sees).
 
+    While the gates are wide, the model lines just outside the frame (`border_lines`,
+    `params.border_margin_px`) compete in the ambiguity test: a detection near the border
+    that one of them explains about as well is not matched.
+
     `sides` (the intensities beside the segments, `outline.segment_sides`; given when space is
     behind the target) turns on the outline test (`outline`, `params.outline_probe_px`): a
     model edge on the target's outline is not matched to a detection whose outer side is bright.
