@@ -43,6 +43,14 @@ def _refit_without(J, r, sd, P, i, offset):
     return A, np.linalg.solve(A, b)
 
 
+def _drawn(K, seed):
+    """(rng, J, r, sd, P): a random system of K matches (`_system`) with residuals of a few
+    pixels, for the property tests against the brute-force refits."""
+    rng = np.random.default_rng(seed)
+    J, sd, P = _system(rng, K)
+    return rng, J, rng.normal(scale=3.0, size=(K, 2)), sd, P
+
+
 def _brute(J, r, sd, P, offset):
     """T_i by refitting without match i (the definition in the module docstring)."""
     out = []
@@ -57,9 +65,7 @@ def _brute(J, r, sd, P, offset):
 @settings(max_examples=40, deadline=None)
 @given(st.integers(2, 12), st.integers(0, 2**31 - 1))
 def test_leave_one_out_is_the_refit_without_the_match(K, seed):
-    rng = np.random.default_rng(seed)
-    J, sd, P = _system(rng, K)
-    r = rng.normal(scale=3.0, size=(K, 2))
+    rng, J, r, sd, P = _drawn(K, seed)
     offset = rng.normal(scale=0.005, size=6)
     T = leave_one_out_nis(J, r, sd, P, offset)
     np.testing.assert_allclose(T, _brute(J, r, sd, P, offset), rtol=1e-6, atol=1e-9)
@@ -168,9 +174,7 @@ def _brute_jackknife(J, r, sd, P):
 @settings(max_examples=30, deadline=None)
 @given(st.integers(3, 12), st.integers(0, 2**31 - 1))
 def test_jackknife_is_the_spread_of_the_refits(K, seed):
-    rng = np.random.default_rng(seed)
-    J, sd, P = _system(rng, K)
-    r = rng.normal(scale=3.0, size=(K, 2))
+    _, J, r, sd, P = _drawn(K, seed)
     V = jackknife_covariance(J, r, sd, P)
     B = _brute_jackknife(J, r, sd, P)
     np.testing.assert_allclose(V, B, rtol=1e-6, atol=1e-12 * np.abs(B).max())
