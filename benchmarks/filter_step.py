@@ -1,7 +1,8 @@
 """Median time of one filter step: propagate (1 s) + update with 4 line normals, for the
 12-state filter (the paper's constant-rate model) and the 17-state one (Euler's equations with
 the inertia estimated, adaptive process noise), with and without the gravity-gradient torque
-(the scenarios' default).
+(the scenarios' default), and with the empirical differential acceleration (3 more states,
+the scenarios' default since stop 39).
 
 Run: .venv/bin/python benchmarks/filter_step.py  (prints JSON with the medians in ms)
 """
@@ -26,23 +27,19 @@ from spacepose.navigation import (
 )
 from spacepose.orbits import KeplerianElements
 
+_EULER = dict(iterations=1, attitude_dynamics="euler", estimate_inertia=True, adaptive_noise=True)
 CONFIGS = {
     "12-state, constant rate": (
         dict(iterations=1, attitude_dynamics="constant_rate", adaptive_noise=False),
         False,
     ),
-    "17-state, Euler + inertia + adaptive noise": (
-        dict(iterations=1, attitude_dynamics="euler", estimate_inertia=True, adaptive_noise=True),
+    "17-state, Euler + inertia + adaptive noise": (_EULER, True),
+    "17-state, + gravity-gradient torque (the scenarios' default until stop 38)": (
+        {**_EULER, "gravity_gradient": True},
         True,
     ),
-    "17-state, + gravity-gradient torque (the scenarios' default)": (
-        dict(
-            iterations=1,
-            attitude_dynamics="euler",
-            estimate_inertia=True,
-            adaptive_noise=True,
-            gravity_gradient=True,
-        ),
+    "20-state, + empirical acceleration (the scenarios' default since stop 39)": (
+        {**_EULER, "gravity_gradient": True, "empirical_accel": True},
         True,
     ),
 }

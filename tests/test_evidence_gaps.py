@@ -24,3 +24,21 @@ def test_eclipse_over_the_steady_state_window_is_a_warning_that_says_so():
 
 def test_the_same_gap_unexplained_is_a_failure():
     assert evidence_status(_run(), 1.0, (), 1000.0)["status"] == "failed"
+
+
+def test_a_window_mostly_without_lines_is_a_warning_that_says_so():
+    """A target that drifts out of the field of view 300 s before the end (a random tumble at
+    330 km did): the window's figures are then partly a coast; 95 % of the window with lines
+    is still ok."""
+    t = np.arange(0.0, 1500.0)
+    used = np.full(1500, 4)
+    used[1200:] = 0
+    run = types.SimpleNamespace(t_s=t, used=used, skipped={"nothing_visible": 300})
+    s = evidence_status(run, 1.0, (), 1000.0)
+    assert s["status"] == "warning"
+    assert any(
+        "only 701 of 1001 epochs" in r and "nothing_visible 300" in r for r in s["status_reasons"]
+    )
+    used[1450:] = 0
+    used[1200:1450] = 4
+    assert evidence_status(run, 1.0, (), 1000.0)["status"] == "ok"

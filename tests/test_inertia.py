@@ -333,7 +333,11 @@ def test_general_tumble_learns_its_inertia_and_stays_consistent(tumble_run):
     # the ratios' own sigma is optimistic while they are being learnt (measured 2-4 sigma after
     # 700-1000 s here; the Monte Carlo reports their NEES): checked loosely, the pose strictly
     assert np.all(err < 5 * np.array(inertia["ratios_sigma"]))
-    assert max(inertia["axes_error_deg"]) < 1.0
+    # the axes inside their 3-sigma (1.5-2.1 deg after 1000 s with the default walk of 3e-3,
+    # which keeps the EKF from over-counting what it learns; 0.3 deg with 3e-4, optimistic on
+    # random tumbles: docs/navigation.md, "Over-confident inertia")
+    assert np.all(np.array(inertia["axes_error_deg"]) < 3 * np.array(inertia["axes_sigma_deg"]))
+    assert max(inertia["axes_error_deg"]) < 3.0
     run = tumble_run.run
     late = run.t_s >= run.t_s[-1] - 300.0
     assert np.rad2deg(np.sqrt(np.mean(np.sum(run.e_r[late] ** 2, axis=1)))) < 1.0
@@ -350,7 +354,9 @@ def test_pure_spin_leaves_the_ratios_at_their_prior():
     sc = with_overrides(load_scenario("roe3"), {"duration_s": 400.0, **TWO_BODY})
     run = run_scenario(sc).run
     np.testing.assert_allclose(run.inertia_ratios[-1], run.inertia_ratios[0], rtol=1e-6)
-    np.testing.assert_allclose(run.inertia_ratio_sigma[-1], run.inertia_ratio_sigma[0], rtol=1e-3)
+    # their sigma only grows, by the random walk (3e-3 / sqrt(s) on ln s: +0.9 % after 400 s)
+    s0, s1 = run.inertia_ratio_sigma[0], run.inertia_ratio_sigma[-1]
+    assert np.all(s1 >= s0) and np.all(s1 < 1.02 * s0)
     assert np.all(np.isfinite(run.e_r)) and np.rad2deg(np.abs(run.e_r[-100:])).max() < 2.0
 
 
@@ -439,3 +445,18 @@ def test_intermediate_axis_inertia_at_the_image_loops_information_rate(walk, hon
         assert z.max() < 3.0 and z_axes.max() < 3.0
     else:
         assert z.max() > 4.0
+
+
+def test_log_second_moments_stay_physical():
+    """An update that would take the body into a rod (s1, s2 -> 0, moment ratios in the
+    thousands, as one random tumble did) is held at s_i / s3 = 1e-2; inside the bound the
+    reset is the plain sum."""
+    from spacepose.navigation.inertia import L_BOUND, inertia_tensor
+
+    l, q = np.array([-4.0, -4.2]), np.array([1.0, 0.0, 0.0, 0.0])
+    l2, _ = apply_inertia_error(l, q, np.array([-3.0, -5.0, 0.0, 0.0, 0.0]))
+    np.testing.assert_allclose(l2, [-L_BOUND, -L_BOUND])
+    J = inertia_tensor(l2, q)
+    assert np.all(np.linalg.eigvalsh(J) > 0)
+    l3, _ = apply_inertia_error(np.array([0.1, -0.2]), q, np.array([0.3, 0.4, 0.0, 0.0, 0.0]))
+    np.testing.assert_allclose(l3, [0.4, 0.2])

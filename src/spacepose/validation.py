@@ -289,17 +289,20 @@ def check_state(state) -> None:
     from .errors import as_array
 
     n = 12 if state.inertia_l is None else 17  # 17 with the inertia states
+    accel = getattr(state, "accel_rtn", None)
+    n += 0 if accel is None else 3  # and 3 more with the empirical acceleration
     items = (
         (state.roe, (6,)),
         (state.q_s_t, (4,)),
         (state.omega_t, (3,)),
         (state.P, (n, n)),
-    )
+    ) + (() if accel is None else ((accel, (3,)),))
     ok = _all_finite_with_shapes(items) and math.isfinite(float(state.t))
     if not ok:
         if not math.isfinite(float(state.t)):
             raise InputError(f"filter state time must be finite, got {state.t}")
-        for (arr, shape), name in zip(items, ("roe", "q_s_t", "omega_t", "P"), strict=True):
+        names = ("roe", "q_s_t", "omega_t", "P", "accel_rtn")[: len(items)]
+        for (arr, shape), name in zip(items, names, strict=True):
             as_array(arr, shape, f"state.{name}")
     if state.P.diagonal().min() < 0:
         raise InputError("state.P has negative variances on its diagonal")

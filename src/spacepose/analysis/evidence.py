@@ -2,8 +2,10 @@
 
 status "ok": the filter used lines at most measurement epochs, also in the steady-state window.
 status "warning": the result is what the user asked for but means less than usual: requested
-outages cover every measurement time or the whole steady-state window, or the run is shorter
-than the window (statistics then span the whole run, transient included). The reasons are in
+outages cover every measurement time or the whole steady-state window, lines were used at
+fewer than ``MIN_WINDOW_USED_FRACTION`` of the window's epochs (its figures are then partly a
+coast, e.g. a target that drifted out of the field of view), or the run is shorter than the
+window (statistics then span the whole run, transient included). The reasons are in
 ``status_reasons`` and printed by the CLI.
 status "failed": the filter received no, or almost no, measurements (fewer than
 ``MIN_USED_FRACTION`` of the epochs outside requested outages gave a used line), or none in the
@@ -17,6 +19,10 @@ import numpy as np
 from ..validation import MIN_USED_FRACTION
 
 __all__ = ["STATUSES", "evidence_status", "steady_state_window"]
+
+#: below this fraction of the steady-state window's epochs with lines the status warns (its
+#: statistics are then partly those of a coast)
+MIN_WINDOW_USED_FRACTION = 0.9
 
 STATUSES = ("ok", "warning", "failed")
 
@@ -102,6 +108,12 @@ def evidence_status(
             )
         elif avail_win.any() and not used_ep[avail_win].any():
             failed.append(f"no line measurement was used in the steady-state window{why}")
+        elif avail_win.any() and used_ep[avail_win].mean() < MIN_WINDOW_USED_FRACTION:
+            warn.append(
+                f"lines were used at only {int(used_ep[avail_win].sum())} of "
+                f"{int(avail_win.sum())} epochs of the steady-state window{why}: its figures "
+                "are partly a coast (e.g. the target out of the field of view)"
+            )
     frac = window_tracking_fraction(run, window_s)
     lost_at = getattr(run, "track_lost_at_s", None)
     lost_why = f"; track lost at t = {lost_at:g} s ({run.track_lost_reason})" if lost_at else ""

@@ -104,6 +104,7 @@ def write_time_series(out: Path, truth, run) -> None:
             "lines_used",
             "lines_rejected",
             *INERTIA_COLUMNS,
+            *ACCEL_COLUMNS,
         ],
         [
             run.t_s,
@@ -116,6 +117,7 @@ def write_time_series(out: Path, truth, run) -> None:
             run.used,
             run.rejected,
             *_inertia_columns(run),
+            np.full((len(run.t_s), 6), np.nan) if run.accel_rtn is None else run.accel_rtn,
         ],
         text={"mode": _modes(run)},
     )
@@ -138,6 +140,17 @@ INERTIA_COLUMNS = [
     "noise_scale_translational",
     "noise_scale_rotational",
     "tracking",
+]
+
+
+# the empirical differential acceleration (RTN) and its 1-sigma (NaN when not estimated)
+ACCEL_COLUMNS = [
+    "accel_r_m_s2",
+    "accel_t_m_s2",
+    "accel_n_m_s2",
+    "sigma_accel_r_m_s2",
+    "sigma_accel_t_m_s2",
+    "sigma_accel_n_m_s2",
 ]
 
 

@@ -143,6 +143,7 @@ class FilterRun:
     inertia_axes_sigma: np.ndarray = None
     noise_scale: np.ndarray = None
     euler_active: np.ndarray = None  # (N,) bool: the Euler model (and inertia updates) ran
+    accel_rtn: np.ndarray = None  # (N, 6): empirical acceleration (RTN, m/s^2), its 1-sigma
     final_state: FilterState = None
     tracking: np.ndarray = None  # (N,) bool: the MEKF was tracking (not initiating, not lost)
     mode: np.ndarray = None  # (N,) str: "initiate", "track", "lost" (image loop: the
@@ -317,7 +318,7 @@ def simulated_acquisition(truth, settings: RunSettings) -> Acquisition:
 def inertia_sigmas(state: FilterState):
     """(moment ratios (2,), their 1-sigma (2,), 1-sigma of the principal axes (3,) rad)."""
     r, D = moment_ratios(state.inertia_l)
-    P = state.P[12:, 12:]
+    P = state.P[state.inertia_slice, state.inertia_slice]
     sr = np.sqrt(np.clip(np.diag(D @ P[:2, :2] @ D.T), 0, None))
     return r, sr, np.sqrt(np.clip(np.diag(P[2:, 2:]), 0, None))
 
@@ -440,6 +441,7 @@ def _run_filter(
         ka=np.full((n, 3), np.nan),
         lam=np.ones((n, 2)),
         ea=np.zeros(n, bool),
+        acc=np.full((n, 6), np.nan),
     )
     used = np.zeros(n, int)
     rejected = np.zeros(n, int)
@@ -538,6 +540,9 @@ def _run_filter(
         if state.adapt is not None:
             out["lam"][k] = state.adapt.scale
         out["ea"][k] = state.euler_active
+        if state.accel_rtn is not None:
+            sl = state.accel_slice
+            out["acc"][k] = np.r_[state.accel_rtn, np.sqrt(np.diag(state.P[sl, sl]))]
     run = FilterRun(
         t_s=np.asarray(truth.t_s),
         q_c_t=out["q"],
@@ -556,6 +561,7 @@ def _run_filter(
         inertia_axes_sigma=out["ka"],
         noise_scale=out["lam"],
         euler_active=out["ea"],
+        accel_rtn=out["acc"],
         final_state=state,
         tracking=mode == "track",
         mode=mode.astype(str),
@@ -679,6 +685,10 @@ def settings_from_scenario(scenario, seed: int | None = None, model=None) -> Run
             inertia_excitation_deg=f.inertia_excitation_deg,
             adaptive_noise=f.adaptive_noise,
             adapt_time_s=f.adapt_time_s,
+            empirical_accel=f.empirical_accel,
+            empirical_accel_time_s=f.empirical_accel_time_s,
+            empirical_accel_floor_m_s2=f.empirical_accel_floor_m_s2,
+            empirical_accel_ballistic_m2_kg=f.empirical_accel_ballistic_m2_kg,
         ),
         initial=InitialErrors(
             position_m=tuple(f.position_error_m),
@@ -733,6 +743,13 @@ def run_facts(scenario, truth, settings: RunSettings, run: FilterRun, lines, pix
     inertia = inertia_summary(run, scenario.target.spacecraft.inertia, settings.inertia_prior)
     if inertia is not None:
         facts["inertia"] = inertia
+    acc = run.accel_rtn
+    if acc is not None and np.isfinite(acc[-1]).all():
+        facts["empirical_accel_rtn_m_s2"] = {
+            "final": acc[-1, :3].tolist(),
+            "final_sigma": acc[-1, 3:].tolist(),
+            "prior_sigma": acc[np.isfinite(acc[:, 3])][0, 3:].tolist(),
+        }
     return facts
 
 

@@ -22,7 +22,9 @@ filter: dP_j <- Phi dP_j Phi^T + Q_j at each prediction and dP_j <- A dP_j A^T, 
 at each scalar update (the Joseph form's derivative at the optimal gain). The Fisher
 information s_j s_k lambda_j lambda_k / (2 S^2) is accumulated with exponential forgetting
 (memory ``adapt_time_s``) and each update takes one Fisher-scoring step, clipped and bounded to
-[adapt_min, adapt_max]. Innovations of iterated (nonlinear) updates do not enter.
+[adapt_min, adapt_max]. The innovations are those of the first (prior-linearised) pass, also
+when the update then iterates: a filter whose errors are large for its covariance iterates at
+every update, and is the one whose noise must grow.
 """
 
 from __future__ import annotations

@@ -121,6 +121,29 @@ def translational_noise(
     return 0.5 * (Q + Q.T)
 
 
+_AU_M = 1.495978707e11
+
+
+def empirical_accel_sigma(chief: KeplerianElements, config) -> float:
+    """1-sigma (m/s^2 per RTN axis) of the empirical differential acceleration at the chief
+    (FilterConfig.empirical_accel): floor + 0.5 rho v^2 dB, rho the Harris-Priester density
+    (brahe; Montenbruck & Gill 3.5.2) with the diurnal bulge's apex over the chief (the larger
+    of the Sun 30 deg either side of it: the upper envelope of the model, 2-10x its night-side
+    value, so no epoch is needed), v the chief's speed, dB the differential ballistic
+    coefficient `empirical_accel_ballistic_m2_kg`. 0 drag above 1000 km (the model's range)."""
+    import brahe
+
+    r, v = chief.to_cartesian()
+    u = r / np.linalg.norm(r)
+    rho = 0.0
+    for ang in (np.deg2rad(30.0), -np.deg2rad(30.0)):
+        c, s = np.cos(ang), np.sin(ang)
+        sun = np.array([c * u[0] - s * u[1], s * u[0] + c * u[1], u[2]]) * _AU_M
+        rho = max(rho, float(brahe.density_harris_priester(r, sun)))
+    drag = 0.5 * rho * float(v @ v) * config.empirical_accel_ballistic_m2_kg
+    return float(config.empirical_accel_floor_m_s2 + drag)
+
+
 def propagate_state(roe, q_s_t, omega_t, chief: KeplerianElements, dt: float, dynamics: str):
     """Propagate the full state (ROE, q_s_t, omega_t) by `dt` seconds; returns (roe, q, Phi_roe)."""
     Phi_roe = roe_stm(chief, dt, dynamics)

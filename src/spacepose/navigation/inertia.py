@@ -65,11 +65,21 @@ def inertia_partials(l, q_t_p) -> np.ndarray:
     return out
 
 
+#: bound on l = ln(s1, s2) (second moments over s3): no body is thinner than a rod of aspect
+#: ratio 10 in each direction (s_i / s3 in [1e-2, 1e2]). An EKF that must reorder the moments
+#: (a prior whose major axis is the truth's minor one) can run through the sphere into a
+#: "rod" with s1, s2 -> 0 (measured: moment ratios of 4400 on a random tumble, the rate's
+#: dynamics then singular); the bound keeps the state physical, it does not fix the estimate.
+L_BOUND = float(np.log(100.0))
+
+
 def apply_inertia_error(l, q_t_p, x) -> tuple[np.ndarray, np.ndarray]:
-    """Fold an error ``x`` (5,) into the reference (the reset after an update)."""
+    """Fold an error ``x`` (5,) into the reference (the reset after an update); l is kept
+    within +-L_BOUND."""
     x = np.asarray(x, dtype=float)
     q = quat_multiply(quat_from_rotvec(x[2:5]), q_t_p)
-    return np.asarray(l, dtype=float) + x[:2], q / np.linalg.norm(q)
+    l_new = np.clip(np.asarray(l, dtype=float) + x[:2], -L_BOUND, L_BOUND)
+    return l_new, q / np.linalg.norm(q)
 
 
 def params_from_inertia(inertia) -> tuple[np.ndarray, np.ndarray]:

@@ -39,6 +39,8 @@ from .adaptive import (
 )
 from .dynamics import (
     attitude_stm_and_noise,
+    empirical_accel_sigma,
+    impulse_map,
     propagate_attitude_euler,
     propagate_state,
     translational_noise,
@@ -87,8 +89,11 @@ class FilterConfig:
         second-moment ratios and the principal axes, `navigation.inertia`); the prior is given
         to `initialize_state(inertia_prior=...)`. The state then has 17 error components.
     inertia_walk: random-walk density of the 5 inertia states (1/sqrt(s)): keeps them
-        adaptable (default 3e-4: 1.8 % of a ratio per hour, which also keeps their covariance
-        from collapsing on a weakly excited tumble).
+        adaptable (default 3e-3: 18 % of a ratio per hour). It stands for what a first-order
+        EKF over-counts while it learns the inertia from a prior tens of percent and degrees
+        off (docs/navigation.md, "Over-confident inertia"): on 24 random tumbles of random
+        inertia (products included) 3e-4 left 5 runs failed and 10 with the attitude inside
+        3-sigma less than 90 % of the last 1000 s; 3e-3 left 1 failed and 3 below 90 %.
     adaptive_noise: scale the translational and rotational process noise by factors estimated
         on line from the innovations (`navigation.adaptive`, recursive maximum likelihood),
         within [adapt_min, adapt_max] of the nominal densities above, with memory adapt_time_s.
@@ -124,6 +129,25 @@ class FilterConfig:
         taken as independent frame to frame, sigma is their white-equivalent level
         (`navigation.image_loop_params.ImageLoopParams.line_bias_*`). 0 (simulated lines,
         whose noise is white) = off.
+    empirical_accel: estimate an empirical differential acceleration of the target w.r.t.
+        the servicer (3 states, RTN, m/s^2) as a first-order Gauss-Markov process of
+        correlation time `empirical_accel_time_s`: the reduced-dynamics approach of orbit
+        determination (Wu, Yunck & Thornton 1991, J. Guid. Control Dyn. 14(1); Montenbruck &
+        Gill, "Satellite Orbits", 8.1.3). It is what the Keplerian / J2 ROE model lacks:
+        differential drag and SRP of two bodies with different ballistic coefficients. Its
+        1-sigma follows the chief's altitude (`dynamics.empirical_accel_sigma`):
+        `empirical_accel_floor_m_s2` + 0.5 rho v^2 `empirical_accel_ballistic_m2_kg`, rho the
+        Harris-Priester density at the bulge's apex (an upper envelope, no epoch needed).
+        Without it a white noise cannot follow a persistent acceleration and the range leaves
+        its 3-sigma bounds at low altitude (measured at 322 km: 41 % of the last 1000 s inside
+        3-sigma, 0.23 m rms; docs/navigation.md, "Empirical acceleration"). The three states
+        are appended after the others when `predict` first sees a state without them.
+    empirical_accel_time_s: correlation time of that acceleration (s).
+    empirical_accel_floor_m_s2: its 1-sigma where there is no air (differential SRP: 1e-8
+        m/s^2 is a 0.002 m^2/kg difference of Cr A/m at 4.6e-6 N/m^2).
+    empirical_accel_ballistic_m2_kg: the differential ballistic coefficient |Cd A/m| (target
+        minus servicer) the drag part is scaled with (Tango against the PRISMA-like servicer:
+        0.0145).
     gravity_gradient: the Euler model includes the gravity-gradient torque of a point-mass
         Earth, 3 mu / r^3 r x J r at the chief's radius (`gravity_gradient_input`); it needs only
         the inertia's shape, which the filter has (docs/navigation.md, "Gravity-gradient
@@ -142,7 +166,7 @@ class FilterConfig:
     attitude_dynamics: str = "constant_rate"
     inertia_kg_m2: tuple | None = None
     estimate_inertia: bool = False
-    inertia_walk: float = 3e-4
+    inertia_walk: float = 3e-3
     adaptive_noise: bool = False
     adapt_time_s: float = 300.0
     adapt_min: float = 1.0
@@ -152,6 +176,10 @@ class FilterConfig:
     fading_max: float = 10.0
     line_scale_sigma: float = 0.0
     gravity_gradient: bool = False
+    empirical_accel: bool = False
+    empirical_accel_time_s: float = 1000.0
+    empirical_accel_floor_m_s2: float = 1e-8
+    empirical_accel_ballistic_m2_kg: float = 0.02
 
     def __post_init__(self):
         check_fields(
@@ -166,9 +194,12 @@ class FilterConfig:
                 "inertia_walk",
                 "inertia_excitation_deg",
                 "line_scale_sigma",
+                "empirical_accel_floor_m_s2",
+                "empirical_accel_ballistic_m2_kg",
             ),
             "filter",
         )
+        check_fields(self, ("empirical_accel_time_s",), "filter", positive=True)
         check_fields(self, ("adapt_time_s", "adapt_min", "adapt_max"), "filter", positive=True)
         if self.adapt_min > 1.0 or self.adapt_max < 1.0:
             raise InputError(
@@ -270,7 +301,9 @@ class FilterState:
     """Filter state at time t: roe (6,) dimensionless, q_s_t (4,), omega_t (3,) rad/s in target
     axes, P (12,12) covariance of [a_ref*dROE (m), a_p (rad), d_omega (rad/s)]; with the inertia
     estimated also inertia_l (2,) and q_t_p (4,) (`navigation.inertia`) and P (17, 17) with
-    [dl (2), theta (3, rad)] appended; `adapt` the adaptive-noise state (or None).
+    [dl (2), theta (3, rad)] appended; `adapt` the adaptive-noise state (or None);
+    `accel_rtn` (3,) the empirical differential acceleration (m/s^2, RTN;
+    FilterConfig.empirical_accel), its 3 error states last in P.
 
     rate_model "relative" (the paper): omega_t is the rate of T relative to S, held constant.
     rate_model "inertial": omega_t is T's inertial rate, held constant, and the servicer's own
@@ -290,11 +323,23 @@ class FilterState:
     q_t_p: np.ndarray | None = None
     adapt: AdaptiveNoise | None = None
     euler_active: bool = False
+    accel_rtn: np.ndarray | None = None
 
     @property
     def n_err(self) -> int:
-        """Length of the error state: 12, or 17 with the inertia states."""
+        """Length of the error state: 12, 17 with the inertia states, 3 more with the empirical
+        acceleration."""
         return self.P.shape[0]
+
+    @property
+    def inertia_slice(self) -> slice | None:
+        """Where the inertia error states are in P (None without them)."""
+        return None if self.inertia_l is None else slice(N_ERR, N_ERR + N_INERTIA)
+
+    @property
+    def accel_slice(self) -> slice | None:
+        """Where the empirical-acceleration error states are in P (the last 3; None without)."""
+        return None if self.accel_rtn is None else slice(self.n_err - 3, self.n_err)
 
     @property
     def inertia(self) -> np.ndarray | None:
@@ -475,20 +520,42 @@ def initialize_state(
 def carry_inertia(new: FilterState, old: FilterState | None) -> FilterState:
     """`new` (a re-initialised state) keeping what `old` learnt of the target's inertia and of
     the process noise: a track reset does not change the body (its inertia states and their
-    covariance block, the Euler flag and the adaptive-noise scales are copied)."""
+    covariance block, the Euler flag and the adaptive-noise scales are copied), nor the
+    differential acceleration (the empirical-acceleration states, copied the same way)."""
     if old is None:
         return new
     kw = {}
-    if old.inertia_l is not None:
+    if old.n_err > N_ERR:
         P = np.zeros((old.n_err, old.n_err))
         P[:N_ERR, :N_ERR] = new.P[:N_ERR, :N_ERR]
         P[N_ERR:, N_ERR:] = old.P[N_ERR:, N_ERR:]
-        kw.update(inertia_l=old.inertia_l.copy(), q_t_p=old.q_t_p.copy(), P=P)
+        kw["P"] = P
+    if old.inertia_l is not None:
+        kw.update(inertia_l=old.inertia_l.copy(), q_t_p=old.q_t_p.copy())
         kw["euler_active"] = old.euler_active
+    if old.accel_rtn is not None:
+        kw["accel_rtn"] = old.accel_rtn.copy()
     if old.adapt is not None:
         a = old.adapt
         kw["adapt"] = AdaptiveNoise(a.log_scale.copy(), a.info.copy(), np.zeros_like(a.dP), a.t)
     return replace(new, **kw) if kw else new
+
+
+def with_empirical_accel(state: FilterState, sigma_m_s2: float) -> FilterState:
+    """`state` with the 3 empirical-acceleration states appended (mean 0, 1-sigma
+    `sigma_m_s2` per RTN axis, uncorrelated); the adaptive-noise sensitivities are padded."""
+    if state.accel_rtn is not None:
+        return state
+    n = state.n_err
+    P = np.zeros((n + 3, n + 3))
+    P[:n, :n] = state.P
+    P[n:, n:] = np.eye(3) * float(sigma_m_s2) ** 2
+    adapt = state.adapt
+    if adapt is not None:
+        dP = np.zeros((adapt.dP.shape[0], n + 3, n + 3))
+        dP[:, :n, :n] = adapt.dP
+        adapt = AdaptiveNoise(adapt.log_scale, adapt.info, dP, adapt.t)
+    return replace(state, P=P, accel_rtn=np.zeros(3), adapt=adapt)
 
 
 def relative_rate(state: FilterState, geom: ServicerGeometry) -> np.ndarray:
@@ -507,12 +574,15 @@ def predict(state: FilterState, geom, dt: float, config: FilterConfig) -> Filter
     dt = check_predict(state, geom, dt)  # finite inputs, bounded step (spacepose.validation)
     if dt == 0:
         return state
+    if config.empirical_accel and state.accel_rtn is None:
+        state = with_empirical_accel(state, empirical_accel_sigma(geom.chief, config))
     new, Phi, Q_units = transition(state, geom, dt, config)
     n = state.n_err
     lam = np.ones(2) if state.adapt is None else state.adapt.scale
     Q = lam[0] * Q_units[0] + lam[1] * Q_units[1]
-    if n > N_ERR:
-        Q[N_ERR:, N_ERR:] += np.eye(n - N_ERR) * (config.inertia_walk**2 * dt)
+    if state.inertia_slice is not None:
+        si = state.inertia_slice
+        Q[si, si] += np.eye(N_INERTIA) * (config.inertia_walk**2 * dt)
     P_new = Phi @ state.P @ Phi.T + Q
     adapt = state.adapt
     if adapt is None and config.adaptive_noise:
@@ -581,10 +651,21 @@ def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: Fi
     )
     Phi = np.zeros((n, n))
     Phi[:6, :6] = Phi_roe
-    Phi[6:, 6:] = Phi_att
+    n_att = n - 6 if state.accel_rtn is None else n - 9
+    Phi[6 : 6 + n_att, 6 : 6 + n_att] = Phi_att[:n_att, :n_att]
     Q_units = np.zeros((2, n, n))
     Q_units[0, :6, :6] = Q_roe
     Q_units[1, 6:12, 6:12] = Q_att
+    accel = state.accel_rtn
+    if accel is not None:
+        B, decay = empirical_accel_map(chief, Phi_roe, dt, state.a_ref, config, M=geom.roe_map)
+        sa = state.accel_slice
+        roe = roe + B @ accel / state.a_ref
+        accel = decay * accel
+        Phi[:6, sa] = B
+        Phi[sa, sa] = decay * np.eye(3)
+        sig = empirical_accel_sigma(chief, config)
+        Q_units[0, sa, sa] = np.eye(3) * sig**2 * (1 - decay**2)
     new = replace(
         state,
         t=state.t + dt,
@@ -592,8 +673,21 @@ def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: Fi
         q_s_t=quat_normalize(q),
         omega_t=omega,
         euler_active=euler_active,
+        accel_rtn=accel,
     )
     return new, Phi, Q_units
+
+
+def empirical_accel_map(chief, Phi_roe, dt: float, a_ref: float, config: FilterConfig, M=None):
+    """(B (6, 3), decay): the change of a_ref*dROE over [t, t + dt] per unit RTN acceleration
+    u(t) decaying as exp(-(s - t)/tau), B = int Phi(t+dt, s) Gamma(s) exp(-(s-t)/tau) ds by the
+    trapezoidal rule (the impulse map Gamma at both ends, as `translational_noise`), and
+    decay = exp(-dt/tau). The acceleration's own noise within the step enters the ROE at third
+    order in dt and is left out."""
+    decay = float(np.exp(-dt / config.empirical_accel_time_s))
+    G0 = a_ref * impulse_map(chief, M)
+    G1 = a_ref * impulse_map(chief.propagate(dt)) if dt else G0
+    return 0.5 * dt * (Phi_roe @ G0 + decay * G1), decay
 
 
 def measurement_jacobian(state: FilterState, geom: ServicerGeometry, p1_t, p2_t, scale=None):
@@ -633,6 +727,8 @@ def _apply_error(state: FilterState, x: np.ndarray) -> FilterState:
     if state.inertia_l is not None:
         l, q_t_p = apply_inertia_error(state.inertia_l, state.q_t_p, x[N_ERR : N_ERR + N_INERTIA])
         extra = dict(inertia_l=l, q_t_p=q_t_p)
+    if state.accel_rtn is not None:
+        extra["accel_rtn"] = state.accel_rtn + x[state.accel_slice]
     return replace(
         state,
         roe=state.roe + x[:6] / state.a_ref,
@@ -771,7 +867,7 @@ def _consider_states(state: FilterState, config: FilterConfig):
     inertia states while the Euler model is off."""
     if state.inertia_l is None or state.euler_active:
         return None
-    return np.arange(N_ERR, state.n_err)
+    return np.arange(N_ERR, N_ERR + N_INERTIA)
 
 
 def _map_cost(
@@ -875,9 +971,12 @@ def update_lines(
         records = [(h[:n], K[:n], S, nu) for h, K, S, nu in records]
     adapt = state.adapt
     if adapt is not None:
-        adapt = adapt_after_update(
-            adapt, records, state.t, config, config.adaptive_noise and not iterated
-        )
+        # the first pass's innovations are the prior's, iterated update or not: a filter whose
+        # errors are large for its covariance iterates at every update, and is exactly the one
+        # whose noise must grow (measured: with iterated updates left out, a 3.9 deg/s random
+        # tumble on the constant-rate fallback kept lambda = 1.0 at 10 deg errors, 20 % inside
+        # 3-sigma, 3 track losses; with them 99.6 %, no loss)
+        adapt = adapt_after_update(adapt, records, state.t, config, config.adaptive_noise)
     st.fading = lam
     if stats is not None:
         stats.fading = max(stats.fading, lam)

@@ -315,13 +315,18 @@ class FilterConfig:
     estimate_inertia: bool = True
     inertia_ratio_sigma: float = 0.3
     inertia_axes_sigma_deg: float = 10.0
-    inertia_walk: float = 3e-4
+    inertia_walk: float = 3e-3
     # the Euler model includes the gravity-gradient torque (with the estimated inertia's shape)
     gravity_gradient: bool = True
     # the inertia states run only while the rate is this far from the angular momentum (deg)
     inertia_excitation_deg: float = 2.0
     adaptive_noise: bool = True
     adapt_time_s: float = 300.0
+    # empirical differential acceleration (RTN, Gauss-Markov): drag and SRP between the two
+    empirical_accel: bool = True
+    empirical_accel_time_s: float = 1000.0
+    empirical_accel_floor_m_s2: float = 1e-8
+    empirical_accel_ballistic_m2_kg: float = 0.02
     # track initiation: epochs of lines fitted by batch least squares before the MEKF starts
     # (0: start the MEKF from the a-priori state, as the paper); after a lost track, re-acquire
     initiation_fixes: int = 5
@@ -618,6 +623,10 @@ _FILTER_INERTIA_KEYS = (
     "inertia_excitation_deg",
     "adaptive_noise",
     "adapt_time_s",
+    "empirical_accel",
+    "empirical_accel_time_s",
+    "empirical_accel_floor_m_s2",
+    "empirical_accel_ballistic_m2_kg",
     "initiation_fixes",
     "reacquire",
 )
@@ -784,6 +793,16 @@ def _parse_filter(data) -> FilterConfig:
     )
     kw["adaptive_noise"] = t.boolean("adaptive_noise", d.adaptive_noise)
     kw["adapt_time_s"] = t.number("adapt_time_s", d.adapt_time_s, gt=0.0)
+    kw["empirical_accel"] = t.boolean("empirical_accel", d.empirical_accel)
+    kw["empirical_accel_time_s"] = t.number(
+        "empirical_accel_time_s", d.empirical_accel_time_s, gt=0.0
+    )
+    kw["empirical_accel_floor_m_s2"] = t.number(
+        "empirical_accel_floor_m_s2", d.empirical_accel_floor_m_s2, ge=0.0
+    )
+    kw["empirical_accel_ballistic_m2_kg"] = t.number(
+        "empirical_accel_ballistic_m2_kg", d.empirical_accel_ballistic_m2_kg, ge=0.0
+    )
     kw["initiation_fixes"] = t.integer("initiation_fixes", d.initiation_fixes, ge=0)
     if 0 < kw["initiation_fixes"] < 3:
         raise ConfigError(
