@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from spacepose.navigation import FilterConfig, initialize_state
+from spacepose.errors import InputError
+from spacepose.navigation import FilterConfig, ServicerGeometry, initialize_state
 from spacepose.navigation.dynamics import empirical_accel_sigma
+from spacepose.navigation.inertia import InertiaPrior
 from spacepose.navigation.mekf import (
     N_ERR,
     _consider_states,
@@ -76,8 +78,6 @@ def _relative_truth(u_rtn: np.ndarray, T: float) -> np.ndarray:
 
 
 def _state_with_accel(u_rtn, cfg=ON):
-    from spacepose.navigation import ServicerGeometry
-
     geom = ServicerGeometry(chief=CHIEF, R_c_rtn=np.eye(3))
     rho_rtn = (geom.roe_map @ ROE0)[:3]
     s = initialize_state(0.0, [1.0, 0, 0, 0], rho_rtn, geom)
@@ -111,11 +111,7 @@ def test_state_layout_consider_states_and_walk():
     """The 3 states go last (after the inertia's 5); the consider states and the inertia walk
     touch only the inertia block; the acceleration block follows its Gauss-Markov model
     exactly: decay^2 P + sigma^2 (1 - decay^2)."""
-    from spacepose.navigation.inertia import InertiaPrior
-
     prior = InertiaPrior((1.3, 1.35, 2.05))
-    from spacepose.navigation import ServicerGeometry
-
     geom = ServicerGeometry(chief=CHIEF, R_c_rtn=np.eye(3))
     s = initialize_state(0.0, [1.0, 0, 0, 0], [0.0, 0.0, 8.0], geom, inertia_prior=prior)
     cfg = replace(
@@ -147,8 +143,6 @@ def test_state_layout_consider_states_and_walk():
 
 
 def test_off_by_default_in_the_library_and_rejects_bad_values():
-    from spacepose.errors import InputError
-
     assert FilterConfig().empirical_accel is False
     with pytest.raises(InputError, match="empirical_accel_time_s"):
         FilterConfig(empirical_accel=True, empirical_accel_time_s=0.0)

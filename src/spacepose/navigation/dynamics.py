@@ -101,6 +101,14 @@ def impulse_map(chief: KeplerianElements, M: np.ndarray | None = None) -> np.nda
     return np.linalg.solve(M, np.vstack([np.zeros((3, 3)), np.eye(3)]))
 
 
+def impulse_maps(chief: KeplerianElements, dt: float, a_ref: float, M=None):
+    """(Gamma(t), Gamma(t + dt)) scaled by a_ref (6, 3): the impulse map at both ends of a step
+    (the chief propagated by dt for the second), shared by `translational_noise` and
+    `mekf.empirical_accel_map`. `M`: the ROE map at t if known."""
+    G0 = a_ref * impulse_map(chief, M)
+    return G0, (a_ref * impulse_map(chief.propagate(dt)) if dt else G0)
+
+
 def translational_noise(
     chief: KeplerianElements,
     Phi_roe: np.ndarray,
@@ -108,15 +116,16 @@ def translational_noise(
     accel_psd: float,
     a_ref: float,
     M: np.ndarray | None = None,
+    G01=None,
 ) -> np.ndarray:
     """Discrete process noise (6,6) of a_ref*dROE for white RTN acceleration of PSD `accel_psd`
     (m^2/s^3) over the step [t, t + dt] from the chief's elements at t: the trapezoidal rule
     of Q = int_t^{t+dt} Phi(t+dt, s) Gamma(s) q Gamma(s)^T Phi(t+dt, s)^T ds,
     (Phi Gamma(t) q Gamma(t)^T Phi^T + Gamma(t+dt) q Gamma(t+dt)^T) dt / 2, with the impulse map
     at both ends (Gamma(t+dt) from the chief propagated by dt: a Gamma frozen at t was 2 % off
-    after 10 s and 11 % after 60 s, tests/test_noise_models.py). `M`: the map at t if known."""
-    G0 = a_ref * impulse_map(chief, M)
-    G1 = a_ref * impulse_map(chief.propagate(dt)) if dt else G0
+    after 10 s and 11 % after 60 s, tests/test_noise_models.py). `M`: the map at t if known;
+    `G01`: the two maps (`impulse_maps`) if already computed."""
+    G0, G1 = G01 if G01 is not None else impulse_maps(chief, dt, a_ref, M)
     Q = 0.5 * accel_psd * dt * (Phi_roe @ G0 @ G0.T @ Phi_roe.T + G1 @ G1.T)
     return 0.5 * (Q + Q.T)
 

@@ -40,7 +40,7 @@ from .adaptive import (
 from .dynamics import (
     attitude_stm_and_noise,
     empirical_accel_sigma,
-    impulse_map,
+    impulse_maps,
     propagate_attitude_euler,
     propagate_state,
     translational_noise,
@@ -646,8 +646,10 @@ def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: Fi
     if state.rate_model == "inertial" and np.any(geom.omega_s):
         # q_s_t(t+dt) = exp(-w_s dt) * q_s_t * exp(w_t dt): the servicer turns under the target
         q = quat_multiply(quat_from_rotvec(-geom.omega_s * dt), q)
+    accel = state.accel_rtn
+    G01 = None if accel is None else impulse_maps(chief, dt, state.a_ref, M=geom.roe_map)
     Q_roe = translational_noise(
-        chief, Phi_roe, dt, config.accel_noise_m_s2**2, state.a_ref, M=geom.roe_map
+        chief, Phi_roe, dt, config.accel_noise_m_s2**2, state.a_ref, M=geom.roe_map, G01=G01
     )
     Phi = np.zeros((n, n))
     Phi[:6, :6] = Phi_roe
@@ -656,9 +658,8 @@ def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: Fi
     Q_units = np.zeros((2, n, n))
     Q_units[0, :6, :6] = Q_roe
     Q_units[1, 6:12, 6:12] = Q_att
-    accel = state.accel_rtn
     if accel is not None:
-        B, decay = empirical_accel_map(chief, Phi_roe, dt, state.a_ref, config, M=geom.roe_map)
+        B, decay = empirical_accel_map(chief, Phi_roe, dt, state.a_ref, config, G01=G01)
         sa = state.accel_slice
         roe = roe + B @ accel / state.a_ref
         accel = decay * accel
@@ -678,15 +679,17 @@ def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: Fi
     return new, Phi, Q_units
 
 
-def empirical_accel_map(chief, Phi_roe, dt: float, a_ref: float, config: FilterConfig, M=None):
+def empirical_accel_map(
+    chief, Phi_roe, dt: float, a_ref: float, config: FilterConfig, M=None, G01=None
+):
     """(B (6, 3), decay): the change of a_ref*dROE over [t, t + dt] per unit RTN acceleration
     u(t) decaying as exp(-(s - t)/tau), B = int Phi(t+dt, s) Gamma(s) exp(-(s-t)/tau) ds by the
-    trapezoidal rule (the impulse map Gamma at both ends, as `translational_noise`), and
-    decay = exp(-dt/tau). The acceleration's own noise within the step enters the ROE at third
-    order in dt and is left out."""
+    trapezoidal rule (the impulse map Gamma at both ends, `dynamics.impulse_maps`, as
+    `translational_noise`; `G01` if already computed), and decay = exp(-dt/tau). The
+    acceleration's own noise within the step enters the ROE at third order in dt and is left
+    out."""
     decay = float(np.exp(-dt / config.empirical_accel_time_s))
-    G0 = a_ref * impulse_map(chief, M)
-    G1 = a_ref * impulse_map(chief.propagate(dt)) if dt else G0
+    G0, G1 = G01 if G01 is not None else impulse_maps(chief, dt, a_ref, M)
     return 0.5 * dt * (Phi_roe @ G0 + decay * G1), decay
 
 
