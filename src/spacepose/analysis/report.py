@@ -103,8 +103,8 @@ def write_time_series(out: Path, truth, run) -> None:
             "diy",
             "lines_used",
             "lines_rejected",
-            *INERTIA_COLUMNS,
             *ACCEL_COLUMNS,
+            *INERTIA_COLUMNS,
         ],
         [
             run.t_s,
@@ -116,8 +116,8 @@ def write_time_series(out: Path, truth, run) -> None:
             run.roe,
             run.used,
             run.rejected,
-            *_inertia_columns(run),
             np.full((len(run.t_s), 6), np.nan) if run.accel_rtn is None else run.accel_rtn,
+            *_inertia_columns(run),
         ],
         text={"mode": _modes(run)},
     )
