@@ -348,15 +348,20 @@ def test_general_tumble_learns_its_inertia_and_stays_consistent(tumble_run):
 def test_pure_spin_leaves_the_ratios_at_their_prior():
     """roe3 (a spin about a principal axis): the ratios are unobservable; their estimate and
     covariance stay at the prior and the attitude is as good as the constant-rate model's."""
-    from spacepose.analysis.run import run_scenario
+    from spacepose.analysis.run import run_scenario, settings_from_scenario
     from spacepose.simulation import load_scenario, with_overrides
 
     sc = with_overrides(load_scenario("roe3"), {"duration_s": 400.0, **TWO_BODY})
     run = run_scenario(sc).run
     np.testing.assert_allclose(run.inertia_ratios[-1], run.inertia_ratios[0], rtol=1e-6)
-    # their sigma only grows, by the random walk (3e-3 / sqrt(s) on ln s: +0.9 % after 400 s)
-    s0, s1 = run.inertia_ratio_sigma[0], run.inertia_ratio_sigma[-1]
-    assert np.all(s1 >= s0) and np.all(s1 < 1.02 * s0)
+    # their covariance is the prior's plus the random walk's, exactly: no update and no
+    # transition touches a consider state
+    settings = settings_from_scenario(sc)
+    _, _, P_prior = settings.inertia_prior.mean_and_covariance()
+    st = run.final_state
+    T = st.t - run.t_s[0]
+    expected = P_prior + settings.filter.inertia_walk**2 * T * np.eye(5)
+    np.testing.assert_allclose(st.P[st.inertia_slice, st.inertia_slice], expected, atol=1e-12)
     assert np.all(np.isfinite(run.e_r)) and np.rad2deg(np.abs(run.e_r[-100:])).max() < 2.0
 
 

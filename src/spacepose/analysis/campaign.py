@@ -323,7 +323,8 @@ def _inertia_record(run, sc, settings) -> dict | None:
         return None
     st = run.final_state
     _, D = moment_ratios(st.inertia_l)
-    C = D @ st.P[12:14, 12:14] @ D.T
+    sl = st.inertia_slice
+    C = D @ st.P[sl, sl][:2, :2] @ D.T
     e = np.asarray(inertia["ratios_estimate"]) - inertia["ratios_truth_about_estimated_axes"]
     try:
         inertia["ratios_nees"] = float(e @ np.linalg.solve(C, e))

@@ -653,7 +653,9 @@ def transition(state: FilterState, geom: ServicerGeometry, dt: float, config: Fi
     )
     Phi = np.zeros((n, n))
     Phi[:6, :6] = Phi_roe
-    n_att = n - 6 if state.accel_rtn is None else n - 9
+    n_att = (
+        n if state.accel_rtn is None else state.accel_slice.start
+    ) - 6  # attitude, rate, inertia
     Phi[6 : 6 + n_att, 6 : 6 + n_att] = Phi_att[:n_att, :n_att]
     Q_units = np.zeros((2, n, n))
     Q_units[0, :6, :6] = Q_roe
@@ -728,7 +730,7 @@ def _apply_error(state: FilterState, x: np.ndarray) -> FilterState:
     q = quat_normalize(quat_multiply(state.q_s_t, quat_from_mrp(x[6:9])))
     extra = {}
     if state.inertia_l is not None:
-        l, q_t_p = apply_inertia_error(state.inertia_l, state.q_t_p, x[N_ERR : N_ERR + N_INERTIA])
+        l, q_t_p = apply_inertia_error(state.inertia_l, state.q_t_p, x[state.inertia_slice])
         extra = dict(inertia_l=l, q_t_p=q_t_p)
     if state.accel_rtn is not None:
         extra["accel_rtn"] = state.accel_rtn + x[state.accel_slice]
