@@ -472,15 +472,15 @@ def test_no_measurement_used_fails_loudly(tmp_path, fast_report):
 
 def test_a_diverging_filter_is_a_result_not_bad_input(tmp_path, fast_report, monkeypatch):
     """The filter's own covariance turning NaN: exit 1 naming the time, old folder intact."""
-    from spacepose.analysis import run as run_mod
+    from spacepose.navigation import inertia_bank  # the run's loop propagates through it
 
-    real = run_mod.predict
+    real = inertia_bank.predict
 
     def nan_after_5s(state, geom, dt, cfg):
         new = real(state, geom, dt, cfg)
         return replace(new, P=new.P * np.nan) if new.t > 5 else new
 
-    monkeypatch.setattr(run_mod, "predict", nan_after_5s)
+    monkeypatch.setattr(inertia_bank, "predict", nan_after_5s)
     res = cli(["run", "--set", "duration_s=20", "--out", tmp_path / "o"], code=1)
     assert "filter diverged at t = 6 s" in res.output and "state.P" in res.output
     assert not (tmp_path / "o").exists()

@@ -42,3 +42,22 @@ def test_a_window_mostly_without_lines_is_a_warning_that_says_so():
     used[1450:] = 0
     used[1200:1450] = 4
     assert evidence_status(run, 1.0, (), 1000.0)["status"] == "ok"
+
+
+def test_a_window_held_open_by_the_adaptive_noise_is_a_warning():
+    """A random tumble whose dynamics the filter could not follow (rt5419: the rotational noise
+    scaled up ~800x over the window, 77 % inside 3-sigma) warns; a scale of 6 (the highest of
+    the other 47 random tumbles) does not, nor a spike shorter than half the window."""
+    t = np.arange(0.0, 1500.0)
+    lam = np.ones((1500, 2))
+    run = types.SimpleNamespace(t_s=t, used=np.full(1500, 4), skipped={}, noise_scale=lam)
+    assert evidence_status(run, 1.0, (), 1000.0)["status"] == "ok"
+    lam[:, 1] = 6.0
+    assert evidence_status(run, 1.0, (), 1000.0)["status"] == "ok"
+    lam[1000:1400, 1] = 800.0  # 400 of the window's 1000 s
+    assert evidence_status(run, 1.0, (), 1000.0)["status"] == "ok"
+    lam[600:, 1] = 800.0
+    s = evidence_status(run, 1.0, (), 1000.0)
+    assert s["status"] == "warning"
+    assert any("rotational process noise was scaled up 800x" in r for r in s["status_reasons"])
+    assert not any("translational" in r for r in s["status_reasons"])

@@ -439,6 +439,9 @@ def test_intermediate_axis_inertia_at_the_image_loops_information_rate(walk, hon
             "measurements.lines": 10,
             "measurements.pixel_noise_px": 1.0,
             "filter.inertia_walk": walk,
+            # the image loop runs no inertia bank (analysis.image_run); with it this case picks
+            # a rod at 222 s and ends with the axes 3.2 sigma off (docs/navigation.md)
+            "filter.inertia_bank": False,
         },
     )
     i = run_scenario(sc).summary["inertia"]

@@ -4,8 +4,9 @@ status "ok": the filter used lines at most measurement epochs, also in the stead
 status "warning": the result is what the user asked for but means less than usual: requested
 outages cover every measurement time or the whole steady-state window, lines were used at
 fewer than ``MIN_WINDOW_USED_FRACTION`` of the window's epochs (its figures are then partly a
-coast, e.g. a target that drifted out of the field of view), or the run is shorter than the
-window (statistics then span the whole run, transient included). The reasons are in
+coast, e.g. a target that drifted out of the field of view), the adaptive process noise ran
+above ``MAX_WINDOW_NOISE_SCALE`` times its nominal density over the window, or the run is
+shorter than the window (statistics then span the whole run, transient included). The reasons are in
 ``status_reasons`` and printed by the CLI.
 status "failed": the filter received no, or almost no, measurements (fewer than
 ``MIN_USED_FRACTION`` of the epochs outside requested outages gave a used line), or none in the
@@ -23,6 +24,13 @@ __all__ = ["STATUSES", "evidence_status", "steady_state_window"]
 #: below this fraction of the steady-state window's epochs with lines the status warns (its
 #: statistics are then partly those of a coast)
 MIN_WINDOW_USED_FRACTION = 0.9
+
+#: above this median scale of a process-noise density over the steady-state window (the
+#: adaptive noise, `navigation.adaptive`: 5x the nominal sigma) the status warns: the filter's
+#: dynamics do not describe the target, its covariance is held open by noise. Measured on 48
+#: random tumbles: 1.0-6.6 on all but one, 811 on the one whose attitude was 9.8 deg rms and
+#: 77 % inside 3-sigma (rt5419, docs/navigation.md)
+MAX_WINDOW_NOISE_SCALE = 25.0
 
 STATUSES = ("ok", "warning", "failed")
 
@@ -59,6 +67,23 @@ def _epochs(t_s: np.ndarray, interval_s: float) -> np.ndarray:
             out.append(k)
             nxt += interval_s
     return np.asarray(out, int)
+
+
+def _noise_scale_warnings(run, t: np.ndarray, window_s: float) -> list[str]:
+    """A warning per process-noise density whose adaptive scale's median over the window is
+    above MAX_WINDOW_NOISE_SCALE."""
+    lam = getattr(run, "noise_scale", None)
+    if lam is None or not len(t):
+        return []
+    m = t >= t[-1] - window_s
+    med = np.nanmedian(np.asarray(lam, float)[m], axis=0) if m.any() else []
+    return [
+        f"the {name} process noise was scaled up {v:.0f}x (median over the steady-state window; "
+        f"above {MAX_WINDOW_NOISE_SCALE:g}): the filter's dynamics do not describe the target's "
+        "motion and its covariance is held open by the adaptive noise"
+        for name, v in zip(("translational", "rotational"), med, strict=False)
+        if np.isfinite(v) and v > MAX_WINDOW_NOISE_SCALE
+    ]
 
 
 def evidence_status(
@@ -114,6 +139,7 @@ def evidence_status(
                 f"{int(avail_win.sum())} epochs of the steady-state window{why}: its figures "
                 "are partly a coast (e.g. the target out of the field of view)"
             )
+    warn += _noise_scale_warnings(run, t, window_s)
     frac = window_tracking_fraction(run, window_s)
     lost_at = getattr(run, "track_lost_at_s", None)
     lost_why = f"; track lost at t = {lost_at:g} s ({run.track_lost_reason})" if lost_at else ""

@@ -262,7 +262,10 @@ def _run_images(
     timings["truth"] = time.perf_counter() - t_start
     # the navigator runs its own acquisition, initiation and re-acquisition: none in the loop
     settings = replace(
-        settings_from_scenario(scenario, seed, model), initiation=None, reacquire=False
+        settings_from_scenario(scenario, seed, model),
+        initiation=None,
+        reacquire=False,
+        inertia_bank=None,
     )
     if window_s is not None:
         settings = replace(settings, steady_state_window_s=float(window_s))

@@ -210,6 +210,21 @@ def plot_inertia(out: Path, name: str, run, inertia: dict, outages=()) -> str | 
     return save_figure(fig, out, "inertia.png")
 
 
+def _bank_lines(bank: dict | None) -> list[str]:
+    """The inertia bank's line of the report (navigation.inertia_bank), if one ran."""
+    if not bank:
+        return []
+    n = len(bank["posterior"]) + len(bank["dropped"])
+    p = bank["posterior"][bank["chosen"]]
+    return [
+        f"- Inertia bank: {n} shapes of the prior (permuted and dual second moments) ran from "
+        f"{bank['started_s']:.0f} s to {bank['ended_s']:.0f} s ({bank['how']}); kept "
+        f"**{bank['chosen']}**"
+        + (" (the prior itself)" if bank["chosen_is_prior"] else "")
+        + f" at posterior {p:.4f} after {bank['updates']} updates."
+    ]
+
+
 def inertia_section(s: dict) -> list[str]:
     """Report lines on the estimated inertia and the adaptive noise (empty if neither)."""
     lines = []
@@ -245,6 +260,7 @@ def inertia_section(s: dict) -> list[str]:
                 if inertia.get("euler_active_fraction") is not None
                 else ""
             ),
+            *_bank_lines(s.get("inertia_bank")),
             "- Both ratios within 5 % of the truth for good "
             + (f"after {ttc:.0f} s." if ttc is not None else "at no time of the run.")
             + " A spin about a principal axis leaves them unobservable: they then stay at the "

@@ -21,14 +21,12 @@ from ..navigation import (
     FilterConfig,
     FilterState,
     ServicerGeometry,
-    UpdateStats,
     initialize_state,
     pose_sigma_camera,
-    predict,
     predicted_pose,
-    update_lines,
 )
 from ..navigation.inertia import InertiaPrior, moment_ratios
+from ..navigation.inertia_bank import InertiaBankConfig, InertiaBankRun
 from ..navigation.initiation import InitiationConfig, LineFix, initiate
 from ..navigation.mekf import REJECT_REASONS, carry_inertia, relative_rate
 from ..navigation.monitor import TrackMonitor, monitor_covariance, monitor_update
@@ -99,6 +97,8 @@ class RunSettings:
     # as the paper does; reacquire: after a lost track, a new (simulated) pose initialization
     initiation: InitiationConfig | None = field(default_factory=InitiationConfig)
     reacquire: bool = True
+    # a bank of filters over the inertia prior's shapes (navigation.inertia_bank); None: off
+    inertia_bank: InertiaBankConfig | None = None
 
     def state_options(self) -> dict:
         """Keyword arguments of `initialize_state` that this run's filter needs (the inertia
@@ -151,6 +151,7 @@ class FilterRun:
     track_events: list = field(default_factory=list)  # (t, kind, detail)
     track_lost_at_s: float | None = None  # the first loss
     track_lost_reason: str | None = None
+    inertia_bank: dict | None = None  # the inertia bank's record (resolve_bank), if one ran
 
     def summary(self, window_s: float = 1000.0) -> dict:
         e_r_deg = np.rad2deg(self.e_r)
@@ -171,6 +172,8 @@ class FilterRun:
         s["mean_nis"] = float(nis.mean()) if len(nis) else float("nan")
         s["track"] = self.track_summary()
         s["track"]["window_tracking_fraction"] = window_tracking_fraction(self, window_s)
+        if self.inertia_bank is not None:
+            s["inertia_bank"] = self.inertia_bank
         return s
 
     def track_summary(self) -> dict:
@@ -454,6 +457,9 @@ def _run_filter(
     schedule = update_schedule(truth.t_s, settings.interval_s, settings.outages_s)
     geom_prev = None
     watch_covariance = False
+    bank = InertiaBankRun(
+        settings.inertia_bank if cfg.estimates_inertia else None, settings.inertia_prior
+    )
 
     def diverged(k, exc):
         return FilterDiverged(f"filter diverged at t = {truth.t_s[k]:g} s: {exc}")
@@ -463,11 +469,12 @@ def _run_filter(
         if k > 0 and state is not None:
             t0 = time.perf_counter()
             try:
-                state = predict(state, geom_prev, truth.t_s[k] - truth.t_s[k - 1], cfg)
+                state = bank.predict(state, geom_prev, truth.t_s[k] - truth.t_s[k - 1], cfg)
             except InputError as exc:  # the filter's own state: divergence, not bad input
                 raise diverged(k, exc) from exc
             t_filter += time.perf_counter() - t0
         if track.mode == "lost" and settings.reacquire and state is not None:
+            state = bank.end(state, truth.t_s[k], "track lost")
             state = carry_inertia(acquire(k), state)  # a new pose initialization
             track.restart(state, truth.t_s[k], geom)
             monitor = TrackMonitor()
@@ -487,6 +494,7 @@ def _run_filter(
                             f"Reset state at t = {action.state.t:g} s applied at "
                             f"t = {truth.t_s[k]:g} s"
                         )
+                    bank.end(state, truth.t_s[k], "reset by the measurement source")
                     state = action.state
                     skipped["reset"] = skipped.get("reset", 0) + 1
                     track.reset(float(truth.t_s[k]))
@@ -500,9 +508,7 @@ def _run_filter(
                         state = carry_inertia(started, state)
                 elif track.mode == "track":
                     try:
-                        state, stats = update_lines(
-                            state, geom, action.measurements, cfg, UpdateStats()
-                        )
+                        state, stats = bank.update(state, geom, action.measurements, cfg)
                     except InputError as exc:
                         raise diverged(k, exc) from exc
                     used[k], rejected[k] = stats.used, stats.n_rejected
@@ -532,6 +538,7 @@ def _run_filter(
             watch_covariance = False
         if monitor.lost and track.mode == "track":
             track.lose(monitor.lost_at_s, monitor.reason)
+        state = bank.step(state, float(truth.t_s[k]), track.mode == "track")
         mode[k] = track.mode
         out["q"][k], out["t"][k], out["sp"][k], out["sa"][k] = q, t, sp, sa
         out["roe"][k], out["w"][k] = state.roe, relative_rate(state, geom)
@@ -568,6 +575,7 @@ def _run_filter(
         track_events=track.events,
         track_lost_at_s=track.first_lost_at_s,
         track_lost_reason=track.first_lost_reason,
+        inertia_bank=bank.finish(state, float(truth.t_s[-1])),
     )
     run.rejected_by_reason = by_reason
     run.e_t, run.e_r = pose_errors(truth.q_c_t, truth.t_c, run.q_c_t, run.t_c)
@@ -700,6 +708,7 @@ def settings_from_scenario(scenario, seed: int | None = None, model=None) -> Run
         inertia_prior=inertia_prior(scenario, model),
         initiation=InitiationConfig(n_fixes=f.initiation_fixes) if f.initiation_fixes else None,
         reacquire=f.reacquire,
+        inertia_bank=(InertiaBankConfig(time_s=f.inertia_bank_time_s) if f.inertia_bank else None),
     )
 
 

@@ -7,6 +7,7 @@ Shuster 1982 (MEKF), Tweddle & Saenz-Otero 2015 (a_p), Bucy & Joseph (Joseph for
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -357,6 +358,10 @@ class UpdateStats:
     rejected: dict = field(default_factory=lambda: dict.fromkeys(REJECT_REASONS, 0))
     nis: list = field(default_factory=list)
     fading: float = 1.0  # the fading factor applied to the prior (FilterConfig.fading_*)
+    # log of the predictive density of the lines (first, prior-linearised pass): the sum over
+    # scalar updates of -(nu^2 / S + ln(2 pi S)) / 2 (the chain rule: the joint Gaussian
+    # density of the accepted lines), each gated line at its gate, -(2 g^2 + ln det(2 pi S))/2
+    log_likelihood: float = 0.0
 
     @property
     def n_rejected(self) -> int:
@@ -810,6 +815,10 @@ def _sequential_pass(
             d2 = _gate_d2(hk @ P @ hk.T + np.diag(var), zk - hk @ x)
             if not d2 <= 2.0 * gate2:
                 stats.rejected["gated"] += 1
+                S2 = hk @ P @ hk.T + np.diag(var)
+                stats.log_likelihood -= gate2 + 0.5 * math.log(
+                    max(np.linalg.det(2.0 * math.pi * S2), 1e-300)
+                )
                 continue
         for j in range(2):
             h = hk[j]
@@ -823,6 +832,7 @@ def _sequential_pass(
             A = eye - np.outer(Kg, h)
             P = A @ P @ A.T + var[j] * np.outer(Kg, Kg)  # Joseph form: stays SPD
             stats.nis.append(nu * nu / S)
+            stats.log_likelihood -= 0.5 * (nu * nu / S + math.log(2.0 * math.pi * S))
             if records is not None:
                 records.append((h, Kg, S, nu))
         used[k] = True
@@ -989,6 +999,7 @@ def update_lines(
         for r, c in st.rejected.items():
             stats.rejected[r] += c
         stats.nis.extend(st.nis)
+        stats.log_likelihood += st.log_likelihood
         st = stats
     new = replace(_apply_error(state, x), P=_keep_positive_definite(P), adapt=adapt)
     return new, st

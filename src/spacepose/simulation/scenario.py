@@ -331,6 +331,10 @@ class FilterConfig:
     # (0: start the MEKF from the a-priori state, as the paper); after a lost track, re-acquire
     initiation_fixes: int = 5
     reacquire: bool = True
+    # a bank of filters over the inertia prior's shapes (permuted and dual second moments),
+    # started when the Euler model first runs and resolved by likelihood within this time
+    inertia_bank: bool = True
+    inertia_bank_time_s: float = 600.0
 
 
 @dataclass(frozen=True)
@@ -629,6 +633,8 @@ _FILTER_INERTIA_KEYS = (
     "empirical_accel_ballistic_m2_kg",
     "initiation_fixes",
     "reacquire",
+    "inertia_bank",
+    "inertia_bank_time_s",
 )
 _TRUTH_KEYS = (
     "gravity_degree",
@@ -809,6 +815,8 @@ def _parse_filter(data) -> FilterConfig:
             f"filter.initiation_fixes must be 0 (off) or >= 3, got {kw['initiation_fixes']}"
         )
     kw["reacquire"] = t.boolean("reacquire", d.reacquire)
+    kw["inertia_bank"] = t.boolean("inertia_bank", d.inertia_bank)
+    kw["inertia_bank_time_s"] = t.number("inertia_bank_time_s", d.inertia_bank_time_s, gt=0.0)
     if kw["attitude_dynamics"] == "euler" and kw["rate_model"] != "inertial":
         raise ConfigError('filter.attitude_dynamics = "euler" needs rate_model = "inertial"')
     if (
