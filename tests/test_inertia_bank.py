@@ -318,3 +318,37 @@ def test_a_flicker_of_the_euler_model_starts_no_bank_and_an_idle_bank_ends():
     for t in range(60, 80):  # once per run
         runner.step(at(t, True), float(t), True)
     assert runner.bank is None
+
+
+def test_a_member_whose_update_fails_leaves_and_never_leads(monkeypatch):
+    """A member whose update raises (its own state gone bad) leaves the bank named "update
+    failed", even when the others' lines are unlikely (its log weight does not stand still
+    while theirs fall); the lead's failure is the run's and is raised."""
+    from spacepose.navigation import inertia_bank as ib
+
+    prior = InertiaPrior(TANGO_LIKE)
+    rng = np.random.default_rng(5)
+    state = _prior(rot.random_quaternion(rng))
+    state = initialize_state(
+        0.0, predicted_pose(state, GEOM)[0], [0.1, -0.2, 6.0], GEOM, inertia_prior=prior
+    )
+    bank = start_bank(state, prior, InertiaBankConfig())
+    bad = bank.members[2]
+    real = ib.update_lines
+
+    def update(m, *a, **k):
+        if m is bad:
+            raise InputError("state.P has negative variances on its diagonal")
+        new, st = real(m, *a, **k)
+        st.log_likelihood = -1e6  # every other member finds these lines very unlikely
+        return new, st
+
+    monkeypatch.setattr(ib, "update_lines", update)
+    meas = _lines(rng, state, 4)
+    out, _ = ib.bank_update(bank, GEOM, meas, FilterConfig(), InertiaBankConfig())
+    assert bank.labels[2] not in out.labels and len(out.members) == 5
+    assert out.dropped[bank.labels[2]][1] == "update failed"
+    assert np.all(np.isfinite(out.log_weight))
+    bad = bank.members[bank.lead]
+    with pytest.raises(InputError, match="negative variances"):
+        ib.bank_update(bank, GEOM, meas, FilterConfig(), InertiaBankConfig())

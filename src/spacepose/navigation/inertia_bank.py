@@ -218,10 +218,12 @@ def start_bank(
     )
 
 
-def _drop(bank: InertiaBank, keep: np.ndarray, t: float, why: str) -> InertiaBank:
+def _drop(bank: InertiaBank, keep: np.ndarray, t: float, why) -> InertiaBank:
+    """The bank without the members where `keep` is False; `why` (one string, or one per
+    member) is recorded for each."""
     dropped = dict(bank.dropped)
     for i in np.nonzero(~keep)[0]:
-        dropped[bank.labels[i]] = (float(t), why)
+        dropped[bank.labels[i]] = (float(t), why if isinstance(why, str) else why[i])
     idx = np.nonzero(keep)[0]
     return replace(
         bank,
@@ -258,9 +260,11 @@ def bank_update(
     bank_config: InertiaBankConfig,
 ) -> tuple[InertiaBank, UpdateStats]:
     """Every member updated with the same lines, its log weight increased by the lines'
-    log-likelihood; members below the prune probability leave. Returns (bank, the new lead's
+    log-likelihood; members below the prune probability leave, and so do members whose update
+    failed (never the lead: the lead's failure is raised). Returns (bank, the new lead's
     UpdateStats)."""
-    out, stats, keep = [], [], np.ones(len(bank.members), bool)
+    n = len(bank.members)
+    out, stats, failed = [], [], np.zeros(n, bool)
     logw = bank.log_weight.copy()
     for i, m in enumerate(bank.members):
         try:
@@ -268,17 +272,19 @@ def bank_update(
         except InputError:
             if i == bank.lead:
                 raise
-            new, st, keep[i] = m, UpdateStats(), False
+            new, st, failed[i] = m, UpdateStats(), True
         out.append(new)
         stats.append(st)
         logw[i] += st.log_likelihood
+    logw[failed] = -np.inf  # a member left behind is no candidate for the lead
     bank = replace(bank, members=tuple(out), log_weight=logw, updates=bank.updates + 1)
     t = out[0].t
-    keep &= bank.posterior() >= bank_config.prune_probability
-    keep[bank.lead] = True
+    pruned = ~failed & (bank.posterior() < bank_config.prune_probability)
+    pruned[bank.lead] = False
     lead_stats = stats[bank.lead]
-    if not keep.all():
-        bank = _drop(bank, keep, t, "posterior below the prune probability or update failed")
+    if failed.any() or pruned.any():
+        why = ["update failed" if f else "posterior below the prune probability" for f in failed]
+        bank = _drop(bank, ~(failed | pruned), t, why)
     return bank, lead_stats
 
 

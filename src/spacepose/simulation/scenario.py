@@ -332,7 +332,7 @@ class FilterConfig:
     initiation_fixes: int = 5
     reacquire: bool = True
     # a bank of filters over the inertia prior's shapes (permuted and dual second moments),
-    # started when the Euler model first runs and resolved by likelihood within this time
+    # started once the Euler model has run 10 s and resolved by likelihood within this time
     inertia_bank: bool = True
     inertia_bank_time_s: float = 600.0
 
