@@ -75,8 +75,7 @@ def _noise_scale_warnings(run, t: np.ndarray, window_s: float) -> list[str]:
     lam = getattr(run, "noise_scale", None)
     if lam is None or not len(t):
         return []
-    m = t >= t[-1] - window_s
-    med = np.nanmedian(np.asarray(lam, float)[m], axis=0) if m.any() else []
+    med = np.nanmedian(np.asarray(lam, float)[t >= t[-1] - window_s], axis=0)  # never empty
     return [
         f"the {name} process noise was scaled up {v:.0f}x (median over the steady-state window; "
         f"above {MAX_WINDOW_NOISE_SCALE:g}): the filter's dynamics do not describe the target's "

@@ -42,7 +42,7 @@ import numpy as np
 
 from ..errors import InputError, check_fields
 from ..rotations import dcm_from_quat
-from .inertia import InertiaPrior, moment_ratios, params_from_inertia
+from .inertia import InertiaPrior, moment_ratios, params_from_inertia, principal_moments
 from .mekf import (
     FilterConfig,
     FilterState,
@@ -130,8 +130,7 @@ def inertia_hypotheses(prior: InertiaPrior, same_tol: float = 0.05) -> list[Iner
     out: list[InertiaHypothesis] = []
 
     def add(label: str, s_axes: np.ndarray) -> None:
-        Jp = np.array([s_axes[1] + s_axes[2], s_axes[0] + s_axes[2], s_axes[0] + s_axes[1]])
-        J = (V * Jp) @ V.T
+        J = (V * principal_moments(np.log(s_axes[:2] / s_axes[2]))) @ V.T
         Jn = J / np.trace(J)
         if any(np.linalg.norm(Jn - h.tensor / np.trace(h.tensor)) < same_tol for h in out):
             return

@@ -812,10 +812,10 @@ def _sequential_pass(
         var = meas.variances[k]
         if accept is None:
             # gate on the 2-D innovation of this line (chi-square, 2 dof) before using it
-            d2 = _gate_d2(hk @ P @ hk.T + np.diag(var), zk - hk @ x)
+            S2 = hk @ P @ hk.T + np.diag(var)
+            d2 = _gate_d2(S2, zk - hk @ x)
             if not d2 <= 2.0 * gate2:
                 stats.rejected["gated"] += 1
-                S2 = hk @ P @ hk.T + np.diag(var)
                 stats.log_likelihood -= gate2 + 0.5 * math.log(
                     max(np.linalg.det(2.0 * math.pi * S2), 1e-300)
                 )
