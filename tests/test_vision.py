@@ -392,6 +392,45 @@ def test_evaluate_folder_project_and_speed_labels(tmp_path, prisma, tango):
     assert np.allclose(dcm_from_quat(qs), dcm_from_quat(q))
 
 
+def test_speed_labels_choose_the_speed_body_frame_model(tmp_path, monkeypatch):
+    """SPEED/SPEED+ labels are poses of the SPEED body frame: with no model given the folder is
+    evaluated with `tango-speed` (with `tango` every answer would be off by the frames'
+    difference, or refused); other labels keep `tango`."""
+    import spacepose.vision.evaluate as ev
+
+    speed, own = tmp_path / "speed", tmp_path / "own"
+    for d in (speed, own):
+        d.mkdir()
+        cv2.imwrite(str(d / "a.png"), np.zeros((580, 752), np.uint8))
+    lab = {"q_vbs2tango_true": [1.0, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 8.0]}
+    (speed / "labels.json").write_text(json.dumps({"images": {"a.png": lab}}))
+    (own / "a.json").write_text(json.dumps({"q_c_t": [1.0, 0, 0, 0], "t_c_m": [0, 0, 8.0]}))
+    assert ev.speed_style_labels(speed) and not ev.speed_style_labels(own)
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "labels.json").write_text("{not json")
+    assert not ev.speed_style_labels(tmp_path / "bad")  # read_labels names that error
+    used = []
+
+    def record_model(folder, names, labels, cam, mdl, *rest):
+        used.append(mdl.name)
+        raise RuntimeError("stop")  # the model is all this test needs
+
+    monkeypatch.setattr(ev, "_evaluate", record_model)
+    for d in (speed, own):
+        with pytest.raises(RuntimeError, match="stop"):
+            ev.evaluate_folder(d, out_dir=tmp_path / f"out_{d.name}")
+    assert used == ["tango-speed", "tango"]
+    # and the folder's own camera.json, when it has one (SPEED+ folders do)
+    (speed / "camera.json").write_text("{}")
+    asked = []
+    real_load = ev.load_camera
+    monkeypatch.setattr(ev, "load_camera", lambda c: asked.append(c) or real_load("prisma"))
+    for d in (speed, own):
+        with pytest.raises(RuntimeError, match="stop"):
+            ev.evaluate_folder(d, out_dir=tmp_path / f"cam_{d.name}")
+    assert asked == [speed / "camera.json", "prisma"]
+
+
 # ---------------------------------------------------------------------------------------------
 # SPEED+ sample images (real evidence, not tuned on): report, do not require success
 

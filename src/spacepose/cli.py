@@ -531,8 +531,12 @@ def init_eval_cmd(
     folder: Path = typer.Argument(
         ..., help="folder of labelled images (labels.json or per-image JSON)"
     ),
-    camera: str = typer.Option("prisma", help="camera preset or JSON"),
-    model: str = typer.Option("tango", help="model name or file"),
+    camera: str = typer.Option(
+        None, help="camera preset or JSON (default: the folder's camera.json, else prisma)"
+    ),
+    model: str = typer.Option(
+        None, help="model name or file (default: tango-speed for SPEED/SPEED+ labels, else tango)"
+    ),
     out: Path = typer.Option(None, help="output folder (default runs/pose_init_eval/<folder>)"),
     limit: int = typer.Option(None, help="only the first N images"),
     background: str = typer.Option(

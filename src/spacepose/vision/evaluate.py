@@ -147,6 +147,22 @@ def _label_entry(lab, where: str = "label", strict: bool = True):
     return None
 
 
+def speed_style_labels(folder) -> bool:
+    """True when `folder`'s labels.json uses the SPEED/SPEED+ keys (``q_vbs2tango_true``): its
+    poses are then of the SPEED body frame, the `tango-speed` model's (docs/models.md)."""
+    index = Path(folder) / "labels.json"
+    try:
+        data = json.loads(index.read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    entries = data.get("images", data) if isinstance(data, dict) else data
+    if isinstance(entries, dict):
+        entries = list(entries.values())
+    if not isinstance(entries, list):
+        return False
+    return any(isinstance(lab, dict) and "q_vbs2tango_true" in lab for lab in entries)
+
+
 def read_labels(folder) -> dict:
     """{image file name: (q_c_t, t_c, earth) or None} for the images of `folder`."""
     folder = Path(folder)
@@ -536,8 +552,8 @@ def write_csv(path, results) -> None:
 
 def evaluate_folder(
     folder,
-    camera,
-    model,
+    camera=None,
+    model=None,
     params: InitParams = InitParams(),
     out_dir=None,
     overlays: bool = True,
@@ -550,8 +566,11 @@ def evaluate_folder(
     `InitParams.dark_background`) or "labels" (dark where the image's label says there is no
     Earth, as the image loop knows from the servicer's orbit and attitude; rendered sets).
 
-    camera: a Camera or anything `load_camera` takes; model: a Wireframe or anything
-    `load_wireframe` takes. out_dir: where results.csv, report.md and overlays/ go (default
+    camera: a Camera or anything `load_camera` takes; None: the folder's camera.json when it
+    has one (as SPEED/SPEED+ folders do), else "prisma"; model: a Wireframe or anything
+    `load_wireframe` takes; None: "tango-speed" when the labels are SPEED/SPEED+ style (their
+    poses are of that body frame: with "tango" every answer would be off by the frames'
+    difference), else "tango". out_dir: where results.csv, report.md and overlays/ go (default
     runs/pose_init_eval/<folder name>; never inside `folder`, which may be read-only data).
     limit: evaluate only the first `limit` images (sorted by name).
     """
@@ -560,7 +579,11 @@ def evaluate_folder(
         raise InputError(f"not a folder: {folder}")
     if background not in ("unknown", "dark", "labels"):
         raise InputError(f'background must be "unknown", "dark" or "labels", got {background!r}')
+    if camera is None:
+        camera = folder / "camera.json" if (folder / "camera.json").is_file() else "prisma"
     cam = camera if isinstance(camera, Camera) else load_camera(camera)
+    if model is None:
+        model = "tango-speed" if speed_style_labels(folder) else "tango"
     mdl = model if isinstance(model, Wireframe) else load_wireframe(model)
     if limit is not None:
         limit = check_int(limit, "limit", ge=1)
