@@ -528,3 +528,16 @@ def test_earth_clutter_is_not_called_a_target_beyond_the_frame(tmp_path):
     with pytest.raises(NoPoseFound, match="not isolated from the background") as exc:
         initialize_pose(img, cam, model)
     assert "beyond the frame: the region" not in str(exc.value)
+
+
+def test_one_bad_image_is_its_own_row_not_the_end_of_the_folder(tmp_path, prisma, tango):
+    """A 1x1 image in a labelled folder is a "no pose" row with the reason (it ended the whole
+    evaluation with an InputError that did not name the file); the other images are scored."""
+    data = tmp_path / "data"
+    data.mkdir()
+    cv2.imwrite(str(data / "a.png"), np.zeros((1, 1), np.uint8))
+    cv2.imwrite(str(data / "b.png"), np.zeros((580, 752), np.uint8))
+    res = evaluate_folder(data, prisma, tango, out_dir=tmp_path / "out", overlays=False)
+    by = {r.file: r for r in res.results}
+    assert not by["a.png"].found and "(1, 1)" in by["a.png"].reason
+    assert not by["b.png"].found and by["b.png"].reason

@@ -8,6 +8,9 @@ import os
 # is imported; an explicit user setting wins).
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
+# OpenCV's own warnings (e.g. "TIFFRGBAImageOK: Sorry, can not handle images with 32-bit
+# samples") duplicate the one-line error the command prints for that file (read before cv2 loads)
+os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
 import json
 import signal

@@ -336,7 +336,7 @@ def evaluate_image(image_path, camera, model, label=None, params=InitParams()):
                 _errors(np.asarray(h["q_c_t"]), np.asarray(h["t_c_m"]), q_true, t_true)[5]
                 for h in exc.hypotheses
             )
-    except NoPoseFound as exc:
+    except (NoPoseFound, InputError) as exc:  # one bad image is its own row, not the folder's end
         reason = str(exc)
     runtime = time.perf_counter() - t0
     kw: dict = {}
