@@ -403,10 +403,13 @@ def _stand_in_tracking(monkeypatch, log_likelihood):
     return pf
 
 
-def test_two_rivals_on_one_pose_are_merged_and_the_better_scored_stays(monkeypatch):
+@pytest.mark.parametrize("other_first", [False, True])
+def test_two_rivals_on_one_pose_are_merged_and_the_better_scored_stays(monkeypatch, other_first):
     """A symmetric rival and a pose-initialization alternative can hold the same flip: when
     their tracked poses agree (agree_deg, agree_m) the one with the higher score so far stays,
-    the other is dropped (count `merged`); a rival that agrees with neither is kept."""
+    the other is dropped (count `merged`); a rival that agrees with neither is kept, before or
+    after them (other_first: the twin is not the first rival tracked; dropping it by equality
+    compared the chains' arrays and raised, measured on the image loop of rt5313 at 772 s)."""
     lls = {}
     pf = _stand_in_tracking(monkeypatch, lambda tc: lls[float(tc[0])])
     q0 = np.array([1.0, 0, 0, 0])
@@ -415,7 +418,8 @@ def test_two_rivals_on_one_pose_are_merged_and_the_better_scored_stays(monkeypat
 
     def chain(q, x, ll, score):
         lls[x] = score
-        return Chain([], ll=ll, state=SimpleNamespace(t=1.0, pose=(q, np.array([x, 0.0, 5.0]))))
+        state = SimpleNamespace(t=1.0, pose=(q, np.array([x, 0.0, 5.0])))
+        return Chain([], ll=ll, state=state, prior=state)  # a re-acquisition's: arrays
 
     # the twin's score includes this frame's once: 0.5 + 1 against 0 + 2 keeps b
     for prior_a, prior_b, score_b, kept in (
@@ -426,8 +430,9 @@ def test_two_rivals_on_one_pose_are_merged_and_the_better_scored_stays(monkeypat
         lead = Chain([], ll=0.0)
         a, b = chain(flip, 0.0, prior_a, 1.0), chain(near, 0.01, prior_b, score_b)
         other = chain(flip, 0.5, 0.0, 2.0)  # 0.5 m away: another hypothesis
+        rivals = [other, a, b] if other_first else [a, b, other]
         nav = SimpleNamespace(
-            bank=HypothesisSet([lead, a, b, other], 0.0), p=P, mp=P.manager, counts={"merged": 0},
+            bank=HypothesisSet([lead, *rivals], 0.0), p=P, mp=P.manager, counts={"merged": 0},
             camera=None, model=None, tp_update=None,
         )  # fmt: skip
         nav._advance = lambda c, t, g: None
@@ -439,7 +444,9 @@ def test_two_rivals_on_one_pose_are_merged_and_the_better_scored_stays(monkeypat
             False,
         )
         assert nav.counts["merged"] == 1
-        assert nav.bank.chains == [lead, (a, b)[kept], other]
+        kept_chain = (a, b)[kept]
+        expected = [lead, other, kept_chain] if other_first else [lead, kept_chain, other]
+        assert [id(c) for c in nav.bank.chains] == [id(c) for c in expected]
 
 
 @pytest.mark.parametrize("gap_s, resolved_at", [(10.0, 34.0), (0.0, 30.0)])

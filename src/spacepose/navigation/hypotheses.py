@@ -34,9 +34,11 @@ __all__ = [
 ]
 
 
-@dataclass
+@dataclass(eq=False)
 class Chain:
-    """A pose hypothesis collecting fixes (INITIATE), then a filter (TRACK)."""
+    """A pose hypothesis collecting fixes (INITIATE), then a filter (TRACK). Compared by
+    identity (a hypothesis is an entity; its fields hold arrays, whose == has no truth value:
+    `list.remove` of a rival raised on rt5313's image loop)."""
 
     fixes: list
     flip: bool = False
