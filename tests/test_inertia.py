@@ -439,8 +439,8 @@ def test_intermediate_axis_inertia_at_the_image_loops_information_rate(walk, hon
             "measurements.lines": 10,
             "measurements.pixel_noise_px": 1.0,
             "filter.inertia_walk": walk,
-            # the image loop runs no inertia bank (analysis.image_run); with it this case picks
-            # a rod at 222 s and ends with the axes 3.2 sigma off (docs/navigation.md)
+            # the walk's effect alone: with the bank this case picks a rod at 222 s and ends
+            # with the axes 3.2 sigma off (docs/navigation.md, "Inertia bank")
             "filter.inertia_bank": False,
         },
     )

@@ -352,3 +352,20 @@ def test_a_member_whose_update_fails_leaves_and_never_leads(monkeypatch):
     bad = bank.members[bank.lead]
     with pytest.raises(InputError, match="negative variances"):
         ib.bank_update(bank, GEOM, meas, FilterConfig(), InertiaBankConfig())
+
+
+def test_the_image_loop_runs_the_bank():
+    """With images in the loop (rendered frames, the navigator's own acquisition and parallel
+    pose filters) the bank starts once the track's Euler model has run 10 s, its members take
+    the lines the navigator associated at the lead's prediction, and it resolves to a rod for
+    rt5313's shape under the Tango prior (120 s, black sky; measured: started at 20 s, a rod
+    kept at 84 s)."""
+    from spacepose.analysis.image_run import run_images
+    from spacepose.simulation import with_overrides
+
+    sc = with_overrides(_rod_scenario(True), {"duration_s": 120.0})
+    s = run_images(sc, None, earth=False, contact_sheet=False).summary
+    b = s["inertia_bank"]
+    assert b["how"] == "resolved" and b["chosen"].startswith("dual")
+    assert 10.0 <= b["started_s"] < b["ended_s"] < 120.0
+    assert s["track"]["first_track_s"] <= b["started_s"] - 10.0

@@ -261,11 +261,12 @@ def _run_images(
         truth = simulate_truth(scenario, progress=prog("truth"))
     timings["truth"] = time.perf_counter() - t_start
     # the navigator runs its own acquisition, initiation and re-acquisition: none in the loop
+    # (the inertia bank runs as in the simulated loop: its members are updated with the lines
+    # the navigator associated at the lead's prediction, and a reset or loss ends it)
     settings = replace(
         settings_from_scenario(scenario, seed, model),
         initiation=None,
         reacquire=False,
-        inertia_bank=None,
     )
     if window_s is not None:
         settings = replace(settings, steady_state_window_s=float(window_s))
