@@ -541,3 +541,18 @@ def test_one_bad_image_is_its_own_row_not_the_end_of_the_folder(tmp_path, prisma
     by = {r.file: r for r in res.results}
     assert not by["a.png"].found and "(1, 1)" in by["a.png"].reason
     assert not by["b.png"].found and by["b.png"].reason
+
+
+def test_evaluate_image_raises_for_a_camera_or_model_of_the_wrong_type(tmp_path, prisma, tango):
+    """Only the image's own problems become a "no pose" row: a wrong camera or model would
+    otherwise turn every row of a folder into a refusal."""
+    from spacepose.vision.evaluate import evaluate_image
+
+    f = tmp_path / "a.png"
+    cv2.imwrite(str(f), np.zeros((580, 752), np.uint8))
+    with pytest.raises(InputError, match="camera must be a Camera"):
+        evaluate_image(f, "prisma", tango)
+    with pytest.raises(InputError, match="model must be a Wireframe"):
+        evaluate_image(f, prisma, "tango")
+    res, est, _ = evaluate_image(f, prisma, tango)
+    assert est is None and not res.found and res.reason

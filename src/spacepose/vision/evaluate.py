@@ -308,7 +308,12 @@ def _errors(q_est, t_est, q_true, t_true):
 
 
 def evaluate_image(image_path, camera, model, label=None, params=InitParams()):
-    """(ImageResult, PoseEstimate | None, the loaded image) for one image file."""
+    """(ImageResult, PoseEstimate | None, the loaded image) for one image file. An image that
+    cannot be used is a row with the reason; a camera or model of the wrong type raises."""
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera must be a Camera, got {type(camera).__name__}")
+    if not isinstance(model, Wireframe):
+        raise InputError(f"model must be a Wireframe, got {type(model).__name__}")
     name = Path(image_path).name
     img = cv2.imread(str(image_path), cv2.IMREAD_GRAYSCALE)
     why = "unreadable image file"
