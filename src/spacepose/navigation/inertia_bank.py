@@ -217,13 +217,13 @@ def start_bank(
     )
 
 
-def _drop(bank: InertiaBank, keep: np.ndarray, t: float, why) -> InertiaBank:
-    """The bank without the members where `keep` is False; `why` (one string, or one per
-    member) is recorded for each."""
+def _drop(bank: InertiaBank, why: dict, t: float) -> InertiaBank:
+    """The bank without the members `why` names ({member index: the reason it leaves}), each
+    recorded with `t` and its reason."""
     dropped = dict(bank.dropped)
-    for i in np.nonzero(~keep)[0]:
-        dropped[bank.labels[i]] = (float(t), why if isinstance(why, str) else why[i])
-    idx = np.nonzero(keep)[0]
+    for i, reason in why.items():
+        dropped[bank.labels[i]] = (float(t), reason)
+    idx = [i for i in range(len(bank.members)) if i not in why]
     return replace(
         bank,
         members=tuple(bank.members[i] for i in idx),
@@ -238,7 +238,7 @@ def bank_predict(
 ) -> InertiaBank:
     """Every member propagated by `dt`; a member whose prediction fails leaves the bank (the
     lead's failure is raised: it is the run's filter)."""
-    out, keep = [], np.ones(len(bank.members), bool)
+    out, why = [], {}
     for i, m in enumerate(bank.members):
         try:
             out.append(predict(m, geom, dt, config))
@@ -246,9 +246,9 @@ def bank_predict(
             if i == bank.lead:
                 raise
             out.append(m)
-            keep[i] = False
+            why[i] = "prediction failed"
     bank = replace(bank, members=tuple(out))
-    return bank if keep.all() else _drop(bank, keep, bank.members[0].t, "prediction failed")
+    return _drop(bank, why, bank.members[0].t) if why else bank
 
 
 def bank_update(
@@ -281,9 +281,10 @@ def bank_update(
     pruned = ~failed & (bank.posterior() < bank_config.prune_probability)
     pruned[bank.lead] = False
     lead_stats = stats[bank.lead]
-    if failed.any() or pruned.any():
-        why = ["update failed" if f else "posterior below the prune probability" for f in failed]
-        bank = _drop(bank, ~(failed | pruned), t, why)
+    why = {int(i): "update failed" for i in np.nonzero(failed)[0]}
+    why.update({int(i): "posterior below the prune probability" for i in np.nonzero(pruned)[0]})
+    if why:
+        bank = _drop(bank, why, t)
     return bank, lead_stats
 
 
